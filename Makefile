@@ -1,0 +1,34 @@
+# FunCanon: `make demo` runs the main job, `make test` the whole test suite; both set everything up first.
+VENV := .venv
+BIN := $(VENV)/bin
+export REDIS_URL ?= redis://127.0.0.1:6379/0
+
+.PHONY: setup demo test lint bench clean images
+
+$(VENV)/.installed: pyproject.toml constraints.txt scripts/setup.sh
+	bash scripts/setup.sh
+
+setup: $(VENV)/.installed
+
+demo: setup
+	$(BIN)/funcanon demo
+
+lint: setup
+	$(BIN)/ruff check funcanon services tests bench
+	$(BIN)/mypy
+
+test: setup
+	bash scripts/ensure-redis.sh
+	$(BIN)/ruff check funcanon services tests bench
+	$(BIN)/mypy
+	$(BIN)/pytest -q
+
+bench: setup
+	$(BIN)/python bench/decompose.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
+
+images:
+	docker build -f docker/base.Dockerfile -t funcanon-base:latest .
+	docker compose build

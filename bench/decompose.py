@@ -1,0 +1,109 @@
+"""Decomposition latency: the library's rules backend, and POST /decompose over loopback HTTP.
+
+Targets (issue 2): p99 <= 2 ms for the library call, <= 10 ms over HTTP. Writes bench/results/decompose.json.
+Run: .venv/bin/python bench/decompose.py [--calls N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from funcanon.decompose import decompose  # noqa: E402
+
+INSTRUCTIONS = [
+    "pour water from the teapot into the cup",
+    "Stuck red cup into blue cup, then stuck green cup into blue cup.",
+    "put the apple in the bowl and the pear in the basket",
+    "Please pick up the dolomiti bear and put it in the basket",
+    "use the watering can to water the plant pot",
+    "fill the mug with water from the kettle, then pour into the bowl",
+    "stack the red block on the blue block and then the green block on the red block",
+    "take the mustard bottle to the cupboard",
+]
+
+
+def percentiles(samples_s: list[float]) -> dict[str, float]:
+    ms = np.asarray(samples_s) * 1000.0
+    return {"p50_ms": round(float(np.percentile(ms, 50)), 4), "p99_ms": round(float(np.percentile(ms, 99)), 4),
+            "mean_ms": round(float(ms.mean()), 4), "n": len(ms)}
+
+
+def bench_library(calls: int) -> dict[str, float]:
+    for text in INSTRUCTIONS * 20:
+        decompose(text)
+    samples = []
+    for i in range(calls):
+        text = INSTRUCTIONS[i % len(INSTRUCTIONS)]
+        t0 = time.perf_counter()
+        decompose(text)
+        samples.append(time.perf_counter() - t0)
+    return percentiles(samples)
+
+
+def bench_http(calls: int) -> dict[str, float]:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {**os.environ, "FUNCANON_PORT": str(port), "FUNCANON_HOST": "127.0.0.1"}
+    proc = subprocess.Popen([sys.executable, "-m", "services.decomposer"], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        with httpx.Client(base_url=url, timeout=10) as client:
+            for _ in range(200):
+                try:
+                    if client.get("/healthz").status_code == 200:
+                        break
+                except httpx.HTTPError:
+                    time.sleep(0.1)
+            for text in INSTRUCTIONS * 20:
+                client.post("/decompose", json={"instruction": text})
+            samples = []
+            for i in range(calls):
+                body = {"instruction": INSTRUCTIONS[i % len(INSTRUCTIONS)]}
+                t0 = time.perf_counter()
+                r = client.post("/decompose", json=body)
+                samples.append(time.perf_counter() - t0)
+                assert r.status_code == 200, r.text
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    return percentiles(samples)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--calls", type=int, default=3000)
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "decompose.json")
+    args = ap.parse_args()
+    lib = bench_library(args.calls)
+    http = bench_http(args.calls)
+    result = {
+        "bench": "decompose",
+        "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
+        "library_rules": {**lib, "target_p99_ms": 2.0, "meets_target": lib["p99_ms"] <= 2.0},
+        "http_loopback": {**http, "target_p99_ms": 10.0, "meets_target": http["p99_ms"] <= 10.0,
+                          "note": "one keep-alive client, sequential requests, uvicorn single worker, JSON logs on"},
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()

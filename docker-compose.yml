@@ -1,0 +1,41 @@
+# FunCanon deployment. Build the shared base image first: `make images` (docker build -f docker/base.Dockerfile).
+name: funcanon
+
+x-service: &service
+  restart: unless-stopped
+  environment: &env
+    FUNCANON_REDIS_URL: redis://redis:6379/0
+    FUNCANON_API_KEY: ${FUNCANON_API_KEY:-}
+    FUNCANON_LOG_LEVEL: ${FUNCANON_LOG_LEVEL:-INFO}
+
+services:
+  redis:
+    image: redis:7.0-alpine
+    command: ["redis-server", "--save", "", "--appendonly", "no"]
+    ports: ["6379:6379"]
+    healthcheck:
+      test: ["CMD", "redis-cli", "ping"]
+      interval: 5s
+      timeout: 2s
+      retries: 10
+
+  decomposer:
+    <<: *service
+    build:
+      context: .
+      dockerfile: services/decomposer/Dockerfile
+      args: { BASE_IMAGE: "funcanon-base:latest" }
+    image: funcanon-decomposer:latest
+    command: ["uvicorn", "services.decomposer.app:app", "--host", "0.0.0.0", "--port", "8001", "--no-access-log"]
+    environment:
+      <<: *env
+      FUNCANON_PORT: "8001"
+      FUNCANON_LLM_BASE_URL: ${FUNCANON_LLM_BASE_URL:-}
+      FUNCANON_LLM_MODEL: ${FUNCANON_LLM_MODEL:-gpt-4o}
+      FUNCANON_LLM_API_KEY: ${FUNCANON_LLM_API_KEY:-}
+    ports: ["8001:8001"]
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8001/healthz', timeout=2)"]
+      interval: 10s
+      timeout: 3s
+      retries: 5

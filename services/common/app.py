@@ -1,0 +1,101 @@
+"""The FastAPI skeleton every service shares: probes, metrics, API-key auth, JSON logs, error bodies."""
+
+from __future__ import annotations
+
+import inspect
+import logging
+import secrets
+import time
+from collections.abc import Awaitable, Callable, Mapping
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, PlainTextResponse, Response
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+from starlette.middleware.base import RequestResponseEndpoint
+
+from services.common.logging import configure_logging
+from services.common.metrics import ServiceMetrics
+from services.common.settings import ServiceSettings
+
+ReadinessCheck = Callable[[], bool | Awaitable[bool]]
+OPEN_PATHS = frozenset(("/healthz", "/readyz"))  # probes answer without the API key
+
+log = logging.getLogger("funcanon.http")
+
+
+def _given_key(request: Request) -> str:
+    auth = request.headers.get("authorization", "")
+    if auth.lower().startswith("bearer "):
+        return auth[7:].strip()
+    return request.headers.get("x-api-key", "")
+
+
+def validation_message(exc: RequestValidationError) -> str:
+    """One readable line from pydantic's errors: 'body.instruction: String should have at most 2000 characters'."""
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(x) for x in err.get("loc", ()) if x != "body") or "body"
+        parts.append(f"{loc}: {err.get('msg', 'invalid')}")
+    return "; ".join(parts) or "invalid request"
+
+
+def create_service_app(
+    name: str,
+    settings: ServiceSettings,
+    readiness: Mapping[str, ReadinessCheck] | None = None,
+    version: str = "0.1.0",
+) -> FastAPI:
+    """A FastAPI app with GET /healthz, /readyz, /metrics, auth when FUNCANON_API_KEY is set, and JSON logs."""
+    configure_logging(name, settings.log_level)
+    app = FastAPI(title=f"FunCanon {name}", version=version)
+    metrics = ServiceMetrics(name)
+    app.state.metrics = metrics
+    app.state.settings = settings
+    checks = dict(readiness or {})
+    key = settings.api_key.get_secret_value() if settings.api_key else None
+
+    @app.middleware("http")
+    async def _observe(request: Request, call_next: RequestResponseEndpoint) -> Response:
+        t0 = time.perf_counter()
+        if key and request.url.path not in OPEN_PATHS and not secrets.compare_digest(_given_key(request), key):
+            response: Response = JSONResponse({"detail": "missing or wrong API key"}, status_code=401)
+        else:
+            response = await call_next(request)
+        dt = time.perf_counter() - t0
+        route = request.scope.get("route")
+        path = getattr(route, "path", "unmatched")
+        metrics.observe(request.method, path, response.status_code, dt)
+        log.info("request", extra={"method": request.method, "path": request.url.path,
+                                   "status": response.status_code, "ms": round(dt * 1000, 3)})
+        return response
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse({"detail": validation_message(exc)}, status_code=422)
+
+    @app.get("/healthz", tags=["probes"])
+    async def healthz() -> dict[str, str]:
+        """Alive."""
+        return {"status": "ok", "service": name}
+
+    @app.get("/readyz", tags=["probes"])
+    async def readyz() -> JSONResponse:
+        """Ready when every dependency answers."""
+        results: dict[str, bool] = {}
+        for check_name, check in checks.items():
+            try:
+                out = check()
+                results[check_name] = bool(await out) if inspect.isawaitable(out) else bool(out)
+            except Exception:
+                results[check_name] = False
+        ok = all(results.values())
+        body = {"status": "ok" if ok else "unavailable", "checks": results}
+        return JSONResponse(body, status_code=200 if ok else 503)
+
+    @app.get("/metrics", tags=["probes"], response_class=PlainTextResponse)
+    async def metrics_endpoint() -> Response:
+        """Prometheus exposition."""
+        return Response(generate_latest(metrics.registry), media_type=CONTENT_TYPE_LATEST)
+
+    return app

@@ -1,0 +1,50 @@
+"""docker-compose.yml, checked without a Docker engine: parses, apps import, ports, healthchecks, images."""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def compose() -> dict[str, Any]:
+    data = yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+    assert isinstance(data, dict) and data["services"]
+    return data
+
+
+def test_every_service_has_a_healthcheck() -> None:
+    for name, svc in compose()["services"].items():
+        assert svc.get("healthcheck", {}).get("test"), f"{name} has no healthcheck"
+
+
+def test_host_ports_do_not_collide() -> None:
+    seen: dict[str, str] = {}
+    for name, svc in compose()["services"].items():
+        for mapping in svc.get("ports", []):
+            host = str(mapping).split(":")[0]
+            assert host not in seen, f"{name} and {seen.get(host)} both publish {host}"
+            seen[host] = name
+
+
+def test_every_command_names_an_importable_app() -> None:
+    for name, svc in compose()["services"].items():
+        if "build" not in svc:
+            continue
+        cmd = svc["command"]
+        assert cmd[0] == "uvicorn", f"{name}: expected a uvicorn command"
+        module, attr = cmd[1].split(":")
+        assert getattr(importlib.import_module(module), attr) is not None
+        dockerfile = ROOT / svc["build"]["dockerfile"]
+        text = dockerfile.read_text()
+        assert "FROM ${BASE_IMAGE}" in text, f"{dockerfile} must build on the shared base image"
+        assert svc["build"]["args"]["BASE_IMAGE"] == "funcanon-base:latest"
+
+
+def test_base_image_installs_the_pinned_cpu_build() -> None:
+    text = (ROOT / "docker" / "base.Dockerfile").read_text()
+    assert "-c constraints.txt" in text and "whl/cpu torch==2.13.0" in text
