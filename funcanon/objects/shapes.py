@@ -1,0 +1,211 @@
+"""Labelled building blocks for procedural objects: surfaces of revolution, swept tubes, boxes.
+
+Each block is a `Part`: a trimesh mesh, one part label per face, and convex pieces for the physics engine
+(a hollow vessel is many convex wall pieces, never one hull, so that it can hold liquid particles).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+PART_LABELS: tuple[str, ...] = ("body", "handle", "spout", "rim", "interior", "base", "top", "shelf", "stem")
+
+
+@dataclass
+class Part:
+    """A mesh with a label per face and its convex decomposition."""
+
+    mesh: trimesh.Trimesh
+    labels: np.ndarray  # (F,) str
+    convex: list[trimesh.Trimesh] = field(default_factory=list)
+
+    def transformed(self, matrix: np.ndarray) -> Part:
+        m = self.mesh.copy()
+        m.apply_transform(matrix)
+        convex = []
+        for c in self.convex:
+            c = c.copy()
+            c.apply_transform(matrix)
+            convex.append(c)
+        return Part(m, self.labels.copy(), convex)
+
+
+def combine(parts: Sequence[Part]) -> Part:
+    """One mesh from several parts; labels and convex pieces are kept."""
+    mesh = trimesh.util.concatenate([p.mesh for p in parts])
+    labels = np.concatenate([p.labels for p in parts])
+    return Part(mesh, labels, [c for p in parts for c in p.convex])
+
+
+def _hull(points: np.ndarray) -> trimesh.Trimesh | None:
+    try:
+        hull = trimesh.Trimesh(vertices=points).convex_hull
+    except Exception:  # qhull refuses flat or degenerate point sets
+        return None
+    return hull if hull.volume > 1e-12 else None
+
+
+def revolve(profile: Sequence[tuple[float, float]], seg_labels: Sequence[str], sections: int = 48,
+            solids: Sequence[np.ndarray] = (), solid_sectors: int = 16) -> Part:
+    """Surface of revolution about z of a polyline of (r, z) points; segment i gets seg_labels[i].
+
+    A closed vessel starts and ends on the axis (r = 0). `solids` are convex (r, z) cross-sections of the
+    solid (wall bands, the floor); each is revolved in `solid_sectors` convex pieces for the physics engine.
+    """
+    prof = np.asarray(profile, dtype=float)
+    n = len(prof)
+    assert len(seg_labels) == n - 1
+    theta = np.linspace(0.0, 2 * np.pi, sections, endpoint=False)
+    c, s = np.cos(theta), np.sin(theta)
+    verts: list[np.ndarray] = []
+    index = np.zeros((n, sections), dtype=int)
+    for i, (r, z) in enumerate(prof):
+        if r <= 1e-9:
+            index[i, :] = len(verts)
+            verts.append(np.array([0.0, 0.0, z]))
+        else:
+            for j in range(sections):
+                index[i, j] = len(verts)
+                verts.append(np.array([r * c[j], r * s[j], z]))
+    faces, labels = [], []
+    for i in range(n - 1):
+        for j in range(sections):
+            k = (j + 1) % sections
+            a, b, cc, d = index[i, j], index[i, k], index[i + 1, k], index[i + 1, j]
+            for tri in ((a, b, cc), (a, cc, d)):
+                if len(set(tri)) == 3:
+                    faces.append(tri)
+                    labels.append(seg_labels[i])
+    mesh = trimesh.Trimesh(np.array(verts), np.array(faces), process=False)
+    mesh.fix_normals()
+    convex = []
+    for section in solids:
+        for j in range(solid_sectors):
+            t0, t1 = 2 * np.pi * j / solid_sectors, 2 * np.pi * (j + 1.05) / solid_sectors
+            pts = [(r * np.cos(t), r * np.sin(t), z) for r, z in section for t in (t0, (t0 + t1) / 2, t1)]
+            if (hull := _hull(np.array(pts))) is not None:
+                convex.append(hull)
+    return Part(mesh, np.array(labels), convex)
+
+
+def vessel(outer: Sequence[tuple[float, float]], thickness: float, rim_band: float, sections: int = 48) -> Part:
+    """A hollow open vessel from its outer wall profile [(r, z)] (bottom to top, first point at z = 0).
+
+    Faces are labelled base (outer bottom), body (outer wall), rim (the top of the wall and a band of
+    `rim_band` below it, inside and out) and interior (inner wall and floor). Convex pieces: the floor
+    and the wall, band by band and sector by sector.
+    """
+    out = np.asarray(outer, dtype=float)
+    h = out[-1, 1]
+    z_band = h - rim_band
+    zs = np.unique(np.concatenate([out[:, 1], [z_band, thickness]]))
+    zs = zs[(zs >= 0) & (zs <= h)]
+    r_out = np.interp(zs, out[:, 1], out[:, 0])
+    r_in = np.maximum(r_out - thickness, thickness)
+    prof: list[tuple[float, float]] = [(0.0, 0.0)]
+    labels: list[str] = []
+    for r, z in zip(r_out, zs, strict=True):
+        labels.append("base" if not labels else ("rim" if z > z_band + 1e-9 else "body"))
+        prof.append((r, z))
+    prof.append((r_in[-1], h))
+    labels.append("rim")
+    inner = [(ri, z) for ri, z in zip(r_in[::-1], zs[::-1], strict=True) if z >= thickness - 1e-12]
+    for ri, z in inner[1:]:
+        labels.append("rim" if z >= z_band - 1e-9 and prof[-1][1] > z_band + 1e-9 else "interior")
+        prof.append((ri, z))
+    prof.append((0.0, thickness))
+    labels.append("interior")
+    solids = [np.array([(0, 0), (r_out[0], 0), (r_in[np.searchsorted(zs, thickness)], thickness), (0, thickness)])]
+    for k in range(len(zs) - 1):
+        if zs[k + 1] <= thickness:
+            continue
+        solids.append(np.array([(r_out[k], zs[k]), (r_out[k + 1], zs[k + 1]), (r_in[k + 1], zs[k + 1]),
+                                (r_in[k], zs[k])]))
+    return revolve(prof, labels, sections, solids)
+
+
+def _frames(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normal and binormal along a path by parallel transport (no twist)."""
+    tangents = np.gradient(path, axis=0)
+    tangents /= np.linalg.norm(tangents, axis=1, keepdims=True)
+    ref = np.array([0.0, 0.0, 1.0]) if abs(tangents[0][2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    normal = np.cross(tangents[0], ref)
+    normal /= np.linalg.norm(normal)
+    normals, binormals = [], []
+    for t in tangents:
+        normal = normal - np.dot(normal, t) * t
+        normal /= np.linalg.norm(normal)
+        normals.append(normal)
+        binormals.append(np.cross(t, normal))
+    return np.array(normals), np.array(binormals)
+
+
+def tube(path: np.ndarray, radius: float | np.ndarray, label: str, sections: int = 16,
+         aspect: float = 1.0, inner: float | np.ndarray | None = None) -> Part:
+    """A tube swept along a 3-D path, capped at both ends (or open and hollow when `inner` radius is given).
+
+    `aspect` flattens the cross-section (a flat handle); radii may vary along the path (a tapered spout).
+    """
+    path = np.asarray(path, dtype=float)
+    m = len(path)
+    radii = np.broadcast_to(np.asarray(radius, dtype=float), (m,))
+    nrm, bin_ = _frames(path)
+    ang = np.linspace(0, 2 * np.pi, sections, endpoint=False)
+
+    def rings(r: np.ndarray) -> np.ndarray:
+        return (path[:, None, :] + r[:, None, None] * (np.cos(ang)[None, :, None] * nrm[:, None, :]
+                + aspect * np.sin(ang)[None, :, None] * bin_[:, None, :]))
+
+    outer = rings(radii)
+    verts = [outer.reshape(-1, 3)]
+    faces = []
+
+    def band(off: int, flip: bool) -> None:
+        for i in range(m - 1):
+            for j in range(sections):
+                k = (j + 1) % sections
+                a, b, c, d = off + i * sections + j, off + i * sections + k, off + (i + 1) * sections + k, \
+                    off + (i + 1) * sections + j
+                faces.extend([(a, c, b), (a, d, c)] if not flip else [(a, b, c), (a, c, d)])
+
+    band(0, False)
+    if inner is None:
+        centers = m * sections
+        verts.append(path[[0, -1]])
+        for j in range(sections):
+            k = (j + 1) % sections
+            faces.append((centers, k, j))
+            faces.append((centers + 1, (m - 1) * sections + j, (m - 1) * sections + k))
+    else:
+        inner_r = np.broadcast_to(np.asarray(inner, dtype=float), (m,))
+        verts.append(rings(inner_r).reshape(-1, 3))
+        off = m * sections
+        band(off, True)
+        for i in (0, m - 1):  # annular end caps
+            for j in range(sections):
+                k = (j + 1) % sections
+                a, b, c, d = i * sections + j, i * sections + k, off + i * sections + k, off + i * sections + j
+                faces.extend([(a, b, c), (a, c, d)])
+    mesh = trimesh.Trimesh(np.vstack(verts), np.array(faces), process=False)
+    mesh.fix_normals()
+    convex = [h for i in range(m - 1) if (h := _hull(outer[i : i + 2].reshape(-1, 3))) is not None]
+    return Part(mesh, np.full(len(mesh.faces), label), convex)
+
+
+def box(extents: Sequence[float], center: Sequence[float], labels: dict[str, str] | str) -> Part:
+    """An axis-aligned box; `labels` maps face directions ('+x', '-x', ..., '+z') to part labels."""
+    mesh = trimesh.creation.box(extents=extents)
+    mesh.apply_translation(center)
+    if isinstance(labels, str):
+        face_labels = np.full(len(mesh.faces), labels)
+    else:
+        face_labels = np.empty(len(mesh.faces), dtype=object)
+        for f, n in enumerate(mesh.face_normals):
+            axis = int(np.argmax(np.abs(n)))
+            face_labels[f] = labels.get(("+" if n[axis] > 0 else "-") + "xyz"[axis], labels.get("*", "body"))
+        face_labels = face_labels.astype(str)
+    return Part(mesh, face_labels, [mesh.copy()])
