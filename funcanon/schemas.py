@@ -37,3 +37,44 @@ class Plan(BaseModel):
         if not out["warnings"]:
             del out["warnings"]
         return out
+
+
+class Pose(BaseModel):
+    """A rigid pose: position in metres, orientation as a quaternion in scipy's (x, y, z, w) order."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    position: list[float] = Field(min_length=3, max_length=3)
+    quat_xyzw: list[float] = Field(min_length=4, max_length=4)
+
+
+class Region(BaseModel):
+    """A candidate region of the part-aware proposal, and whether recognition accepted it."""
+
+    id: int
+    n_points: int
+    centroid: list[float]
+    functional: bool
+    part: str | None = None  # the part a rules classifier recognised it as
+
+
+class FunctionalFrame(BaseModel):
+    """The functional frame of an object for (action, role): DESIGN.md's v_o, yaw and frame.
+
+    Points and the frame are in the coordinates of the input file.
+    """
+
+    mesh_sha256: str
+    action: str
+    role: str
+    category: str | None = None
+    mode: str = "functional"
+    features: str = "geometric"
+    classifier: str = "rules"
+    part: str | None = None  # what served: handle, body, spout, opening, ...
+    regions: list[Region]
+    functional_point: list[float]
+    yaw: float
+    symmetric: bool
+    heading_from: str | None = None  # "functional_point", or the asymmetric part the heading came from
+    frame: Pose

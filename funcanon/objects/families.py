@@ -27,6 +27,7 @@ class ProceduralObject:
     seed: int
     params: dict[str, float | str]
     yaw_convention: float  # rad: the random yaw applied after building (handle along +x before it)
+    axis_xy: tuple[float, float]  # the body's central vertical axis in the normalised frame
     part: Part
     functional: dict[str, list[str]] = field(default_factory=dict)  # "verb/role" -> ground-truth part labels
 
@@ -41,8 +42,10 @@ class ProceduralObject:
     def sidecar(self) -> dict[str, Any]:
         """The JSON written beside the mesh: parameters, yaw convention and a part label per face."""
         return {"category": self.category, "seed": self.seed, "params": self.params,
-                "yaw_convention": self.yaw_convention, "face_labels": self.labels.tolist(),
-                "functional_parts": self.functional, "n_convex_parts": len(self.part.convex)}
+                "yaw_convention": self.yaw_convention, "axis_xy": list(self.axis_xy),
+                "face_labels": self.labels.tolist(),
+                "functional_parts": self.functional, "n_convex_parts": len(self.part.convex),
+                "convex_parts": [np.round(c, 6).tolist() for c in self.part.convex]}
 
     def save(self, path: str | Path) -> Path:
         """Write the mesh (format from the suffix) and `<path>.parts.json`; returns the sidecar path."""
@@ -95,9 +98,9 @@ def _spout(rng: np.random.Generator, attach_r: float, z0: float, length: float, 
            r1: float, wall: float) -> tuple[Part, dict[str, float | str]]:
     """A hollow tapered spout leaving the body at height z0 on the -x side, rising at `elev` rad."""
     s = np.linspace(0, 1, 12)
-    start = np.array([-(attach_r - 1.2 * r0), 0.0, z0])
+    start = np.array([-(attach_r - 0.4 * r0), 0.0, z0])  # from just inside the wall
     direction = np.array([-np.cos(elev), 0.0, np.sin(elev)])
-    path = start + (length + 1.2 * r0) * s[:, None] * direction
+    path = start + (length + 0.4 * r0) * s[:, None] * direction
     radii = r0 + (r1 - r0) * s
     part = tube(path, radii, "spout", inner=np.maximum(radii - wall, 0.3 * radii))
     return part, {"spout_length": length, "spout_angle": elev, "spout_height": z0, "spout_r0": r0, "spout_r1": r1}
@@ -194,7 +197,7 @@ def teapot(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
 @family("watering can", SPOUTED)
 def watering_can(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
     r = _u(rng, 0.06, 0.085)
-    return _spouted_vessel(rng, r, r * _u(rng, 0.85, 1.0), _u(rng, 0.16, 0.22), 0.0, (1.0, 1.4), (0.12, 0.25),
+    return _spouted_vessel(rng, r, r * _u(rng, 0.85, 1.0), _u(rng, 0.16, 0.22), 0.0, (0.7, 1.1), (0.12, 0.25),
                            (0.6, 0.85), (0.009, 0.013), (0.45, 0.95))
 
 
@@ -255,7 +258,7 @@ def apple(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
     zz = r * squash * (1 - np.cos(phi))
     zz -= zz[0]
     prof = [(0.0, 0.0), *zip(rr.tolist(), zz.tolist(), strict=True), (0.0, float(zz[-1]) - 0.004)]
-    labels = ["base" if z < 0.15 * zz[-1] else "body" for z in [0.0, *zz.tolist()]][: len(prof) - 1]
+    labels = ["base" if z < 0.08 * zz[-1] else "body" for z in [0.0, *zz.tolist()]][: len(prof) - 1]
     part = _closed_revolved(prof, labels)
     top = float(zz[-1]) - 0.004
     stem_h = _u(rng, 0.008, 0.015)
@@ -264,7 +267,7 @@ def apple(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
     return combine([part, stem]), {"radius": r, "squash": squash, "stem": stem_h}
 
 
-@family("cupboard", {"place/passive": ["shelf"], "grasp/passive": ["body"]})
+@family("cupboard", {"place/passive": ["shelf"]})
 def cupboard(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
     w, d, h = _u(rng, 0.3, 0.5), _u(rng, 0.2, 0.3), _u(rng, 0.3, 0.5)
     t = _u(rng, 0.012, 0.02)
@@ -307,10 +310,6 @@ def basket(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
     return combine(parts), {"length": lx, "width": ly, "height": h, "wall": t, "arch": arch_h}
 
 
-def _fix_box_extents(part: Part) -> Part:
-    return part
-
-
 CATEGORIES: tuple[str, ...] = tuple(FAMILIES)
 
 
@@ -326,4 +325,5 @@ def make_object(category: str, seed: int = 0) -> ProceduralObject:
     lo, hi = part.mesh.bounds
     shift = trimesh.transformations.translation_matrix([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
     part = part.transformed(shift)
-    return ProceduralObject(category, seed, params, yaw, part, dict(APPLIES[category]))
+    axis = (float(shift[0, 3]), float(shift[1, 3]))  # where the body's axis (the build origin) went
+    return ProceduralObject(category, seed, params, yaw, axis, part, dict(APPLIES[category]))

@@ -1,7 +1,8 @@
 """Labelled building blocks for procedural objects: surfaces of revolution, swept tubes, boxes.
 
 Each block is a `Part`: a trimesh mesh, one part label per face, and convex pieces for the physics engine
-(a hollow vessel is many convex wall pieces, never one hull, so that it can hold liquid particles).
+(a hollow vessel is many convex wall pieces, never one hull, so that it can hold liquid particles). Pieces
+are kept as point sets; their hulls are built only when asked for.
 """
 
 from __future__ import annotations
@@ -17,21 +18,20 @@ PART_LABELS: tuple[str, ...] = ("body", "handle", "spout", "rim", "interior", "b
 
 @dataclass
 class Part:
-    """A mesh with a label per face and its convex decomposition."""
+    """A mesh with a label per face and its convex decomposition (each piece the hull of a point set)."""
 
     mesh: trimesh.Trimesh
     labels: np.ndarray  # (F,) str
-    convex: list[trimesh.Trimesh] = field(default_factory=list)
+    convex: list[np.ndarray] = field(default_factory=list)  # (k, 3) points per convex piece
 
     def transformed(self, matrix: np.ndarray) -> Part:
         m = self.mesh.copy()
         m.apply_transform(matrix)
-        convex = []
-        for c in self.convex:
-            c = c.copy()
-            c.apply_transform(matrix)
-            convex.append(c)
-        return Part(m, self.labels.copy(), convex)
+        return Part(m, self.labels.copy(), [trimesh.transform_points(c, matrix) for c in self.convex])
+
+    def convex_meshes(self) -> list[trimesh.Trimesh]:
+        """The convex pieces as meshes (for collision shapes)."""
+        return [h for c in self.convex if (h := _hull(c)) is not None]
 
 
 def combine(parts: Sequence[Part]) -> Part:
@@ -86,9 +86,8 @@ def revolve(profile: Sequence[tuple[float, float]], seg_labels: Sequence[str], s
     for section in solids:
         for j in range(solid_sectors):
             t0, t1 = 2 * np.pi * j / solid_sectors, 2 * np.pi * (j + 1.05) / solid_sectors
-            pts = [(r * np.cos(t), r * np.sin(t), z) for r, z in section for t in (t0, (t0 + t1) / 2, t1)]
-            if (hull := _hull(np.array(pts))) is not None:
-                convex.append(hull)
+            convex.append(np.array([(r * np.cos(t), r * np.sin(t), z) for r, z in section
+                                    for t in (t0, (t0 + t1) / 2, t1)]))
     return Part(mesh, np.array(labels), convex)
 
 
@@ -192,7 +191,7 @@ def tube(path: np.ndarray, radius: float | np.ndarray, label: str, sections: int
                 faces.extend([(a, b, c), (a, c, d)])
     mesh = trimesh.Trimesh(np.vstack(verts), np.array(faces), process=False)
     mesh.fix_normals()
-    convex = [h for i in range(m - 1) if (h := _hull(outer[i : i + 2].reshape(-1, 3))) is not None]
+    convex = [outer[i : i + 2].reshape(-1, 3) for i in range(m - 1)]
     return Part(mesh, np.full(len(mesh.faces), label), convex)
 
 
@@ -208,4 +207,4 @@ def box(extents: Sequence[float], center: Sequence[float], labels: dict[str, str
             axis = int(np.argmax(np.abs(n)))
             face_labels[f] = labels.get(("+" if n[axis] > 0 else "-") + "xyz"[axis], labels.get("*", "body"))
         face_labels = face_labels.astype(str)
-    return Part(mesh, face_labels, [mesh.copy()])
+    return Part(mesh, face_labels, [np.asarray(mesh.vertices).copy()])

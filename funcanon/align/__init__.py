@@ -1,0 +1,176 @@
+"""Functional alignment (the paper's component B): mesh -> regions -> functional frame -> alignment yaw."""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from funcanon.align.features import EXTRACTORS, FeatureError, make_extractor
+from funcanon.align.frame import alignment_yaw, functional_frame, geometric_frame
+from funcanon.align.parts import ASYMMETRIC_PARTS, RoleError, part_masks
+from funcanon.align.recognition import CLASSIFIERS, VLMSettings, recognise_rules, recognise_vlm
+from funcanon.align.regions import DEFAULT_REGIONS, propose_regions
+from funcanon.align.surface import Surface, analyse
+from funcanon.objects.mesh_io import MeshError, NormalizedMesh, load_mesh, normalize
+from funcanon.schemas import FunctionalFrame, Pose, Region
+
+ALGORITHM_VERSION = "align-1"
+MODES = ("functional", "geom-only")
+
+__all__ = ["ALGORITHM_VERSION", "CLASSIFIERS", "EXTRACTORS", "MODES", "AlignError", "Alignment", "align",
+           "align_detailed", "align_pair"]
+
+
+class AlignError(ValueError):
+    """Alignment cannot be done for this input; the message says why in one line."""
+
+
+@dataclass
+class Alignment:
+    """The frame and what it was computed from (normalised frame), for previews and benchmarks."""
+
+    frame: FunctionalFrame
+    mesh: NormalizedMesh
+    surface: Surface
+    regions: np.ndarray  # (N,) region id per surface point
+    accepted: np.ndarray  # (N,) bool
+    point_norm: np.ndarray  # v_o in the normalised frame
+    yaw_norm: float
+    timings: dict[str, float]
+
+
+MeshInput = NormalizedMesh | trimesh.Trimesh | str | Path
+
+_ANALYSES: OrderedDict[tuple[str, str, int, int, int], tuple[Surface, np.ndarray, dict[str, float]]] = OrderedDict()
+
+
+def as_normalized(mesh: MeshInput) -> NormalizedMesh:
+    if isinstance(mesh, NormalizedMesh):
+        return mesh
+    if isinstance(mesh, trimesh.Trimesh):
+        import hashlib
+
+        digest = hashlib.sha256(mesh.vertices.tobytes() + mesh.faces.tobytes()).hexdigest()
+        return normalize(mesh, digest)
+    return load_mesh(mesh)
+
+
+def _analysis(nm: NormalizedMesh, features: str, n_points: int, n_regions: int, seed: int
+              ) -> tuple[Surface, np.ndarray, dict[str, float]]:
+    """Surface cues and regions, computed once per (mesh, extractor, sizes) in this process."""
+    import time
+
+    key = (nm.sha256, features, n_points, n_regions, seed)
+    if key in _ANALYSES:
+        _ANALYSES.move_to_end(key)
+        return _ANALYSES[key]
+    t0 = time.perf_counter()
+    surface = analyse(nm.mesh, n_points=n_points, seed=seed)
+    t1 = time.perf_counter()
+    feats = make_extractor(features)(surface)
+    t2 = time.perf_counter()
+    regions = propose_regions(feats, n_regions, seed)
+    t3 = time.perf_counter()
+    timings = {"render_and_cues_s": t1 - t0, "features_s": t2 - t1, "clustering_s": t3 - t2}
+    _ANALYSES[key] = (surface, regions, timings)
+    while len(_ANALYSES) > 16:
+        _ANALYSES.popitem(last=False)
+    return surface, regions, timings
+
+
+def align_detailed(mesh: MeshInput, action: str, role: str, category: str | None = None,
+                   features: str = "geometric", classifier: str = "rules", mode: str = "functional",
+                   n_points: int = 3000, n_regions: int = DEFAULT_REGIONS, seed: int = 0,
+                   vlm_settings: VLMSettings | None = None) -> Alignment:
+    """`align`, keeping the intermediate results."""
+    import time
+
+    if mode not in MODES:
+        raise AlignError(f"unknown mode '{mode}': choose one of {', '.join(MODES)}")
+    if classifier not in CLASSIFIERS:
+        raise AlignError(f"unknown classifier '{classifier}': choose one of {', '.join(CLASSIFIERS)}")
+    if role not in ("active", "passive"):
+        raise AlignError(f"unknown role '{role}': choose active or passive")
+    try:
+        nm = as_normalized(mesh)
+        surface, regions, timings = _analysis(nm, features, n_points, n_regions, seed)
+    except (MeshError, FeatureError) as e:
+        raise AlignError(str(e)) from None
+    timings = dict(timings)
+    t0 = time.perf_counter()
+    body_r = float(np.median(np.linalg.norm(surface.points[~surface.protrusion, :2] - surface.axis_xy, axis=1))) \
+        if (~surface.protrusion).any() else surface.size / 2
+    part: str | None = None
+    try:
+        if mode == "geom-only":
+            fr = geometric_frame(surface.points, surface.axis_xy)
+            accepted = np.zeros(len(surface.points), dtype=bool)
+            region_parts: dict[int, str | None] = {}
+        else:
+            if classifier == "rules":
+                rec = recognise_rules(surface, regions, action, role)
+            else:
+                rec = recognise_vlm(surface, regions, action, role, category, vlm_settings)
+            part, region_parts = rec.part, rec.region_parts
+            accepted = np.isin(regions, rec.accepted)
+            if not accepted.any():
+                raise AlignError(f"no region of this object serves ({action}, {role})")
+            masks = part_masks(surface)
+            asym = {p: surface.points[masks[p]] for p in ASYMMETRIC_PARTS if p != part}
+            fr = functional_frame(surface.points[accepted], surface.axis_xy, body_r, asym)
+    except RoleError as e:
+        raise AlignError(str(e)) from None
+    timings["recognition_s"] = time.perf_counter() - t0
+
+    to_in = nm.to_input
+    pose_in = to_in @ _frame4(fr.point, fr.yaw)
+    axis_in = to_in[:3, :3] @ np.array([np.cos(fr.yaw), np.sin(fr.yaw), 0.0])
+    up_in = to_in[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    yaw_in = fr.yaw if np.allclose(up_in, [0, 0, 1], atol=1e-6) else float(np.arctan2(axis_in[1], axis_in[0]))
+    region_list = []
+    for m in np.unique(regions):
+        sel = regions == m
+        c = nm.points_to_input(surface.points[sel].mean(axis=0))[0]
+        region_list.append(Region(id=int(m), n_points=int(sel.sum()), centroid=_r(c),
+                                  functional=bool(accepted[sel].any()), part=region_parts.get(int(m))))
+    frame = FunctionalFrame(
+        mesh_sha256=nm.sha256, action=action, role=role, category=category, mode=mode, features=features,
+        classifier=classifier, part=part, regions=region_list,
+        functional_point=_r(nm.points_to_input(fr.point)[0]), yaw=round(yaw_in, 6), symmetric=fr.symmetric,
+        heading_from=fr.heading_from,
+        frame=Pose(position=_r(pose_in[:3, 3]),
+                   quat_xyzw=[round(float(q), 6) for q in Rotation.from_matrix(pose_in[:3, :3]).as_quat()]),
+    )
+    return Alignment(frame, nm, surface, regions, accepted, fr.point, fr.yaw, timings)
+
+
+def _frame4(point: np.ndarray, yaw: float) -> np.ndarray:
+    from funcanon.align.frame import frame_matrix
+
+    return frame_matrix(point, yaw)
+
+
+def _r(v: Any) -> list[float]:
+    return [round(float(x), 6) for x in v]
+
+
+def align(mesh: MeshInput, action: str, role: str, category: str | None = None, **kwargs: Any) -> FunctionalFrame:
+    """The functional frame of `mesh` for (action, role), in the input file's coordinates.
+
+    kwargs: features ("geometric" | "dinov2"), classifier ("rules" | "vlm"), mode ("functional" | "geom-only"),
+    n_points, n_regions, seed, vlm_settings. Raises AlignError with a one-line reason.
+    """
+    return align_detailed(mesh, action, role, category, **kwargs).frame
+
+
+def align_pair(src: MeshInput, tgt: MeshInput, action: str, role: str, **kwargs: Any) -> float:
+    """The yaw (rad) about z that carries src's functional vector onto tgt's."""
+    a = align(src, action, role, **kwargs)
+    b = align(tgt, action, role, **kwargs)
+    return alignment_yaw(a.yaw, b.yaw)

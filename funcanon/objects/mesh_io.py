@@ -1,0 +1,103 @@
+"""Mesh loading and normalisation (DESIGN.md): footprint centred, base at z = 0, up axis z, in metres.
+
+The transform back to the input file's coordinates is kept, so results can be reported there.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+FORMATS = ("obj", "stl", "ply", "glb", "gltf", "off")
+DEFAULT_MAX_FACES = 500_000
+
+
+class MeshError(ValueError):
+    """The input is not a usable mesh; the message says why in one line."""
+
+
+@dataclass
+class NormalizedMesh:
+    """A mesh in the normalised object frame and the way back to the input coordinates."""
+
+    mesh: trimesh.Trimesh
+    to_input: np.ndarray  # 4x4: normalised frame -> input file coordinates
+    sha256: str
+    name: str = "mesh"
+
+    def points_to_input(self, points: np.ndarray) -> np.ndarray:
+        return trimesh.transform_points(np.asarray(points, dtype=float).reshape(-1, 3), self.to_input)
+
+
+def _as_trimesh(loaded: object) -> trimesh.Trimesh:
+    if isinstance(loaded, trimesh.Scene):
+        geoms = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+        if not geoms:
+            raise MeshError("the file holds a scene with no mesh geometry")
+        return trimesh.util.concatenate(geoms)
+    if isinstance(loaded, trimesh.Trimesh):
+        return loaded
+    raise MeshError(f"the file holds a {type(loaded).__name__}, not a triangle mesh")
+
+
+def normalize(mesh: trimesh.Trimesh, sha256: str = "", name: str = "mesh",
+              up: str = "z", max_faces: int = DEFAULT_MAX_FACES) -> NormalizedMesh:
+    """Validate a mesh and move it to the normalised frame."""
+    if len(mesh.faces) == 0:
+        raise MeshError("the mesh has no faces")
+    if len(mesh.faces) > max_faces:
+        raise MeshError(f"the mesh has {len(mesh.faces)} faces; the limit is {max_faces}")
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise MeshError("the mesh has NaN or infinite vertex coordinates")
+    mesh = trimesh.Trimesh(mesh.vertices.copy(), mesh.faces.copy(), process=True)
+    mesh.update_faces(mesh.nondegenerate_faces())
+    mesh.remove_unreferenced_vertices()
+    if len(mesh.faces) == 0 or mesh.area <= 0:
+        raise MeshError("the mesh is degenerate: all its faces have zero area")
+    if float(np.min(mesh.extents)) <= 1e-6 * max(float(np.max(mesh.extents)), 1e-12) or mesh.extents.max() < 1e-5:
+        raise MeshError(f"the mesh has zero size along an axis (extents {np.round(mesh.extents, 6).tolist()})")
+    to_norm = np.eye(4)
+    if up == "y":  # glTF's convention: +y up
+        to_norm = trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])
+    elif up != "z":
+        raise MeshError(f"unknown up axis '{up}': use z or y")
+    mesh.apply_transform(to_norm)
+    lo, hi = mesh.bounds
+    shift = trimesh.transformations.translation_matrix([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
+    mesh.apply_transform(shift)
+    to_norm = shift @ to_norm
+    return NormalizedMesh(mesh, np.linalg.inv(to_norm), sha256, name)
+
+
+def load_mesh(source: str | Path | bytes, file_type: str | None = None, max_faces: int = DEFAULT_MAX_FACES,
+              up: str | None = None) -> NormalizedMesh:
+    """Load OBJ, STL, PLY, GLB/GLTF or OFF from a path or bytes, validate it and normalise it.
+
+    Raises MeshError for anything that is not a usable mesh. `up` defaults to y for glTF, z otherwise.
+    """
+    if isinstance(source, (str, Path)):
+        path = Path(source)
+        if not path.is_file():
+            raise MeshError(f"no such file: {path}")
+        data = path.read_bytes()
+        name = path.name
+        file_type = file_type or path.suffix.lstrip(".").lower()
+    else:
+        data, name = bytes(source), "upload"
+    file_type = (file_type or "").lower()
+    if file_type not in FORMATS:
+        raise MeshError(f"unsupported mesh format '{file_type}': use one of {', '.join(FORMATS)}")
+    if not data:
+        raise MeshError("the file is empty")
+    try:
+        loaded = trimesh.load(io.BytesIO(data), file_type=file_type, process=False)
+    except Exception as e:  # trimesh raises many types for malformed files
+        raise MeshError(f"cannot read the file as {file_type.upper()}: {str(e).splitlines()[0][:160] if str(e) else type(e).__name__}") from None
+    mesh = _as_trimesh(loaded)
+    up = up or ("y" if file_type in ("glb", "gltf") else "z")
+    return normalize(mesh, hashlib.sha256(data).hexdigest(), name, up=up, max_faces=max_faces)
