@@ -24,7 +24,10 @@ test: setup
 	$(BIN)/pytest -q
 
 bench: setup
+	bash scripts/ensure-redis.sh
 	$(BIN)/python bench/decompose.py
+	$(BIN)/python bench/align_service.py
+	$(BIN)/python bench/align.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

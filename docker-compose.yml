@@ -39,3 +39,28 @@ services:
       interval: 10s
       timeout: 3s
       retries: 5
+
+  aligner:
+    <<: *service
+    build:
+      context: .
+      dockerfile: services/aligner/Dockerfile
+      args: { BASE_IMAGE: "funcanon-base:latest" }
+    image: funcanon-aligner:latest
+    command: ["uvicorn", "services.aligner.app:app", "--host", "0.0.0.0", "--port", "8002", "--no-access-log"]
+    environment:
+      <<: *env
+      FUNCANON_PORT: "8002"
+      FUNCANON_MAX_UPLOAD_MB: ${FUNCANON_MAX_UPLOAD_MB:-50}
+      FUNCANON_VLM_BASE_URL: ${FUNCANON_VLM_BASE_URL:-}
+      FUNCANON_VLM_MODEL: ${FUNCANON_VLM_MODEL:-gpt-4o}
+      FUNCANON_VLM_API_KEY: ${FUNCANON_VLM_API_KEY:-}
+      FUNCANON_DINOV2_PATH: ${FUNCANON_DINOV2_PATH:-}
+    ports: ["8002:8002"]
+    depends_on:
+      redis: { condition: service_healthy }
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8002/healthz', timeout=2)"]
+      interval: 10s
+      timeout: 3s
+      retries: 5

@@ -54,6 +54,8 @@ def main() -> None:
     with Progress() as progress:
         task = progress.add_task("aligning", total=len(CATEGORIES) * args.instances)
         rows = run_families(args.instances, args.workers, progress=lambda: progress.advance(task))
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "align_rows.json").write_text(json.dumps(rows) + "\n")
     summary = summarise(rows)
     ycb = ycb_equivariance(YCB) if YCB.is_dir() else []
     timing = [cold(None)] + ([cold(next(YCB.glob("YcbMustardBottle/textured*.obj")))] if YCB.is_dir() else [])
@@ -62,9 +64,7 @@ def main() -> None:
               "instances_per_family": args.instances, "wall_s": round(time.time() - t0, 1),
               "lines": len(summary), "lines_missing_target": len(failing), "summary": summary,
               "ycb_equivariance": ycb, "cold_alignment": timing}
-    args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "align.json").write_text(json.dumps(result, indent=1) + "\n")
-    (args.out / "align_rows.json").write_text(json.dumps(rows) + "\n")
     md = [f"# Functional alignment benchmark ({result['date']})", "",
           f"{args.instances} instances per family; {len(summary)} lines, {len(failing)} miss a target "
           "(IoU >= 0.6; yaw median <= 10 deg and p95 <= 20 deg where asymmetric).", "",

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import sys
-from typing import Annotated, NoReturn
+from pathlib import Path
+from typing import Annotated, Any, NoReturn
 
+import numpy as np
 import typer
 
 app = typer.Typer(help="FunCanon: functional object canonicalization for robot manipulation.",
@@ -23,6 +25,10 @@ def fail(message: str) -> NoReturn:
     """Bad input: one line on stderr, exit code 2."""
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(code=2)
+
+
+objects_app = typer.Typer(help="Procedural object families with part labels.", no_args_is_help=True)
+app.add_typer(objects_app, name="objects")
 
 
 def _split_names(text: str | None) -> list[str] | None:
@@ -48,15 +54,97 @@ def decompose(
     typer.echo(json.dumps(plan.to_json_dict(), indent=2))
 
 
+@objects_app.command("list")
+def objects_list(as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False) -> None:
+    """The procedural families and the (verb, role) pairs each one serves."""
+    from funcanon.objects import APPLIES, CATEGORIES
+
+    if as_json:
+        typer.echo(json.dumps({c: sorted(APPLIES[c]) for c in CATEGORIES}, indent=2))
+        return
+    for c in CATEGORIES:
+        typer.echo(f"{c:14s} {', '.join(sorted(APPLIES[c]))}")
+
+
+@objects_app.command("make")
+def objects_make(
+    category: Annotated[str, typer.Argument(help="a family from `funcanon objects list`")],
+    out: Annotated[Path, typer.Option(help="mesh file to write (.obj, .stl, .ply, .glb, .off)")],
+    seed: Annotated[int, typer.Option(help="instance number")] = 0,
+) -> None:
+    """Make one instance: the mesh, and OUT.parts.json with its part label per face."""
+    from funcanon.objects import FORMATS, make_object
+
+    if out.suffix.lstrip(".").lower() not in FORMATS:
+        fail(f"unsupported output format '{out.suffix}': use one of {', '.join('.' + f for f in FORMATS)}")
+    try:
+        obj = make_object(category, seed)
+    except ValueError as e:
+        fail(str(e))
+    side = obj.save(out)
+    typer.echo(json.dumps({"mesh": str(out), "sidecar": str(side), "category": category, "seed": seed,
+                           "faces": len(obj.mesh.faces), "yaw_convention": obj.yaw_convention}))
+
+
 @app.command()
-def demo() -> None:
-    """Run the main job end to end in one process (today: decompose a few instructions)."""
+def align(
+    mesh: Annotated[Path, typer.Argument(help="mesh file: OBJ, STL, PLY, GLB/GLTF or OFF")],
+    action: Annotated[str, typer.Option(help="verb: grasp, place, insert, pour, water, stack, lift, push")],
+    role: Annotated[str, typer.Option(help="active or passive")],
+    category: Annotated[str | None, typer.Option(help="object category (for the VLM and the report)")] = None,
+    to: Annotated[Path | None, typer.Option("--to", help="a target mesh: also print alignment_yaw")] = None,
+    features: Annotated[str, typer.Option(help="geometric or dinov2 (FUNCANON_DINOV2_PATH)")] = "geometric",
+    classifier: Annotated[str, typer.Option(help="rules or vlm (FUNCANON_VLM_BASE_URL)")] = "rules",
+    mode: Annotated[str, typer.Option(help="functional or geom-only")] = "functional",
+    preview: Annotated[Path | None, typer.Option(help="write a PNG of the regions and the frame")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print the frame as JSON")] = False,
+) -> None:
+    """The functional frame of a mesh for (action, role), in the mesh file's coordinates."""
+    from funcanon.align import AlignError, align_detailed
+    from funcanon.align.frame import alignment_yaw
+    from funcanon.align.preview import preview_png
+    from funcanon.chat import ChatUnavailable
+
+    kw: dict[str, Any] = {"features": features, "classifier": classifier, "mode": mode}
+    try:
+        a = align_detailed(mesh, action, role, category, **kw)
+        out = a.frame.model_dump()
+        if to is not None:
+            b = align_detailed(to, action, role, category, **kw)
+            out["target"] = b.frame.model_dump()
+            out["alignment_yaw"] = round(alignment_yaw(a.frame.yaw, b.frame.yaw), 6)
+    except (AlignError, ChatUnavailable) as e:
+        fail(str(e))
+    if preview is not None:
+        preview.parent.mkdir(parents=True, exist_ok=True)
+        preview.write_bytes(preview_png(a))
+    if as_json:
+        typer.echo(json.dumps(out, indent=2))
+        return
+    f = a.frame
+    typer.echo(f"{mesh.name}: {action}/{role} -> {f.part}; functional point {f.functional_point}; "
+               f"yaw {f.yaw:.4f} rad{' (symmetric)' if f.symmetric else ''}")
+    if to is not None:
+        typer.echo(f"alignment yaw onto {to.name}: {out['alignment_yaw']:.4f} rad")
+    if preview is not None:
+        typer.echo(f"preview: {preview}")
+
+
+@app.command()
+def demo(out: Annotated[Path, typer.Option(help="where the demo writes its pictures")] = Path("out/demo")) -> None:
+    """Run the main job end to end in one process: decompose instructions, then align the objects of a plan
+    through their functional frames (writes preview PNGs)."""
     from rich.console import Console
+    from rich.table import Table
 
+    from funcanon.align import align_detailed
+    from funcanon.align.frame import alignment_yaw
+    from funcanon.align.preview import preview_png
     from funcanon.decompose import decompose as run
+    from funcanon.objects import make_object, normalize
 
-    console = Console()
-    console.rule("[bold]FunCanon demo: task decomposition (rules backend)")
+    console = Console(width=max(Console().width, 130))
+    console.rule("[bold]1. Task decomposition (rules backend)")
     for text in DEMO_INSTRUCTIONS:
         plan = run(text)
         console.print(f"[bold]{text}[/bold]")
@@ -66,6 +154,27 @@ def demo() -> None:
     plan = run("pour water from the kettle into the mug", scene_objects=scene)
     console.print(f"[bold]pour water from the kettle into the mug[/bold]  (scene: {', '.join(scene)})")
     console.print_json(json.dumps(plan.to_json_dict()))
+
+    console.rule("[bold]2. Functional alignment of the plan's objects")
+    out.mkdir(parents=True, exist_ok=True)
+    table = Table("object", "verb/role", "part", "functional point (m)", "yaw (deg)", "preview")
+    frames = {}
+    for category, seed, verb, role in (("teapot", 1, "grasp", "passive"), ("teapot", 1, "pour", "active"),
+                                       ("kettle", 4, "pour", "active"), ("cup", 2, "pour", "passive")):
+        obj = make_object(category, seed)
+        a = align_detailed(normalize(obj.mesh.copy(), f"{category}-{seed}"), verb, role, category)
+        png = out / f"{category.replace(' ', '_')}_{seed}_{verb}_{role}.png"
+        png.write_bytes(preview_png(a))
+        f = a.frame
+        frames[(category, verb, role)] = f
+        table.add_row(f"{category} #{seed}", f"{verb}/{role}", str(f.part),
+                      "(" + ", ".join(f"{x:+.3f}" for x in f.functional_point) + ")",
+                      "symmetric" if f.symmetric else f"{np.degrees(f.yaw):.1f}", str(png))
+    console.print(table)
+    yaw = alignment_yaw(frames[("teapot", "pour", "active")].yaw, frames[("kettle", "pour", "active")].yaw)
+    console.print(f"A pour demonstrated with the teapot transfers to the kettle by turning it "
+                  f"{np.degrees(yaw):.1f} deg about z (spout onto spout).")
+    console.print(f"Pictures: {out}/*.png")
 
 
 def main() -> None:

@@ -47,3 +47,77 @@ def test_demo_runs() -> None:
     p = run("demo")
     assert p.returncode == 0, p.stderr
     assert "grasp(robot gripper, teapot)" in p.stdout
+
+
+def test_objects_list_and_make(tmp_path: Path) -> None:
+    p = run("objects", "list", "--json")
+    assert p.returncode == 0 and "grasp/passive" in json.loads(p.stdout)["mug"]
+    p = run("objects", "make", "mug", "--seed", "3", "--out", str(tmp_path / "mug.obj"))
+    assert p.returncode == 0, p.stderr
+    side = json.loads((tmp_path / "mug.obj.parts.json").read_text())
+    assert side["category"] == "mug" and len(side["face_labels"]) == json.loads(p.stdout)["faces"]
+    assert run("objects", "make", "spaceship", "--out", str(tmp_path / "x.obj")).returncode == 2
+
+
+def _moved_copy(src: Path, dst: Path, yaw: float, shift: list[float]) -> None:
+    import numpy as np
+    import trimesh
+
+    m = trimesh.load(src, force="mesh", process=False)
+    t = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
+    t[:3, 3] = shift
+    m.apply_transform(t)
+    m.export(dst)
+    assert np.isfinite(m.vertices).all()
+
+
+def test_align_json_contract_moves_with_the_object(tmp_path: Path) -> None:
+    """The CLI reports the frame in the file's coordinates: turn and shift the file, the point follows."""
+    import numpy as np
+    import trimesh
+
+    src = tmp_path / "kettle.obj"
+    assert run("objects", "make", "kettle", "--seed", "2", "--out", str(src)).returncode == 0
+    ref_p = run("align", str(src), "--action", "pour", "--role", "active", "--category", "kettle", "--json")
+    assert ref_p.returncode == 0, ref_p.stderr
+    ref = json.loads(ref_p.stdout)
+    assert ref.keys() >= {"mesh_sha256", "action", "role", "category", "regions", "functional_point", "yaw",
+                          "symmetric", "frame"}
+    for yaw, shift in ((1.1, [0.4, -0.2, 0.0]), (-2.5, [-1.0, 3.0, 0.7])):
+        dst = tmp_path / f"moved{yaw}.obj"
+        _moved_copy(src, dst, yaw, shift)
+        p = run("align", str(dst), "--action", "pour", "--role", "active", "--json")
+        assert p.returncode == 0, p.stderr
+        out = json.loads(p.stdout)
+        t = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
+        t[:3, 3] = shift
+        expect = trimesh.transform_points(np.array([ref["functional_point"]]), t)[0]
+        assert np.linalg.norm(np.array(out["functional_point"]) - expect) < 0.005
+        assert abs(np.angle(np.exp(1j * (out["yaw"] - ref["yaw"] - yaw)))) < np.radians(5)
+
+
+def test_align_pair_and_preview(tmp_path: Path) -> None:
+    a, b = tmp_path / "a.obj", tmp_path / "b.obj"
+    run("objects", "make", "mug", "--seed", "3", "--out", str(a))
+    run("objects", "make", "mug", "--seed", "4", "--out", str(b))
+    png = tmp_path / "p.png"
+    p = run("align", str(a), "--to", str(b), "--action", "grasp", "--role", "passive", "--preview", str(png),
+            "--json")
+    assert p.returncode == 0, p.stderr
+    assert "alignment_yaw" in json.loads(p.stdout)
+    assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+@pytest.mark.parametrize("args", [
+    ("--action", "grasp", "--role", "passive"),
+    ("--action", "grasp", "--role", "active"),
+    ("--action", "grasp", "--role", "passive", "--mode", "magic"),
+])
+def test_align_bad_input_exits_2(tmp_path: Path, args: tuple[str, ...]) -> None:
+    bad = tmp_path / "bad.obj"
+    bad.write_text("this is not a mesh\n")
+    good = tmp_path / "cup.obj"
+    run("objects", "make", "cup", "--out", str(good))
+    target = bad if args[3] == "passive" and len(args) == 4 else good
+    p = run("align", str(target), *args, "--json")
+    assert p.returncode == 2 and p.stderr.startswith("error: ") and "Traceback" not in p.stderr

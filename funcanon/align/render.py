@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import open3d as o3d
@@ -22,10 +23,14 @@ class View:
     rgb: np.ndarray  # (H, W, 3) uint8, Lambert shading on grey (what an image model sees)
 
 
+def tensor(array: np.ndarray) -> Any:
+    """An open3d tensor sharing a numpy array (open3d's stubs list only the (array, dtype, device) form)."""
+    return o3d.core.Tensor(array)  # type: ignore[call-overload]
+
+
 def raycasting_scene(mesh: trimesh.Trimesh) -> o3d.t.geometry.RaycastingScene:
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
-                        o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    scene.add_triangles(tensor(mesh.vertices.astype(np.float32)), tensor(mesh.faces.astype(np.uint32)))
     return scene
 
 
@@ -60,7 +65,7 @@ def render_views(mesh: trimesh.Trimesh, scene: o3d.t.geometry.RaycastingScene | 
         extrinsic[:3, :3] = rot
         extrinsic[:3, 3] = -rot @ eye
         rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(
-            intrinsic_matrix=o3d.core.Tensor(intrinsic), extrinsic_matrix=o3d.core.Tensor(extrinsic),
+            intrinsic_matrix=tensor(intrinsic), extrinsic_matrix=tensor(extrinsic),
             width_px=size, height_px=size)
         hit = scene.cast_rays(rays)
         t = hit["t_hit"].numpy()

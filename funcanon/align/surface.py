@@ -19,7 +19,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from funcanon.align.render import View, raycasting_scene, render_views, visibility
+from funcanon.align.render import View, raycasting_scene, render_views, tensor, visibility
 
 VOXELS = 64  # along the longest side
 
@@ -161,7 +161,7 @@ def analyse(mesh: trimesh.Trimesh, n_points: int = 3000, seed: int = 0, views: l
     dirs = np.stack([np.cos(angles), np.sin(angles), np.zeros(8)], axis=1)
     lifted = origins + np.array([0.0, 0.0, 1e-3 * size])
     side = np.hstack([np.repeat(lifted, 8, axis=0), np.tile(dirs, (len(points), 1))])
-    hits = scene.cast_rays(o3d.core.Tensor(np.vstack([up, side]).astype(np.float32)))["t_hit"].numpy()
+    hits = scene.cast_rays(tensor(np.vstack([up, side]).astype(np.float32)))["t_hit"].numpy()
     covered = np.isfinite(hits[: len(points)])
     enclosed = (hits[len(points):].reshape(len(points), 8) < size).mean(axis=1)
 

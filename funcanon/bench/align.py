@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from funcanon.align import align_detailed
+from funcanon.align import AlignError, align_detailed
 from funcanon.align.frame import ON_AXIS, heading, wrap
 from funcanon.objects import APPLIES, CATEGORIES, load_mesh, make_object, normalize
 
@@ -79,7 +79,12 @@ def run_instance(category: str, seed: int, n_points: int = 3000) -> list[Row]:
         for vr, gt in APPLIES[category].items():
             verb, role = vr.split("/")
             t0 = time.perf_counter()
-            a = align_detailed(nm, verb, role, category, n_points=n_points)
+            try:
+                a = align_detailed(nm, verb, role, category, n_points=n_points)
+            except AlignError:  # nothing recognised: a miss, counted as such
+                rows.append(Row(category, seed, condition, vr, None, 0.0, float("nan"), 180.0, False,
+                                round(time.perf_counter() - t0, 4)))
+                continue
             dt = time.perf_counter() - t0
             s = a.surface
             # ground truth in the normalised frame of this input (labels follow the faces)
@@ -123,12 +128,14 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     keys = sorted({(r["category"], r["verb_role"], r["condition"]) for r in rows})
     for cat, vr, cond in keys:
         sel = [r for r in rows if (r["category"], r["verb_role"], r["condition"]) == (cat, vr, cond)]
+        found = [r for r in sel if r["part"] is not None]
+        asym = sum(r["yaw_error_deg"] is not None for r in found) >= 0.5 * max(len(found), 1)
         yaws = [r["yaw_error_deg"] for r in sel if r["yaw_error_deg"] is not None]
-        asym = len(yaws) >= 0.5 * len(sel)
-        line = {
+        line: dict[str, Any] = {
             "category": cat, "verb_role": vr, "condition": cond, "n": len(sel),
             "iou_median": round(float(np.median([r["iou"] for r in sel])), 3),
-            "point_error_mm_median": round(float(np.median([r["point_error_mm"] for r in sel])), 2),
+            "point_error_mm_median": round(float(np.nanmedian([r["point_error_mm"] for r in sel])), 2),
+            "not_found": sum(r["part"] is None for r in sel),
             "asymmetric": asym,
             "yaw_error_deg_median": round(float(np.median(yaws)), 2) if asym else None,
             "yaw_error_deg_p95": round(float(np.percentile(yaws, 95)), 2) if asym else None,
@@ -143,7 +150,7 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def ycb_equivariance(folder: Path, trials: int = 4) -> list[dict[str, Any]]:
     """Real meshes have no part labels: align each one as given and moved/turned/rescaled, and check that the
     functional point and heading move with the object."""
-    rows = []
+    rows: list[dict[str, Any]] = []
     verb_roles = [("grasp", "passive"), ("place", "active"), ("stack", "passive"), ("pour", "active")]
     for obj_dir in sorted(p for p in folder.iterdir() if p.is_dir()):
         meshes = sorted(obj_dir.glob("textured*.obj"))
@@ -157,7 +164,7 @@ def ycb_equivariance(folder: Path, trials: int = 4) -> list[dict[str, Any]]:
             except ValueError as e:
                 rows.append({"object": obj_dir.name, "verb_role": f"{verb}/{role}", "error": str(e)})
                 continue
-            p_err, y_err = [], []
+            p_err, y_err, missed = [], [], 0
             for _ in range(trials):
                 yaw = float(rng.uniform(-np.pi, np.pi))
                 t = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
@@ -166,14 +173,19 @@ def ycb_equivariance(folder: Path, trials: int = 4) -> list[dict[str, Any]]:
                 m.apply_transform(base.to_input)
                 m.apply_transform(t)
                 moved = normalize(m, f"{obj_dir.name}-moved")
-                a = align_detailed(moved, verb, role, obj_dir.name)
+                try:
+                    a = align_detailed(moved, verb, role, obj_dir.name)
+                except ValueError:
+                    missed += 1
+                    continue
                 expect = trimesh.transform_points(np.array([ref.frame.functional_point]), t)[0]
                 p_err.append(float(np.linalg.norm(np.array(a.frame.functional_point) - expect)) * 1000)
                 if not ref.frame.symmetric:
                     y_err.append(abs(np.degrees(wrap(a.frame.yaw - ref.frame.yaw - yaw))))
             rows.append({"object": obj_dir.name, "verb_role": f"{verb}/{role}", "part": ref.frame.part,
                          "symmetric": ref.frame.symmetric, "faces": len(base.mesh.faces),
-                         "point_shift_error_mm_median": round(float(np.median(p_err)), 2),
+                         "moved_copies": trials, "moved_copies_not_found": missed,
+                         "point_shift_error_mm_median": round(float(np.median(p_err)), 2) if p_err else None,
                          "yaw_shift_error_deg_median": round(float(np.median(y_err)), 2) if y_err else None,
                          "seconds": round(sum(ref.timings.values()), 3)})
     return rows

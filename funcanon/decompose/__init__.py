@@ -5,9 +5,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Literal
 
+from funcanon.chat import ChatUnavailable as LLMUnavailable
 from funcanon.decompose.errors import DecomposeError
 from funcanon.decompose.grounding import SceneGrounder
-from funcanon.decompose.llm import LLMClient, LLMInvalidReply, LLMSettings, LLMUnavailable
+from funcanon.decompose.llm import LLMClient, LLMInvalidReply, LLMSettings
 from funcanon.decompose.rules import decompose_rules
 from funcanon.schemas import GRIPPER, Plan
 

@@ -14,8 +14,6 @@ from pydantic import ValidationError
 from pydantic_settings import SettingsConfigDict
 
 from funcanon.chat import ChatClient, ChatSettings
-from funcanon.chat import ChatUnavailable as LLMUnavailable
-
 from funcanon.decompose import prompt
 from funcanon.decompose.lexicon import normalize_task
 from funcanon.decompose.validate import plan_problems

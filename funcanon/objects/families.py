@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -106,7 +107,8 @@ def _spout(rng: np.random.Generator, attach_r: float, z0: float, length: float, 
     return part, {"spout_length": length, "spout_angle": elev, "spout_height": z0, "spout_r0": r0, "spout_r1": r1}
 
 
-def _cylinder_profile(r_bottom: float, r_top: float, h: float, bulge: float = 0.0, n: int = 8) -> list[tuple[float, float]]:
+def _cylinder_profile(r_bottom: float, r_top: float, h: float, bulge: float = 0.0, n: int = 8
+                      ) -> list[tuple[float, float]]:
     z = np.linspace(0, h, n)
     r = r_bottom + (r_top - r_bottom) * z / h + bulge * np.sin(np.pi * z / h)
     return list(zip(r.tolist(), z.tolist(), strict=True))
@@ -228,8 +230,7 @@ def box_family(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
 
 def _closed_revolved(profile: list[tuple[float, float]], labels: list[str]) -> Part:
     prof = np.asarray(profile)
-    solids = [np.array([(0, z0), (r0, z0), (r1, z1), (0, z1)]) for (r0, z0), (r1, z1) in zip(prof[1:-2], prof[2:-1],
-                                                                                           strict=True)]
+    solids = [np.array([(0, z0), (r0, z0), (r1, z1), (0, z1)]) for (r0, z0), (r1, z1) in pairwise(prof[1:-1])]
     return revolve(profile, labels, 40, solids, solid_sectors=1)
 
 

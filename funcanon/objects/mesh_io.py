@@ -9,6 +9,7 @@ import hashlib
 import io
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import trimesh
@@ -39,7 +40,7 @@ def _as_trimesh(loaded: object) -> trimesh.Trimesh:
         geoms = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
         if not geoms:
             raise MeshError("the file holds a scene with no mesh geometry")
-        return trimesh.util.concatenate(geoms)
+        return cast(trimesh.Trimesh, trimesh.util.concatenate(geoms))
     if isinstance(loaded, trimesh.Trimesh):
         return loaded
     raise MeshError(f"the file holds a {type(loaded).__name__}, not a triangle mesh")
@@ -97,7 +98,8 @@ def load_mesh(source: str | Path | bytes, file_type: str | None = None, max_face
     try:
         loaded = trimesh.load(io.BytesIO(data), file_type=file_type, process=False)
     except Exception as e:  # trimesh raises many types for malformed files
-        raise MeshError(f"cannot read the file as {file_type.upper()}: {str(e).splitlines()[0][:160] if str(e) else type(e).__name__}") from None
+        reason = str(e).splitlines()[0][:160] if str(e) else type(e).__name__
+        raise MeshError(f"cannot read the file as {file_type.upper()}: {reason}") from None
     mesh = _as_trimesh(loaded)
     up = up or ("y" if file_type in ("glb", "gltf") else "z")
     return normalize(mesh, hashlib.sha256(data).hexdigest(), name, up=up, max_faces=max_faces)

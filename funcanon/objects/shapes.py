@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 import trimesh
@@ -36,7 +37,7 @@ class Part:
 
 def combine(parts: Sequence[Part]) -> Part:
     """One mesh from several parts; labels and convex pieces are kept."""
-    mesh = trimesh.util.concatenate([p.mesh for p in parts])
+    mesh = cast(trimesh.Trimesh, trimesh.util.concatenate([p.mesh for p in parts]))
     labels = np.concatenate([p.labels for p in parts])
     return Part(mesh, labels, [c for p in parts for c in p.convex])
 

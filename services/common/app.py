@@ -45,8 +45,12 @@ def create_service_app(
     settings: ServiceSettings,
     readiness: Mapping[str, ReadinessCheck] | None = None,
     version: str = "0.1.0",
+    optional: frozenset[str] = frozenset(),
 ) -> FastAPI:
-    """A FastAPI app with GET /healthz, /readyz, /metrics, auth when FUNCANON_API_KEY is set, and JSON logs."""
+    """A FastAPI app with GET /healthz, /readyz, /metrics, auth when FUNCANON_API_KEY is set, and JSON logs.
+
+    /readyz is 503 when a required check fails, and 200 "degraded" when only `optional` ones do.
+    """
     configure_logging(name, settings.log_level)
     app = FastAPI(title=f"FunCanon {name}", version=version)
     metrics = ServiceMetrics(name)
@@ -89,9 +93,9 @@ def create_service_app(
                 results[check_name] = bool(await out) if inspect.isawaitable(out) else bool(out)
             except Exception:
                 results[check_name] = False
-        ok = all(results.values())
-        body = {"status": "ok" if ok else "unavailable", "checks": results}
-        return JSONResponse(body, status_code=200 if ok else 503)
+        required_ok = all(v for k, v in results.items() if k not in optional)
+        status = "ok" if all(results.values()) else ("degraded" if required_ok else "unavailable")
+        return JSONResponse({"status": status, "checks": results}, status_code=200 if required_ok else 503)
 
     @app.get("/metrics", tags=["probes"], response_class=PlainTextResponse)
     async def metrics_endpoint() -> Response:

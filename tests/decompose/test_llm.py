@@ -2,62 +2,19 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
-import threading
 from collections.abc import Iterator
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
 import pytest
 
 from funcanon.decompose import decompose
 from funcanon.decompose.llm import LLMSettings
+from tests.chat_server import ChatServer
 
 GOOD = {"task": "x", "steps": [{"step": 1, "action": "grasp", "actor": "robot gripper", "object": "teapot"},
                                {"step": 2, "action": "pour", "actor": "teapot", "object": "cup"}]}
 BAD = {"task": "x", "steps": [{"step": 1, "action": "pour", "actor": "teapot", "object": "cup"}]}
-
-
-class ChatServer:
-    """Speaks POST /v1/chat/completions; replies from a script of (status, content) pairs, then the last one."""
-
-    def __init__(self, script: list[tuple[int, str]], delay_s: float = 0.0) -> None:
-        self.script = list(script)
-        self.requests: list[dict[str, Any]] = []
-        outer = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def do_POST(self) -> None:
-                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-                outer.requests.append({"path": self.path, "body": body, "auth": self.headers.get("Authorization")})
-                if delay_s:
-                    threading.Event().wait(delay_s)
-                status, content = outer.script.pop(0) if len(outer.script) > 1 else outer.script[0]
-                payload = {"id": "c1", "object": "chat.completion", "model": body["model"],
-                           "choices": [{"index": 0, "finish_reason": "stop",
-                                        "message": {"role": "assistant", "content": content}}]}
-                data = json.dumps(payload if status == 200 else {"error": "boom"}).encode()
-                self.send_response(status)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                self.end_headers()
-                with contextlib.suppress(BrokenPipeError):
-                    self.wfile.write(data)
-
-            def log_message(self, *args: object) -> None:
-                pass
-
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
-
-    def settings(self, **kw: Any) -> LLMSettings:
-        return LLMSettings(base_url=self.url, model="test-model", api_key="sk-test", backoff_s=0.01, **kw)
-
-    def close(self) -> None:
-        self.httpd.shutdown()
-        self.httpd.server_close()
 
 
 @pytest.fixture
@@ -78,7 +35,7 @@ TEXT = "pour water from the kettle into the cup"
 
 def test_valid_reply_is_the_plan(chat: Any) -> None:
     srv = chat([(200, "```json\n" + json.dumps(GOOD) + "\n```")])
-    plan = decompose(TEXT, backend="llm", llm_settings=srv.settings())
+    plan = decompose(TEXT, backend="llm", llm_settings=srv.settings(LLMSettings))
     assert [(s.action, s.actor, s.object) for s in plan.steps] == [("grasp", "robot gripper", "teapot"),
                                                                    ("pour", "teapot", "cup")]
     assert plan.task == TEXT and plan.warnings == []
@@ -92,7 +49,7 @@ def test_valid_reply_is_the_plan(chat: Any) -> None:
 
 def test_invalid_reply_gets_one_repair(chat: Any) -> None:
     srv = chat([(200, json.dumps(BAD)), (200, json.dumps(GOOD))])
-    plan = decompose(TEXT, backend="llm", llm_settings=srv.settings())
+    plan = decompose(TEXT, backend="llm", llm_settings=srv.settings(LLMSettings))
     assert plan.steps[0].object == "teapot" and plan.warnings == []
     assert len(srv.requests) == 2
     repair = srv.requests[1]["body"]["messages"]
@@ -101,7 +58,7 @@ def test_invalid_reply_gets_one_repair(chat: Any) -> None:
 
 def test_invalid_twice_falls_back_to_rules_with_a_warning(chat: Any) -> None:
     srv = chat([(200, "I cannot do that")])
-    plan = decompose(TEXT, backend="llm", llm_settings=srv.settings())
+    plan = decompose(TEXT, backend="llm", llm_settings=srv.settings(LLMSettings))
     assert len(srv.requests) == 2
     assert [s.object for s in plan.steps] == ["kettle", "cup"]  # the rules backend's answer
     assert "invalid after one repair" in plan.warnings[0]
@@ -109,16 +66,16 @@ def test_invalid_twice_falls_back_to_rules_with_a_warning(chat: Any) -> None:
 
 def test_server_errors_are_retried_within_a_bound(chat: Any) -> None:
     srv = chat([(503, ""), (200, json.dumps(GOOD))])
-    plan = decompose(TEXT, backend="llm", llm_settings=srv.settings(max_retries=2))
+    plan = decompose(TEXT, backend="llm", llm_settings=srv.settings(LLMSettings, max_retries=2))
     assert plan.warnings == [] and len(srv.requests) == 2
     srv = chat([(500, "")])
-    plan = decompose(TEXT, backend="llm", llm_settings=srv.settings(max_retries=1))
+    plan = decompose(TEXT, backend="llm", llm_settings=srv.settings(LLMSettings, max_retries=1))
     assert len(srv.requests) == 2 and "unavailable" in plan.warnings[0]
 
 
 def test_timeout_falls_back(chat: Any) -> None:
     srv = chat([(200, json.dumps(GOOD))], delay_s=1.0)
-    plan = decompose(TEXT, backend="llm", llm_settings=srv.settings(timeout_s=0.2, max_retries=0))
+    plan = decompose(TEXT, backend="llm", llm_settings=srv.settings(LLMSettings, timeout_s=0.2, max_retries=0))
     assert "unavailable" in plan.warnings[0] and plan.steps
 
 
@@ -132,5 +89,5 @@ def test_llm_plan_is_grounded_in_the_scene(chat: Any) -> None:
     reply = {"task": "x", "steps": [{"step": 1, "action": "grasp", "actor": "robot gripper", "object": "teapots"},
                                     {"step": 2, "action": "pour", "actor": "teapots", "object": "cup"}]}
     srv = chat([(200, json.dumps(reply))])
-    plan = decompose(TEXT, scene_objects=["teapot", "cup"], backend="llm", llm_settings=srv.settings())
+    plan = decompose(TEXT, scene_objects=["teapot", "cup"], backend="llm", llm_settings=srv.settings(LLMSettings))
     assert plan.steps[1].actor == "teapot"

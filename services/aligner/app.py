@@ -1,0 +1,140 @@
+"""Aligner service: POST /align, POST /align/pair, GET /align/{key}/preview.png. Transport and caching only;
+the work is funcanon.align. Results are cached in Redis under the mesh's SHA-256, the parameters and the
+algorithm version; uploaded meshes are kept under their SHA-256, so later requests can name them by key."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import PurePath
+from typing import Annotated, Any
+
+from fastapi import FastAPI, File, Form, HTTPException, UploadFile
+from fastapi.responses import Response
+from prometheus_client import Counter
+
+from funcanon.align import ALGORITHM_VERSION, AlignError, align_detailed
+from funcanon.align.frame import alignment_yaw
+from funcanon.align.preview import preview_png
+from funcanon.chat import ChatUnavailable
+from funcanon.objects import FORMATS, MeshError, load_mesh
+from services.aligner.settings import AlignerSettings
+from services.common.app import create_service_app
+from services.common.cache import ByteStore
+from services.common.limits import BodySizeLimit
+
+JSON = "application/json"
+Action = Annotated[str, Form(description="grasp, place, insert, pour, water, stack, lift, push")]
+Role = Annotated[str, Form(description="active or passive")]
+Text = Annotated[str | None, Form()]
+Choice = Annotated[str, Form()]
+MeshFile = Annotated[UploadFile | None, File(description="OBJ, STL, PLY, GLB/GLTF or OFF")]
+
+
+def result_key(mesh_sha: str, params: dict[str, Any]) -> str:
+    """The cache key of one alignment: mesh, parameters, algorithm version."""
+    text = "|".join([ALGORITHM_VERSION, mesh_sha, *(f"{k}={params[k]}" for k in sorted(params))])
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def create_app(settings: AlignerSettings | None = None, store: ByteStore | None = None) -> FastAPI:
+    settings = settings or AlignerSettings()
+    store = store or ByteStore(settings.redis_url)
+    app = create_service_app("aligner", settings, readiness={"redis": store.ping}, optional=frozenset({"redis"}))
+    app.add_middleware(BodySizeLimit, max_bytes=int(settings.max_upload_mb * 1e6))
+    cache_events = Counter("funcanon_align_cache_total", "alignment cache lookups", ["result"],
+                           registry=app.state.metrics.registry)
+
+    def mesh_bytes(upload: UploadFile | None, data: bytes | None, key: str | None) -> tuple[bytes, str, str]:
+        """(bytes, format, sha256) of the mesh given by upload or by key."""
+        if data is not None and upload is not None:
+            fmt = PurePath(upload.filename or "").suffix.lstrip(".").lower()
+            if fmt not in FORMATS:
+                raise HTTPException(422, f"unsupported mesh format '{fmt or '?'}' (from the file name): use one of "
+                                         f"{', '.join(FORMATS)}")
+            sha = hashlib.sha256(data).hexdigest()
+            return data, fmt, sha
+        if key:
+            stored = store.get(f"mesh:{key}")
+            fmt_b = store.get(f"mesh:{key}:format")
+            if stored is None or fmt_b is None:
+                raise HTTPException(404, f"no mesh stored under key {key}: upload it as `file` first")
+            return stored, fmt_b.decode(), key
+        raise HTTPException(422, "give the mesh as a `file` upload or a `mesh_key`")
+
+    def compute(data: bytes, fmt: str, sha: str, params: dict[str, Any]) -> bytes:
+        key = result_key(sha, params)
+        cached = store.get(f"align:{key}")
+        if cached is not None:
+            cache_events.labels("hit").inc()
+            return cached
+        cache_events.labels("miss").inc()
+        try:
+            nm = load_mesh(data, fmt, max_faces=settings.max_faces)
+            a = align_detailed(nm, **params)
+        except (MeshError, AlignError) as e:
+            raise HTTPException(422, str(e)) from None
+        except ChatUnavailable as e:
+            raise HTTPException(503, f"the VLM classifier is unavailable: {e}") from None
+        body = a.frame.model_dump()
+        body.update(key=key, preview_url=f"/align/{key}/preview.png")
+        out = json.dumps(body).encode()
+        store.set(f"mesh:{sha}", data, settings.cache_ttl_s)
+        store.set(f"mesh:{sha}:format", fmt.encode(), settings.cache_ttl_s)
+        store.set(f"align:{key}", out, settings.cache_ttl_s)
+        return out
+
+    def params(action: str, role: str, category: str | None, features: str, classifier: str, mode: str
+               ) -> dict[str, Any]:
+        return {"action": action, "role": role, "category": category or None, "features": features,
+                "classifier": classifier, "mode": mode}
+
+    @app.post("/align", responses={200: {"content": {JSON: {}}}, 404: {}, 413: {}, 422: {}, 503: {}})
+    def align_route(
+        action: Action, role: Role,
+        file: MeshFile = None,
+        mesh_key: Text = None, category: Text = None,
+        features: Choice = "geometric", classifier: Choice = "rules", mode: Choice = "functional",
+    ) -> Response:
+        """The functional frame of the mesh for (action, role), in the file's coordinates (cached)."""
+        data = file.file.read() if file is not None else None
+        mesh = mesh_bytes(file, data, mesh_key)
+        return Response(compute(*mesh, params(action, role, category, features, classifier, mode)), media_type=JSON)
+
+    @app.post("/align/pair", responses={200: {"content": {JSON: {}}}, 404: {}, 413: {}, 422: {}, 503: {}})
+    def align_pair_route(
+        action: Action, role: Role,
+        source: MeshFile = None, target: MeshFile = None,
+        source_key: Text = None, target_key: Text = None, category: Text = None,
+        features: Choice = "geometric", classifier: Choice = "rules", mode: Choice = "functional",
+    ) -> dict[str, Any]:
+        """Both frames and `alignment_yaw`, the rotation about z carrying the source's functional vector onto the
+        target's."""
+        p = params(action, role, category, features, classifier, mode)
+        src = json.loads(compute(*mesh_bytes(source, source.file.read() if source else None, source_key), p))
+        tgt = json.loads(compute(*mesh_bytes(target, target.file.read() if target else None, target_key), p))
+        return {"source": src, "target": tgt, "alignment_yaw": round(alignment_yaw(src["yaw"], tgt["yaw"]), 6)}
+
+    @app.get("/align/{key}/preview.png", response_class=Response,
+             responses={200: {"content": {"image/png": {}}}, 404: {}})
+    def preview_route(key: str) -> Response:
+        """A PNG of the regions (accepted ones marked) and the frame's axes."""
+        png = store.get(f"preview:{key}")
+        if png is None:
+            cached = store.get(f"align:{key}")
+            if cached is None:
+                raise HTTPException(404, f"no alignment under key {key}")
+            frame = json.loads(cached)
+            data, fmt, _ = mesh_bytes(None, None, frame["mesh_sha256"])
+            p = {k: frame[k] for k in ("action", "role", "category", "features", "classifier", "mode")}
+            try:
+                png = preview_png(align_detailed(load_mesh(data, fmt, max_faces=settings.max_faces), **p))
+            except (MeshError, AlignError, ChatUnavailable) as e:
+                raise HTTPException(422, str(e)) from None
+            store.set(f"preview:{key}", png, settings.cache_ttl_s)
+        return Response(png, media_type="image/png")
+
+    return app
+
+
+app = create_app()

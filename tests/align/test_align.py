@@ -1,0 +1,118 @@
+"""Functional alignment on procedural objects with ground truth, on moved copies, and its error paths."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from funcanon.align import AlignError, align, align_detailed, align_pair
+from funcanon.align.frame import wrap
+from funcanon.objects import load_mesh, make_object, normalize
+
+YCB = Path(__file__).resolve().parents[2].parent / "shared" / "meshes" / "ycb"
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max((a | b).sum(), 1))
+
+
+@pytest.mark.parametrize(("category", "verb", "role", "part"), [
+    ("mug", "grasp", "passive", "handle"),
+    ("kettle", "pour", "active", "spout"),
+    ("watering can", "water", "active", "spout"),
+    ("teapot", "grasp", "passive", "handle"),
+])
+def test_asymmetric_parts_are_found_with_their_heading(category: str, verb: str, role: str, part: str) -> None:
+    for seed in (1, 2):
+        obj = make_object(category, seed)
+        a = align_detailed(normalize(obj.mesh.copy(), f"{category}{seed}"), verb, role, category)
+        gt = obj.labels[a.surface.faces] == part
+        assert a.frame.part == part
+        assert iou(gt, a.accepted) > 0.6
+        gt_v = a.surface.points[gt].mean(axis=0)
+        gt_yaw = np.arctan2(gt_v[1] - obj.axis_xy[1], gt_v[0] - obj.axis_xy[0])
+        assert abs(np.degrees(wrap(a.yaw_norm - gt_yaw))) < 10
+        assert not a.frame.symmetric
+
+
+def test_opening_of_a_mug_takes_its_heading_from_the_handle() -> None:
+    obj = make_object("mug", 5)
+    f = align(normalize(obj.mesh.copy(), "mug5"), "pour", "passive", "mug")
+    assert f.part == "opening" and not f.symmetric and f.heading_from == "handle"
+    assert abs(np.degrees(wrap(f.yaw - obj.yaw_convention))) < 10
+
+
+def test_round_cup_opening_is_symmetric() -> None:
+    f = align(normalize(make_object("cup", 2).mesh.copy(), "cup2"), "insert", "passive", "cup")
+    assert f.part == "opening" and f.symmetric
+
+
+@pytest.mark.parametrize(("category", "verb", "role", "part"), [
+    ("box", "stack", "passive", "top"), ("cupboard", "place", "passive", "shelf"),
+    ("bowl", "place", "passive", "interior"), ("can", "place", "active", "base"),
+    ("apple", "grasp", "passive", "body"),
+])
+def test_other_parts(category: str, verb: str, role: str, part: str) -> None:
+    obj = make_object(category, 0)
+    a = align_detailed(normalize(obj.mesh.copy(), f"{category}0"), verb, role, category)
+    assert a.frame.part == part
+    gt = np.isin(obj.labels[a.surface.faces], obj.functional[f"{verb}/{role}"])
+    assert iou(gt, a.accepted) > 0.6
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 73.0, -140.0])
+def test_the_functional_point_moves_with_the_part(yaw_deg: float) -> None:
+    base = make_object("kettle", 4).mesh
+    ref = align(normalize(base.copy(), "ref"), "pour", "active")
+    t = trimesh.transformations.rotation_matrix(np.radians(yaw_deg), [0, 0, 1])
+    t[:3, 3] = [0.7, -1.3, 0.25]
+    moved = base.copy()
+    moved.apply_transform(t)
+    f = align(normalize(moved, f"moved{yaw_deg}"), "pour", "active")
+    expect = trimesh.transform_points(np.array([ref.functional_point]), t)[0]
+    assert np.linalg.norm(np.array(f.functional_point) - expect) < 0.005
+    assert abs(np.degrees(wrap(f.yaw - ref.yaw - np.radians(yaw_deg)))) < 5
+    assert np.allclose(f.frame.position, f.functional_point)
+
+
+def test_align_pair_is_the_difference_of_headings() -> None:
+    a, b = make_object("mug", 1), make_object("mug", 2)
+    yaw = align_pair(normalize(a.mesh.copy(), "a"), normalize(b.mesh.copy(), "b"), "grasp", "passive")
+    assert abs(np.degrees(wrap(yaw - (b.yaw_convention - a.yaw_convention)))) < 10
+
+
+def test_geom_only_frame() -> None:
+    f = align(normalize(make_object("mug", 1).mesh.copy(), "g"), "grasp", "passive", mode="geom-only")
+    assert f.mode == "geom-only" and f.part is None and not any(r.functional for r in f.regions)
+
+
+@pytest.mark.parametrize(("kwargs", "reason"), [
+    ({"action": "grasp", "role": "active"}, "gripper"),
+    ({"action": "fly", "role": "passive"}, "no object region serves"),
+    ({"action": "grasp", "role": "sideways"}, "unknown role"),
+    ({"action": "grasp", "role": "passive", "mode": "magic"}, "unknown mode"),
+    ({"action": "grasp", "role": "passive", "classifier": "oracle"}, "unknown classifier"),
+    ({"action": "grasp", "role": "passive", "features": "sift"}, "unknown feature extractor"),
+])
+def test_errors(kwargs: dict[str, str], reason: str) -> None:
+    with pytest.raises(AlignError, match=reason):
+        align(normalize(make_object("cup", 0).mesh.copy(), "e"), **kwargs)  # type: ignore[arg-type]
+
+
+def test_water_needs_a_spout() -> None:
+    with pytest.raises(AlignError, match="no region of this object serves"):
+        align(normalize(make_object("cup", 0).mesh.copy(), "c"), "water", "active")
+
+
+@pytest.mark.skipif(not YCB.is_dir(), reason="../shared/meshes/ycb is not here")
+def test_real_meshes_nobody_hand_picked() -> None:
+    path = YCB / "YcbCrackerBox" / "textured_simple_reoriented.obj"
+    box = align(load_mesh(path), "stack", "passive")
+    assert box.part == "top"
+    z_top = trimesh.load(path, force="mesh").bounds[1, 2]  # in the file's coordinates, as the frame is
+    assert abs(box.functional_point[2] - z_top) < 0.01
+    bottle = align(load_mesh(YCB / "YcbMustardBottle" / "textured_simple_reoriented.obj"), "grasp", "passive")
+    assert bottle.part == "body"

@@ -1,0 +1,166 @@
+"""The aligner service over a real socket with a real Redis: caching, previews, limits, bad input, Redis down."""
+
+from __future__ import annotations
+
+import io
+import os
+import socket
+import uuid
+from collections.abc import Iterator
+
+import httpx
+import pytest
+import schemathesis
+from hypothesis import HealthCheck, given, settings
+
+from funcanon.objects import make_object
+from services.aligner.app import create_app
+from services.aligner.settings import AlignerSettings
+from services.common.cache import ByteStore
+from tests.servers import serve
+
+REDIS_URL = os.environ.get("REDIS_URL", "redis://127.0.0.1:6379/0")
+FIELDS = {"action": "grasp", "role": "passive", "category": "mug"}
+
+
+def mesh_file(category: str = "mug", seed: int = 3) -> bytes:
+    buf = io.BytesIO()
+    make_object(category, seed).mesh.export(buf, file_type="obj")
+    return buf.getvalue()
+
+
+@pytest.fixture(scope="module")
+def store() -> ByteStore:
+    s = ByteStore(REDIS_URL, prefix=f"funcanon-test-{uuid.uuid4().hex[:8]}")
+    assert s.ping(), f"the tests need Redis at {REDIS_URL} (make test starts one)"
+    return s
+
+
+@pytest.fixture(scope="module")
+def url(store: ByteStore) -> Iterator[str]:
+    with serve(create_app(AlignerSettings(max_upload_mb=1.0), store)) as base:
+        yield base
+
+
+def post_align(url: str, data: bytes, name: str = "mug.obj", **fields: str) -> httpx.Response:
+    return httpx.post(url + "/align", data={**FIELDS, **fields}, files={"file": (name, data)}, timeout=60)
+
+
+def test_align_then_cached(url: str, store: ByteStore) -> None:
+    data = mesh_file(seed=11)
+    first = post_align(url, data)
+    assert first.status_code == 200, first.text
+    body = first.json()
+    for k in ("mesh_sha256", "action", "role", "regions", "functional_point", "yaw", "symmetric", "frame"):
+        assert k in body
+    assert body["part"] == "handle" and body["regions"][0].keys() >= {"id", "n_points", "centroid", "functional"}
+    assert store.get(f"align:{body['key']}") is not None  # cached in Redis under the key it returned
+    second = post_align(url, data)
+    assert second.json() == body
+    metrics = httpx.get(url + "/metrics").text
+    assert 'funcanon_align_cache_total{result="hit"}' in metrics
+
+
+def test_mesh_key_and_pair(url: str) -> None:
+    a = post_align(url, mesh_file(seed=1)).json()
+    r = httpx.post(url + "/align", data={**FIELDS, "mesh_key": a["mesh_sha256"]}, timeout=60)
+    assert r.status_code == 200 and r.json()["functional_point"] == a["functional_point"]
+    r = httpx.post(url + "/align", data={**FIELDS, "mesh_key": "0" * 64}, timeout=60)
+    assert r.status_code == 404 and "0" * 64 in r.json()["detail"]
+    pair = httpx.post(url + "/align/pair", data=FIELDS, timeout=60,
+                      files={"source": ("a.obj", mesh_file(seed=1)), "target": ("b.obj", mesh_file(seed=2))})
+    assert pair.status_code == 200
+    p = pair.json()
+    assert abs(p["alignment_yaw"] - ((p["target"]["yaw"] - p["source"]["yaw"] + 3.14159265) % 6.2831853 - 3.14159265)) \
+        < 1e-4
+
+
+def test_preview_png(url: str) -> None:
+    body = post_align(url, mesh_file(seed=12)).json()
+    r = httpx.get(url + body["preview_url"], timeout=60)
+    assert r.status_code == 200 and r.headers["content-type"] == "image/png" and r.content[:4] == b"\x89PNG"
+    assert httpx.get(url + "/align/deadbeef/preview.png").status_code == 404
+
+
+@pytest.mark.parametrize(("data", "name", "fields", "reason"), [
+    (b"this is not a mesh\n", "bad.obj", {}, "no mesh geometry"),
+    (b"v 0 0 0\n", "x.dae", {}, "unsupported mesh format"),
+    (None, "mug.obj", {"action": "fly"}, "no object region serves"),
+    (None, "mug.obj", {"role": "sideways"}, "unknown role"),
+])
+def test_bad_input_is_422(url: str, data: bytes | None, name: str, fields: dict[str, str], reason: str) -> None:
+    r = post_align(url, data if data is not None else mesh_file(), name, **fields)
+    assert r.status_code == 422 and reason in r.json()["detail"]
+
+
+def test_no_mesh_at_all_is_422(url: str) -> None:
+    r = httpx.post(url + "/align", data=FIELDS)
+    assert r.status_code == 422 and "file" in r.json()["detail"]
+
+
+def test_oversized_upload_is_refused_before_it_is_read(url: str) -> None:
+    r = post_align(url, b"0" * 2_000_000)
+    assert r.status_code == 413 and "limit of 1 MB" in r.json()["detail"]
+
+
+def test_oversized_chunked_upload_is_refused_while_streaming(url: str) -> None:
+    """No Content-Length: the limit is applied as the chunks arrive, on a raw socket."""
+    host, port = url.removeprefix("http://").split(":")
+    boundary = "b0undary"
+    head = (f"--{boundary}\r\nContent-Disposition: form-data; name=\"file\"; filename=\"big.obj\"\r\n\r\n").encode()
+    with socket.create_connection((host, int(port)), timeout=10) as sock:
+        sock.sendall((f"POST /align HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\n"
+                      f"Content-Type: multipart/form-data; boundary={boundary}\r\n\r\n").encode())
+        chunk = head + b"v 0 0 0\n" * 40_000
+        reply = b""
+        try:
+            for _ in range(10):
+                sock.sendall(f"{len(chunk):x}\r\n".encode() + chunk + b"\r\n")
+                chunk = b"v 0 0 0\n" * 40_000
+        except (BrokenPipeError, ConnectionResetError):
+            pass
+        sock.settimeout(10)
+        try:
+            while b"\r\n\r\n" not in reply:
+                part = sock.recv(4096)
+                if not part:
+                    break
+                reply += part
+        except (ConnectionResetError, TimeoutError):
+            pass
+    assert reply.startswith(b"HTTP/1.1 413"), reply[:200]
+
+
+def test_redis_down_still_answers_and_readyz_says_degraded() -> None:
+    down = ByteStore("redis://127.0.0.1:1/0", timeout_s=0.05)
+    with serve(create_app(AlignerSettings(), down)) as base:
+        r = httpx.get(base + "/readyz")
+        assert r.status_code == 200 and r.json() == {"status": "degraded", "checks": {"redis": False}}
+        assert post_align(base, mesh_file(seed=2)).status_code == 200
+
+
+def test_api_key_protects_align(store: ByteStore) -> None:
+    from pydantic import SecretStr
+
+    with serve(create_app(AlignerSettings(api_key=SecretStr("k")), store)) as base:
+        assert post_align(base, mesh_file()).status_code == 401
+        r = httpx.post(base + "/align", data=FIELDS, files={"file": ("m.obj", mesh_file())},
+                       headers={"X-API-Key": "k"}, timeout=60)
+        assert r.status_code == 200
+
+
+@pytest.mark.parametrize("mode", list(schemathesis.GenerationMode), ids=lambda m: m.value)
+def test_no_input_gives_a_server_error(url: str, mode: schemathesis.GenerationMode) -> None:
+    schema = schemathesis.openapi.from_url(url + "/openapi.json")
+    ops = [op.ok() for op in schema.get_all_operations()]
+    if mode == schemathesis.GenerationMode.NEGATIVE:
+        ops = [op for op in ops if op.method.upper() == "POST"]
+    for op in ops:
+
+        @given(case=op.as_strategy(generation_mode=mode))
+        @settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+        def check(case: schemathesis.Case) -> None:
+            response = case.call(timeout=60)
+            assert response.status_code < 500, (case.path, response.status_code, response.text[:300])
+
+        check()
