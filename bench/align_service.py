@@ -11,27 +11,17 @@ import io
 import json
 import os
 import platform
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
 
-import httpx
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.common import percentiles_ms, service  # noqa: E402
 from funcanon.objects import make_object  # noqa: E402
 
 FIELDS = {"action": "grasp", "role": "passive", "category": "mug"}
-
-
-def stats(samples: list[float]) -> dict[str, float]:
-    ms = np.asarray(samples) * 1000
-    return {"p50_ms": round(float(np.percentile(ms, 50)), 3), "p99_ms": round(float(np.percentile(ms, 99)), 3),
-            "n": len(ms)}
 
 
 def main() -> None:
@@ -41,44 +31,28 @@ def main() -> None:
     buf = io.BytesIO()
     make_object("mug", 3).mesh.export(buf, file_type="obj")
     mesh = buf.getvalue()
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    env = {**os.environ, "FUNCANON_PORT": str(port), "FUNCANON_LOG_LEVEL": "WARNING",
+    env = {"FUNCANON_LOG_LEVEL": "WARNING",
            "FUNCANON_REDIS_URL": os.environ.get("REDIS_URL", "redis://127.0.0.1:6379/0")}
-    proc = subprocess.Popen([sys.executable, "-m", "services.aligner"], cwd=ROOT, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        with httpx.Client(base_url=url, timeout=60) as c:
-            for _ in range(300):
-                try:
-                    if c.get("/readyz").status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    time.sleep(0.1)
+    with service("services.aligner", env) as c:
+        t0 = time.perf_counter()
+        first = c.post("/align", data=FIELDS, files={"file": ("mug.obj", mesh)})
+        cold_s = time.perf_counter() - t0
+        first.raise_for_status()
+        key = first.json()["mesh_sha256"]
+        ready = c.get("/readyz").json()
+        upload, by_key = [], []
+        for _ in range(50):
+            c.post("/align", data=FIELDS, files={"file": ("mug.obj", mesh)})
+        for _ in range(args.calls):
             t0 = time.perf_counter()
-            first = c.post("/align", data=FIELDS, files={"file": ("mug.obj", mesh)})
-            cold_s = time.perf_counter() - t0
-            first.raise_for_status()
-            key = first.json()["mesh_sha256"]
-            ready = c.get("/readyz").json()
-            upload, by_key = [], []
-            for _ in range(50):
-                c.post("/align", data=FIELDS, files={"file": ("mug.obj", mesh)})
-            for _ in range(args.calls):
-                t0 = time.perf_counter()
-                r = c.post("/align", data=FIELDS, files={"file": ("mug.obj", mesh)})
-                upload.append(time.perf_counter() - t0)
-                assert r.status_code == 200
-                t0 = time.perf_counter()
-                r = c.post("/align", data={**FIELDS, "mesh_key": key})
-                by_key.append(time.perf_counter() - t0)
-                assert r.status_code == 200
-    finally:
-        proc.terminate()
-        proc.wait(timeout=10)
-    up, bk = stats(upload), stats(by_key)
+            r = c.post("/align", data=FIELDS, files={"file": ("mug.obj", mesh)})
+            upload.append(time.perf_counter() - t0)
+            assert r.status_code == 200
+            t0 = time.perf_counter()
+            r = c.post("/align", data={**FIELDS, "mesh_key": key})
+            by_key.append(time.perf_counter() - t0)
+            assert r.status_code == 200
+    up, bk = percentiles_ms(upload), percentiles_ms(by_key)
     result = {
         "bench": "align_service", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores", "redis": ready,

@@ -10,18 +10,14 @@ import argparse
 import json
 import os
 import platform
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
 
-import httpx
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.common import percentiles_ms, service  # noqa: E402
 from funcanon.decompose import decompose  # noqa: E402
 
 INSTRUCTIONS = [
@@ -36,12 +32,6 @@ INSTRUCTIONS = [
 ]
 
 
-def percentiles(samples_s: list[float]) -> dict[str, float]:
-    ms = np.asarray(samples_s) * 1000.0
-    return {"p50_ms": round(float(np.percentile(ms, 50)), 4), "p99_ms": round(float(np.percentile(ms, 99)), 4),
-            "mean_ms": round(float(ms.mean()), 4), "n": len(ms)}
-
-
 def bench_library(calls: int) -> dict[str, float]:
     for text in INSTRUCTIONS * 20:
         decompose(text)
@@ -51,38 +41,21 @@ def bench_library(calls: int) -> dict[str, float]:
         t0 = time.perf_counter()
         decompose(text)
         samples.append(time.perf_counter() - t0)
-    return percentiles(samples)
+    return percentiles_ms(samples)
 
 
 def bench_http(calls: int) -> dict[str, float]:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    env = {**os.environ, "FUNCANON_PORT": str(port), "FUNCANON_HOST": "127.0.0.1"}
-    proc = subprocess.Popen([sys.executable, "-m", "services.decomposer"], cwd=ROOT, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        with httpx.Client(base_url=url, timeout=10) as client:
-            for _ in range(200):
-                try:
-                    if client.get("/healthz").status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    time.sleep(0.1)
-            for text in INSTRUCTIONS * 20:
-                client.post("/decompose", json={"instruction": text})
-            samples = []
-            for i in range(calls):
-                body = {"instruction": INSTRUCTIONS[i % len(INSTRUCTIONS)]}
-                t0 = time.perf_counter()
-                r = client.post("/decompose", json=body)
-                samples.append(time.perf_counter() - t0)
-                assert r.status_code == 200, r.text
-    finally:
-        proc.terminate()
-        proc.wait(timeout=10)
-    return percentiles(samples)
+    with service("services.decomposer") as client:
+        for text in INSTRUCTIONS * 20:
+            client.post("/decompose", json={"instruction": text})
+        samples = []
+        for i in range(calls):
+            body = {"instruction": INSTRUCTIONS[i % len(INSTRUCTIONS)]}
+            t0 = time.perf_counter()
+            r = client.post("/decompose", json=body)
+            samples.append(time.perf_counter() - t0)
+            assert r.status_code == 200, r.text
+    return percentiles_ms(samples)
 
 
 def main() -> None:

@@ -9,8 +9,10 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 import httpx
+import schemathesis
 import uvicorn
 from fastapi import FastAPI
+from hypothesis import HealthCheck, given, settings
 
 
 def free_port() -> int:
@@ -41,3 +43,22 @@ def serve(app: FastAPI) -> Iterator[str]:
     finally:
         server.should_exit = True
         thread.join(timeout=10)
+
+
+def assert_no_server_errors(url: str, mode: schemathesis.GenerationMode, max_examples: int) -> None:
+    """Schemathesis generates valid (positive) or invalid (negative) requests from the service's OpenAPI
+    spec; none may get a 5xx."""
+    schema = schemathesis.openapi.from_url(url + "/openapi.json")
+    ops = [op.ok() for op in schema.get_all_operations()]
+    if mode == schemathesis.GenerationMode.NEGATIVE:  # a GET without parameters has no invalid input
+        ops = [op for op in ops if op.method.upper() == "POST"]
+    assert ops
+    for op in ops:
+
+        @given(case=op.as_strategy(generation_mode=mode))
+        @settings(max_examples=max_examples, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+        def check(case: schemathesis.Case) -> None:
+            response = case.call(timeout=60)
+            assert response.status_code < 500, (case.path, case.body, response.status_code, response.text[:300])
+
+        check()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+import time
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,10 +19,11 @@ from funcanon.align.parts import ASYMMETRIC_PARTS, RoleError, part_masks
 from funcanon.align.recognition import CLASSIFIERS, VLMSettings, recognise_rules, recognise_vlm
 from funcanon.align.regions import DEFAULT_REGIONS, propose_regions
 from funcanon.align.surface import Surface, analyse
+from funcanon.geometry import pose_matrix
 from funcanon.objects.mesh_io import MeshError, NormalizedMesh, load_mesh, normalize
 from funcanon.schemas import FunctionalFrame, Pose, Region
 
-ALGORITHM_VERSION = "align-1"
+ALGORITHM_VERSION = "align-3"
 MODES = ("functional", "geom-only")
 
 __all__ = ["ALGORITHM_VERSION", "CLASSIFIERS", "EXTRACTORS", "MODES", "AlignError", "Alignment", "align",
@@ -54,8 +57,6 @@ def as_normalized(mesh: MeshInput) -> NormalizedMesh:
     if isinstance(mesh, NormalizedMesh):
         return mesh
     if isinstance(mesh, trimesh.Trimesh):
-        import hashlib
-
         digest = hashlib.sha256(mesh.vertices.tobytes() + mesh.faces.tobytes()).hexdigest()
         return normalize(mesh, digest)
     return load_mesh(mesh)
@@ -64,8 +65,6 @@ def as_normalized(mesh: MeshInput) -> NormalizedMesh:
 def _analysis(nm: NormalizedMesh, features: str, n_points: int, n_regions: int, seed: int
               ) -> tuple[Surface, np.ndarray, dict[str, float]]:
     """Surface cues and regions, computed once per (mesh, extractor, sizes) in this process."""
-    import time
-
     key = (nm.sha256, features, n_points, n_regions, seed)
     if key in _ANALYSES:
         _ANALYSES.move_to_end(key)
@@ -89,8 +88,6 @@ def align_detailed(mesh: MeshInput, action: str, role: str, category: str | None
                    n_points: int = 3000, n_regions: int = DEFAULT_REGIONS, seed: int = 0,
                    vlm_settings: VLMSettings | None = None) -> Alignment:
     """`align`, keeping the intermediate results."""
-    import time
-
     if mode not in MODES:
         raise AlignError(f"unknown mode '{mode}': choose one of {', '.join(MODES)}")
     if classifier not in CLASSIFIERS:
@@ -129,7 +126,7 @@ def align_detailed(mesh: MeshInput, action: str, role: str, category: str | None
     timings["recognition_s"] = time.perf_counter() - t0
 
     to_in = nm.to_input
-    pose_in = to_in @ _frame4(fr.point, fr.yaw)
+    pose_in = to_in @ pose_matrix(fr.point, fr.yaw)
     axis_in = to_in[:3, :3] @ np.array([np.cos(fr.yaw), np.sin(fr.yaw), 0.0])
     up_in = to_in[:3, :3] @ np.array([0.0, 0.0, 1.0])
     yaw_in = fr.yaw if np.allclose(up_in, [0, 0, 1], atol=1e-6) else float(np.arctan2(axis_in[1], axis_in[0]))
@@ -148,12 +145,6 @@ def align_detailed(mesh: MeshInput, action: str, role: str, category: str | None
                    quat_xyzw=[round(float(q), 6) for q in Rotation.from_matrix(pose_in[:3, :3]).as_quat()]),
     )
     return Alignment(frame, nm, surface, regions, accepted, fr.point, fr.yaw, timings)
-
-
-def _frame4(point: np.ndarray, yaw: float) -> np.ndarray:
-    from funcanon.align.frame import frame_matrix
-
-    return frame_matrix(point, yaw)
 
 
 def _r(v: Any) -> list[float]:

@@ -9,7 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from funcanon.geometry import principal_heading, wrap
 
 ON_AXIS = 0.12  # v_o closer to the axis than this fraction of the body radius lies "on the axis"
 
@@ -20,12 +21,6 @@ class FrameResult:
     yaw: float
     symmetric: bool
     heading_from: str | None
-
-
-def wrap(angle: float) -> float:
-    """An angle in (-pi, pi]."""
-    a = float(np.arctan2(np.sin(angle), np.cos(angle)))
-    return a if a > -np.pi else np.pi
 
 
 def heading(point: np.ndarray, axis_xy: np.ndarray) -> float:
@@ -47,24 +42,10 @@ def functional_frame(accepted: np.ndarray, axis_xy: np.ndarray, body_radius: flo
 
 def geometric_frame(points: np.ndarray, axis_xy: np.ndarray) -> FrameResult:
     """Geom-only: the centroid, and the footprint's major principal axis signed by the third moment."""
-    c = points.mean(axis=0)
-    xy = points[:, :2] - c[:2]
-    evals, evecs = np.linalg.eigh(np.cov(xy.T))
-    major = evecs[:, -1]
-    if evals[0] > 0.9 * evals[-1]:
-        return FrameResult(c, 0.0, True, None)
-    proj = xy @ major
-    if np.mean(proj**3) < 0:
-        major = -major
-    return FrameResult(c, float(np.arctan2(major[1], major[0])), False, "principal_axis")
-
-
-def frame_matrix(point: np.ndarray, yaw: float) -> np.ndarray:
-    """4x4 pose of the functional frame in the object's normalised frame."""
-    m = np.eye(4)
-    m[:3, :3] = Rotation.from_euler("z", yaw).as_matrix()
-    m[:3, 3] = point
-    return m
+    yaw, ratio = principal_heading(points[:, :2])
+    if ratio > 0.9:
+        return FrameResult(points.mean(axis=0), 0.0, True, None)
+    return FrameResult(points.mean(axis=0), yaw, False, "principal_axis")
 
 
 def alignment_yaw(yaw_source: float, yaw_target: float) -> float:

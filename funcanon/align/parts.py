@@ -68,10 +68,12 @@ def part_masks(s: Surface) -> dict[str, np.ndarray]:
     h = s.height
     onbody = ~s.protrusion
     cavity = has_cavity(s)
+    floor_band = 0.04 * s.size  # flat objects (a cookie) need a band that vertex noise does not jump
+    z_low = float(np.percentile(z, 0.5))
     handle = np.isin(s.component, [c for c, k in s.component_kind.items() if k == "handle"])
     spout = np.isin(s.component, [c for c, k in s.component_kind.items() if k == "spout"])
-    base = (z <= BASE_BAND * h) & (nz < -0.3)
-    top = onbody & (nz > 0.7) & (z >= s.body_top - TOP_BAND * h) & ~s.covered
+    base = (z <= z_low + max(BASE_BAND * h, floor_band)) & (nz < -0.3)
+    top = onbody & (nz > 0.7) & (z >= s.body_top - max(TOP_BAND * h, floor_band)) & ~s.covered
     band = onbody & (z >= s.body_top - RIM_BAND * h)
     interior = onbody & ~band & (z > 0.02 * h) & ((s.facing_axis > 0.3) | _floor(s))
     shelf = (nz > 0.8) & s.covered & (s.enclosed >= 0.5) & ~base

@@ -20,6 +20,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from funcanon.align.render import View, raycasting_scene, render_views, tensor, visibility
+from funcanon.geometry import principal_heading, yaw_rotation
 
 VOXELS = 64  # along the longest side
 
@@ -103,7 +104,8 @@ def _components(mask: np.ndarray, pairs: np.ndarray) -> np.ndarray:
 
 def _attachments(comp: np.ndarray, cid: int, protrusion: np.ndarray, pairs: np.ndarray, points: np.ndarray,
                  size: float) -> int:
-    """How many separate places component `cid` touches the body."""
+    """How many separate places component `cid` touches the body: a handle's two ends are two; a stem's or a
+    cap's ring of contact is one."""
     in_c = comp == cid
     touch = (in_c[pairs[:, 0]] & ~protrusion[pairs[:, 1]]) | (in_c[pairs[:, 1]] & ~protrusion[pairs[:, 0]])
     ends = np.unique(np.where(in_c[pairs[touch, 0]], pairs[touch, 0], pairs[touch, 1]))
@@ -113,12 +115,53 @@ def _attachments(comp: np.ndarray, cid: int, protrusion: np.ndarray, pairs: np.n
     mask = np.ones(len(ends), dtype=bool)
     labels = _components(mask, sub)
     counts = np.bincount(labels)
-    return int(np.sum(counts >= max(3, 0.1 * len(ends))))
+    big = [k for k in range(len(counts)) if counts[k] >= max(3, 0.1 * len(ends))]
+    centres = np.array([points[ends[labels == k]].mean(axis=0) for k in big]).reshape(-1, 3)
+    if len(centres) < 2:
+        return len(centres)
+    spread = np.linalg.norm(centres[:, None] - centres[None], axis=-1).max()
+    return len(centres) if spread >= 0.2 * size else 1  # a stem's ring of contact is one place
 
 
-def analyse(mesh: trimesh.Trimesh, n_points: int = 3000, seed: int = 0, views: list[View] | None = None,
-            view_size: int = 128) -> Surface:
-    """Sample the surface and compute every cue (normalised frame: base at z = 0, z up)."""
+def canonical_yaw(mesh: trimesh.Trimesh) -> float:
+    """The heading of the footprint's major principal axis (area-weighted, signed by the third moment).
+
+    The analysis runs with the mesh turned by minus this angle, so that its voxel grid and camera ring do not
+    depend on the yaw convention of the file: the cues of a turned object turn with it.
+    """
+    return principal_heading(mesh.triangles_center[:, :2], mesh.area_faces)[0]
+
+
+def _turn(views: list[View], rot: np.ndarray) -> list[View]:
+    """Views rendered in the turned frame, expressed in the original one."""
+    r4 = np.eye(4)
+    r4[:3, :3] = rot
+    out = []
+    for v in views:
+        out.append(View(rot @ v.eye, v.intrinsic, v.extrinsic @ np.linalg.inv(r4), v.depth, v.normals @ rot.T,
+                        v.triangle, v.rgb))
+    return out
+
+
+def analyse(mesh: trimesh.Trimesh, n_points: int = 3000, seed: int = 0, view_size: int = 128) -> Surface:
+    """Sample the surface and compute every cue (normalised frame: base at z = 0, z up).
+
+    Computed with the mesh turned to its canonical yaw (`canonical_yaw`), reported in the mesh's own frame.
+    """
+    rot = yaw_rotation(canonical_yaw(mesh))  # canonical -> mesh frame
+    turned = mesh.copy()
+    m4 = np.eye(4)
+    m4[:3, :3] = rot.T
+    turned.apply_transform(m4)
+    surf = _analyse(turned, n_points, seed, view_size)
+    surf.points = surf.points @ rot.T
+    surf.normals = surf.normals @ rot.T
+    surf.axis_xy = rot[:2, :2] @ surf.axis_xy
+    surf.views = _turn(surf.views, rot)
+    return surf
+
+
+def _analyse(mesh: trimesh.Trimesh, n_points: int, seed: int, view_size: int) -> Surface:
     points, faces = _sample(mesh, n_points, seed)
     normals = mesh.face_normals[faces]
     size = float(mesh.extents.max())
@@ -145,7 +188,8 @@ def analyse(mesh: trimesh.Trimesh, n_points: int = 3000, seed: int = 0, views: l
 
     bz = np.nonzero(body.any(axis=(0, 1)))[0]
     bxy = np.nonzero(body.any(axis=2))
-    body_top = float(points[~protrusion, 2].max()) if (~protrusion).any() else float(mesh.bounds[1, 2])
+    # robust to vertex noise: the top of the body is a high percentile, not the single highest point
+    body_top = float(np.percentile(points[~protrusion, 2], 99.5)) if (~protrusion).any() else float(mesh.bounds[1, 2])
     axis_xy = origin[:2] + pitch * (np.array([bxy[0].min() + bxy[0].max(), bxy[1].min() + bxy[1].max()]) / 2 + 0.5) \
         if len(bz) else np.zeros(2)
 
@@ -165,7 +209,7 @@ def analyse(mesh: trimesh.Trimesh, n_points: int = 3000, seed: int = 0, views: l
     covered = np.isfinite(hits[: len(points)])
     enclosed = (hits[len(points):].reshape(len(points), 8) < size).mean(axis=1)
 
-    views = views if views is not None else render_views(mesh, scene, size=view_size)
+    views = render_views(mesh, scene, size=view_size)
     visible = visibility(origins, views, tolerance=max(0.002, 0.01 * size))
     return Surface(points, normals, faces, size, body_top, axis_xy, protrusion, depth, comp, kinds, facing,
                    enclosed, covered, visible, views, pairs)

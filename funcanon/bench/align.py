@@ -18,7 +18,8 @@ import numpy as np
 import trimesh
 
 from funcanon.align import AlignError, align_detailed
-from funcanon.align.frame import ON_AXIS, heading, wrap
+from funcanon.align.frame import ON_AXIS, heading
+from funcanon.geometry import wrap
 from funcanon.objects import APPLIES, CATEGORIES, load_mesh, make_object, normalize
 
 CONDITIONS = ("as_made", "rescaled", "noise_1mm", "moved")
@@ -46,7 +47,9 @@ def _gt_heading(points: np.ndarray, labels: np.ndarray, gt: list[str], axis: np.
         return v, heading(v, axis)
     for part in ("handle", "spout"):
         if part not in gt and (labels == part).any():
-            return v, heading(points[labels == part].mean(axis=0), axis)
+            p = points[labels == part].mean(axis=0)
+            if np.linalg.norm(p[:2] - axis) >= ON_AXIS * radius:
+                return v, heading(p, axis)
     return v, None
 
 
@@ -199,7 +202,7 @@ def cold_timing(mesh_path: Path | None = None, faces: int = 20000) -> dict[str, 
         nm = load_mesh(mesh_path)
     else:
         m = make_object("kettle", 0).mesh
-        while len(m.faces) < faces // 4:
+        while len(m.faces) < faces:  # the first subdivision past `faces`: a conservative size
             m = m.subdivide()
         nm = normalize(m, "kettle-dense")
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
@@ -209,5 +212,5 @@ def cold_timing(mesh_path: Path | None = None, faces: int = 20000) -> dict[str, 
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return {"mesh": str(mesh_path.name if mesh_path else "kettle (subdivided)"), "faces": len(nm.mesh.faces),
             "total_s": round(total, 3), **{k: round(v, 4) for k, v in a.timings.items()},
-            "peak_rss_growth_mb": round((rss1 - rss0) / 1024, 1), "peak_rss_mb": round(rss1 / 1024, 1),
+            "peak_rss_mb": round(rss1 / 1024, 1), "rss_after_imports_mb": round(rss0 / 1024, 1),
             "cpu_count": os.cpu_count()}

@@ -254,7 +254,7 @@ def cookie(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
 def apple(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
     r = _u(rng, 0.032, 0.045)
     squash = _u(rng, 0.8, 0.95)
-    phi = np.linspace(0.12, np.pi - 0.12, 16)
+    phi = np.linspace(0.12, np.pi - 0.12, 40)
     rr = r * np.sin(phi) * (1 + 0.08 * np.sin(2 * phi))
     zz = r * squash * (1 - np.cos(phi))
     zz -= zz[0]

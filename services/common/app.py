@@ -12,7 +12,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
-from starlette.middleware.base import RequestResponseEndpoint
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from services.common.logging import configure_logging
 from services.common.metrics import ServiceMetrics
@@ -24,11 +24,43 @@ OPEN_PATHS = frozenset(("/healthz", "/readyz"))  # probes answer without the API
 log = logging.getLogger("funcanon.http")
 
 
-def _given_key(request: Request) -> str:
-    auth = request.headers.get("authorization", "")
+def _given_key(scope: Scope) -> str:
+    headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers") or []}
+    auth = headers.get("authorization", "")
     if auth.lower().startswith("bearer "):
         return auth[7:].strip()
-    return request.headers.get("x-api-key", "")
+    return headers.get("x-api-key", "")
+
+
+class _Observe:
+    """Pure ASGI middleware (no per-request task, unlike @app.middleware): API key, metrics, one JSON log line."""
+
+    def __init__(self, app: ASGIApp, name: str, metrics: ServiceMetrics, key: str | None) -> None:
+        self.app, self.name, self.metrics, self.key = app, name, metrics, key
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        t0 = time.perf_counter()
+        status = 500
+
+        async def send_status(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
+        path = scope.get("path", "")
+        if self.key and path not in OPEN_PATHS and not secrets.compare_digest(_given_key(scope), self.key):
+            await JSONResponse({"detail": "missing or wrong API key"}, status_code=401)(scope, receive, send_status)
+        else:
+            await self.app(scope, receive, send_status)
+        dt = time.perf_counter() - t0
+        route = getattr(scope.get("route"), "path", "unmatched")
+        self.metrics.observe(scope.get("method", ""), route, status, dt)
+        log.info("request", extra={"method": scope.get("method"), "path": path, "status": status,
+                                   "ms": round(dt * 1000, 3)})
 
 
 def validation_message(exc: RequestValidationError) -> str:
@@ -59,20 +91,7 @@ def create_service_app(
     checks = dict(readiness or {})
     key = settings.api_key.get_secret_value() if settings.api_key else None
 
-    @app.middleware("http")
-    async def _observe(request: Request, call_next: RequestResponseEndpoint) -> Response:
-        t0 = time.perf_counter()
-        if key and request.url.path not in OPEN_PATHS and not secrets.compare_digest(_given_key(request), key):
-            response: Response = JSONResponse({"detail": "missing or wrong API key"}, status_code=401)
-        else:
-            response = await call_next(request)
-        dt = time.perf_counter() - t0
-        route = request.scope.get("route")
-        path = getattr(route, "path", "unmatched")
-        metrics.observe(request.method, path, response.status_code, dt)
-        log.info("request", extra={"method": request.method, "path": request.url.path,
-                                   "status": response.status_code, "ms": round(dt * 1000, 3)})
-        return response
+    app.add_middleware(_Observe, name=name, metrics=metrics, key=key)
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(_: Request, exc: RequestValidationError) -> JSONResponse:

@@ -9,7 +9,7 @@ import pytest
 import trimesh
 
 from funcanon.align import AlignError, align, align_detailed, align_pair
-from funcanon.align.frame import wrap
+from funcanon.geometry import wrap
 from funcanon.objects import load_mesh, make_object, normalize
 
 YCB = Path(__file__).resolve().parents[2].parent / "shared" / "meshes" / "ycb"

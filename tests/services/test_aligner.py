@@ -11,13 +11,12 @@ from collections.abc import Iterator
 import httpx
 import pytest
 import schemathesis
-from hypothesis import HealthCheck, given, settings
 
 from funcanon.objects import make_object
 from services.aligner.app import create_app
 from services.aligner.settings import AlignerSettings
 from services.common.cache import ByteStore
-from tests.servers import serve
+from tests.servers import assert_no_server_errors, serve
 
 REDIS_URL = os.environ.get("REDIS_URL", "redis://127.0.0.1:6379/0")
 FIELDS = {"action": "grasp", "role": "passive", "category": "mug"}
@@ -151,16 +150,4 @@ def test_api_key_protects_align(store: ByteStore) -> None:
 
 @pytest.mark.parametrize("mode", list(schemathesis.GenerationMode), ids=lambda m: m.value)
 def test_no_input_gives_a_server_error(url: str, mode: schemathesis.GenerationMode) -> None:
-    schema = schemathesis.openapi.from_url(url + "/openapi.json")
-    ops = [op.ok() for op in schema.get_all_operations()]
-    if mode == schemathesis.GenerationMode.NEGATIVE:
-        ops = [op for op in ops if op.method.upper() == "POST"]
-    for op in ops:
-
-        @given(case=op.as_strategy(generation_mode=mode))
-        @settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck), database=None)
-        def check(case: schemathesis.Case) -> None:
-            response = case.call(timeout=60)
-            assert response.status_code < 500, (case.path, response.status_code, response.text[:300])
-
-        check()
+    assert_no_server_errors(url, mode, max_examples=25)

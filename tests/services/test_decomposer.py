@@ -7,11 +7,10 @@ from collections.abc import Iterator
 import httpx
 import pytest
 import schemathesis
-from hypothesis import HealthCheck, given, settings
 
 from services.decomposer.app import create_app
 from services.decomposer.settings import DecomposerSettings
-from tests.servers import serve
+from tests.servers import assert_no_server_errors, serve
 
 
 @pytest.fixture(scope="module")
@@ -77,18 +76,4 @@ def test_decompose_metrics(url: str) -> None:
 
 @pytest.mark.parametrize("mode", list(schemathesis.GenerationMode), ids=lambda m: m.value)
 def test_no_input_gives_a_server_error(url: str, mode: schemathesis.GenerationMode) -> None:
-    """Schemathesis generates valid and invalid requests from the OpenAPI spec; none may get a 5xx."""
-    schema = schemathesis.openapi.from_url(url + "/openapi.json")
-    operations = [op.ok() for op in schema.get_all_operations()]
-    assert any(op.path == "/decompose" for op in operations)
-    if mode == schemathesis.GenerationMode.NEGATIVE:  # a GET without parameters has no invalid input
-        operations = [op for op in operations if op.method.upper() == "POST"]
-    for op in operations:
-
-        @given(case=op.as_strategy(generation_mode=mode))
-        @settings(max_examples=100, deadline=None, suppress_health_check=list(HealthCheck), database=None)
-        def check(case: schemathesis.Case) -> None:
-            response = case.call(timeout=30)
-            assert response.status_code < 500, (case.path, case.body, response.status_code, response.text[:300])
-
-        check()
+    assert_no_server_errors(url, mode, max_examples=100)

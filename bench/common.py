@@ -1,0 +1,51 @@
+"""Helpers shared by the benchmark scripts: a service started as its own process on a free loopback port."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def percentiles_ms(samples_s: list[float]) -> dict[str, float]:
+    """p50, p99 and mean in milliseconds of latencies given in seconds."""
+    ms = np.asarray(samples_s) * 1000.0
+    return {"p50_ms": round(float(np.percentile(ms, 50)), 4), "p99_ms": round(float(np.percentile(ms, 99)), 4),
+            "mean_ms": round(float(ms.mean()), 4), "n": len(ms)}
+
+
+@contextmanager
+def service(module: str, env: dict[str, str] | None = None, ready_path: str = "/healthz") -> Iterator[httpx.Client]:
+    """`python -m MODULE` on a free port; yields a keep-alive client once `ready_path` answers 200."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    full_env = {**os.environ, "FUNCANON_PORT": str(port), "FUNCANON_HOST": "127.0.0.1", **(env or {})}
+    proc = subprocess.Popen([sys.executable, "-m", module], cwd=ROOT, env=full_env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60) as client:
+            deadline = time.monotonic() + 60
+            while True:
+                try:
+                    if client.get(ready_path).status_code == 200:
+                        break
+                except httpx.HTTPError:
+                    pass
+                if time.monotonic() > deadline or proc.poll() is not None:
+                    raise RuntimeError(f"{module} did not start")
+                time.sleep(0.1)
+            yield client
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
