@@ -1,0 +1,238 @@
+"""A PyBullet world in DIRECT mode: a Franka Panda on a table (top at z = 0), objects from funcanon.objects,
+end-effector pose control through PyBullet's IK, a gripper whose grasp becomes a fixed constraint once both
+fingers touch the object (as RLBench does), and liquid particles."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as pb
+import pybullet_data
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from funcanon.objects.families import ProceduralObject
+from funcanon.objects.mesh_io import NormalizedMesh
+
+TIME_STEP = 1.0 / 240.0
+TABLE_TOP = 0.626  # height of pybullet_data's table top above its base
+ROBOT_BASE = (-0.55, 0.0, 0.0)
+ARM_JOINTS = tuple(range(7))
+FINGERS = (9, 10)
+TCP_LINK = 11  # panda_grasptarget
+HOME = (0.0, -0.6, 0.0, -2.4, 0.0, 1.9, 0.785)
+FINGER_OPEN = 0.04
+DOWN = Rotation.from_euler("xyz", [np.pi, 0.0, 0.0])  # the gripper pointing down
+
+
+@dataclass
+class Body:
+    """An object in the world: its PyBullet id and where it came from."""
+
+    uid: int
+    name: str
+    category: str | None
+    mesh: trimesh.Trimesh  # in the object's own (normalised) frame
+    labels: np.ndarray | None = None
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+def _write_parts_obj(parts: list[trimesh.Trimesh], path: str) -> None:
+    """Convex parts as the objects of one OBJ file; PyBullet loads it as one compound of convex hulls."""
+    lines, offset = [], 1
+    for k, part in enumerate(parts):
+        lines.append(f"o part{k}")
+        lines.extend(f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in part.vertices)
+        lines.extend(f"f {a + offset} {b + offset} {c + offset}" for a, b, c in part.faces)
+        offset += len(part.vertices)
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+
+
+class World:
+    """One isolated PyBullet world (its own client), deterministic for a seed."""
+
+    def __init__(self, seed: int = 0, time_step: float = TIME_STEP) -> None:
+        self.client = pb.connect(pb.DIRECT)
+        self.rng = np.random.default_rng(seed)
+        self.time_step = time_step
+        self.steps = 0
+        pb.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
+        pb.setGravity(0, 0, -9.81, physicsClientId=self.client)
+        pb.setTimeStep(time_step, physicsClientId=self.client)
+        pb.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=self.client)
+        self.table = pb.loadURDF("table/table.urdf", [0, 0, -TABLE_TOP], physicsClientId=self.client)
+        self.robot = pb.loadURDF("franka_panda/panda.urdf", ROBOT_BASE, useFixedBase=True,
+                                 physicsClientId=self.client)
+        for j, q in zip(ARM_JOINTS, HOME, strict=True):
+            pb.resetJointState(self.robot, j, q, physicsClientId=self.client)
+        for f in FINGERS:
+            pb.resetJointState(self.robot, f, FINGER_OPEN, physicsClientId=self.client)
+            pb.changeDynamics(self.robot, f, lateralFriction=1.5, physicsClientId=self.client)
+        self.bodies: dict[str, Body] = {}
+        self.particles: list[int] = []
+        self.grasp: tuple[int, str] | None = None  # (constraint id, body name)
+        self._arm_target = np.array(HOME)
+        self._finger_target = FINGER_OPEN
+        self._tmp = tempfile.mkdtemp(prefix="funcanon-sim-")
+
+    def close(self) -> None:
+        if pb.isConnected(self.client):
+            pb.disconnect(self.client)
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # objects -------------------------------------------------------------------------------------------
+    def add_object(self, name: str, obj: ProceduralObject | NormalizedMesh, position: tuple[float, float],
+                   yaw: float = 0.0, mass: float = 0.3) -> Body:
+        """Place an object on the table at (x, y) turned by `yaw`: visual mesh plus convex collision parts
+        (a procedural container keeps its hollow wall pieces; a user's mesh is split by V-HACD)."""
+        if name in self.bodies:
+            raise ValueError(f"an object named '{name}' is already in the world")
+        mesh = obj.mesh
+        if isinstance(obj, ProceduralObject):
+            hulls = obj.part.convex_meshes()
+            category, labels = obj.category, obj.labels
+        else:
+            hulls = self._vhacd(mesh)
+            category, labels = None, None
+        # one compound collision shape: every convex part an object of one OBJ file, as V-HACD writes them
+        collision_file = os.path.join(self._tmp, f"{name}-collision.obj")
+        _write_parts_obj(hulls, collision_file)
+        shape = pb.createCollisionShape(pb.GEOM_MESH, fileName=collision_file, physicsClientId=self.client)
+        visual = pb.createVisualShape(pb.GEOM_MESH, vertices=mesh.vertices.tolist(),
+                                      indices=mesh.faces.reshape(-1).tolist(), rgbaColor=[0.8, 0.6, 0.4, 1.0],
+                                      physicsClientId=self.client)
+        quat = Rotation.from_euler("z", yaw).as_quat().tolist()
+        uid = pb.createMultiBody(baseMass=mass, baseCollisionShapeIndex=shape, baseVisualShapeIndex=visual,
+                                 basePosition=[position[0], position[1], 0.001], baseOrientation=quat,
+                                 physicsClientId=self.client)
+        pb.changeDynamics(uid, -1, lateralFriction=1.0, physicsClientId=self.client)
+        body = Body(uid, name, category, mesh, labels)
+        self.bodies[name] = body
+        return body
+
+    def _vhacd(self, mesh: trimesh.Trimesh) -> list[trimesh.Trimesh]:
+        src = os.path.join(self._tmp, "in.obj")
+        out = os.path.join(self._tmp, "out.obj")
+        mesh.export(src)
+        pb.vhacd(src, out, os.path.join(self._tmp, "vhacd.log"), physicsClientId=self.client)
+        parts = trimesh.load(out, force="scene", process=False)
+        geoms = [g for g in parts.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+        return [g.convex_hull for g in geoms] or [mesh.convex_hull]
+
+    def pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """World position and quaternion (x, y, z, w) of an object's frame."""
+        pos, quat = pb.getBasePositionAndOrientation(self.bodies[name].uid, physicsClientId=self.client)
+        return np.array(pos), np.array(quat)
+
+    # robot ---------------------------------------------------------------------------------------------
+    def ee_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The gripper TCP's world position and quaternion (x, y, z, w)."""
+        state = pb.getLinkState(self.robot, TCP_LINK, computeForwardKinematics=True, physicsClientId=self.client)
+        return np.array(state[4]), np.array(state[5])
+
+    def command_pose(self, position: np.ndarray, quat_xyzw: np.ndarray | None = None) -> None:
+        """Set the arm's joint targets to reach a TCP pose (PyBullet's IK; the gripper points down by default)."""
+        position = np.asarray(position, dtype=float)
+        if position.shape != (3,) or not np.all(np.isfinite(position)):
+            raise ValueError("a pose target needs 3 finite coordinates")
+        quat = DOWN.as_quat() if quat_xyzw is None else np.asarray(quat_xyzw, dtype=float)
+        if quat.shape != (4,) or not np.all(np.isfinite(quat)) or np.linalg.norm(quat) < 1e-6:
+            raise ValueError("a pose target needs a finite, non-zero quaternion (x, y, z, w)")
+        quat = quat / np.linalg.norm(quat)
+        q = pb.calculateInverseKinematics(self.robot, TCP_LINK, position.tolist(), quat.tolist(),
+                                          maxNumIterations=100, residualThreshold=1e-5,
+                                          physicsClientId=self.client)
+        self._arm_target = np.array(q[:7])
+
+    def command_gripper(self, closed: bool) -> None:
+        """Close or open the fingers; opening releases a held object."""
+        self._finger_target = 0.0 if closed else FINGER_OPEN
+        if not closed and self.grasp is not None:
+            pb.removeConstraint(self.grasp[0], physicsClientId=self.client)
+            self.grasp = None
+
+    def held(self) -> str | None:
+        return None if self.grasp is None else self.grasp[1]
+
+    def _try_grasp(self) -> None:
+        """Attach the object both fingers touch, with a fixed constraint at the current relative pose."""
+        if self.grasp is not None or self._finger_target > 0.0:
+            return
+        for name, body in self.bodies.items():
+            touching = [bool(pb.getContactPoints(self.robot, body.uid, f, physicsClientId=self.client))
+                        for f in FINGERS]
+            if all(touching):
+                hand_pos, hand_quat = pb.getLinkState(self.robot, TCP_LINK, physicsClientId=self.client)[4:6]
+                obj_pos, obj_quat = pb.getBasePositionAndOrientation(body.uid, physicsClientId=self.client)
+                inv_pos, inv_quat = pb.invertTransform(hand_pos, hand_quat)
+                rel_pos, rel_quat = pb.multiplyTransforms(inv_pos, inv_quat, obj_pos, obj_quat)
+                cid = pb.createConstraint(self.robot, TCP_LINK, body.uid, -1, pb.JOINT_FIXED, [0, 0, 0],
+                                          rel_pos, [0, 0, 0], rel_quat, physicsClientId=self.client)
+                pb.changeConstraint(cid, maxForce=200, physicsClientId=self.client)
+                self.grasp = (cid, name)
+                return
+
+    def step(self, n: int = 1) -> None:
+        """Advance the physics n steps, driving the joints towards their targets."""
+        for _ in range(n):
+            pb.setJointMotorControlArray(self.robot, list(ARM_JOINTS), pb.POSITION_CONTROL,
+                                         targetPositions=self._arm_target.tolist(), forces=[87.0] * 7,
+                                         physicsClientId=self.client)
+            pb.setJointMotorControlArray(self.robot, list(FINGERS), pb.POSITION_CONTROL,
+                                         targetPositions=[self._finger_target] * 2, forces=[40.0] * 2,
+                                         physicsClientId=self.client)
+            pb.stepSimulation(physicsClientId=self.client)
+            self.steps += 1
+            self._try_grasp()
+
+    def move_to(self, position: np.ndarray, quat_xyzw: np.ndarray | None = None, tolerance: float = 0.005,
+                max_steps: int = 480) -> bool:
+        """Command a pose and step until the TCP is within `tolerance` (m) of it; False if it never got there."""
+        for _ in range(max_steps // 8):
+            self.command_pose(position, quat_xyzw)
+            self.step(8)
+            if np.linalg.norm(self.ee_pose()[0] - position) < tolerance:
+                return True
+        return False
+
+    # liquid --------------------------------------------------------------------------------------------
+    def fill(self, name: str, n: int = 40, radius: float = 0.006, inner_radius: float | None = None,
+             depth: float | None = None) -> list[int]:
+        """Drop `n` sphere particles into a container's cavity (a cylinder about its axis)."""
+        body = self.bodies[name]
+        pos, quat = self.pose(name)
+        r_in = inner_radius if inner_radius is not None else 0.5 * float(np.min(body.mesh.extents[:2])) / 2
+        top = float(body.mesh.bounds[1, 2]) if depth is None else depth
+        shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=radius, physicsClientId=self.client)
+        visual = pb.createVisualShape(pb.GEOM_SPHERE, radius=radius, rgbaColor=[0.2, 0.4, 1.0, 1.0],
+                                      physicsClientId=self.client)
+        rot = Rotation.from_quat(quat)
+        for k in range(n):
+            a, rr = self.rng.uniform(0, 2 * np.pi), r_in * np.sqrt(self.rng.uniform(0, 1)) * 0.7
+            local = np.array([rr * np.cos(a), rr * np.sin(a), 0.03 * top + (k % 8) * 2.1 * radius])
+            uid = pb.createMultiBody(0.002, shape, visual, (pos + rot.apply(local)).tolist(),
+                                     physicsClientId=self.client)
+            pb.changeDynamics(uid, -1, lateralFriction=0.1, rollingFriction=0.0, physicsClientId=self.client)
+            self.particles.append(uid)
+        return self.particles
+
+    def particles_in(self, name: str, inner_radius: float, height: float) -> float:
+        """Fraction of the particles inside a container's cylinder (in its frame)."""
+        if not self.particles:
+            return 0.0
+        pos, quat = self.pose(name)
+        inv = Rotation.from_quat(quat).inv()
+        inside = 0
+        for uid in self.particles:
+            p = inv.apply(np.array(pb.getBasePositionAndOrientation(uid, physicsClientId=self.client)[0]) - pos)
+            inside += int(np.hypot(p[0], p[1]) <= inner_radius and -0.01 <= p[2] <= height)
+        return inside / len(self.particles)
