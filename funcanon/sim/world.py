@@ -5,6 +5,7 @@ fingers touch the object (as RLBench does), and liquid particles."""
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from dataclasses import dataclass, field
 
@@ -82,6 +83,7 @@ class World:
     def close(self) -> None:
         if pb.isConnected(self.client):
             pb.disconnect(self.client)
+        shutil.rmtree(self._tmp, ignore_errors=True)
 
     def __enter__(self) -> World:
         return self
@@ -125,7 +127,8 @@ class World:
         mesh.export(src)
         pb.vhacd(src, out, os.path.join(self._tmp, "vhacd.log"), physicsClientId=self.client)
         parts = trimesh.load(out, force="scene", process=False)
-        geoms = [g for g in parts.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+        geoms = [g for g in parts.geometry.values() if isinstance(g, trimesh.Trimesh) and len(g.faces)] \
+            if isinstance(parts, trimesh.Scene) else []
         return [g.convex_hull for g in geoms] or [mesh.convex_hull]
 
     def pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
