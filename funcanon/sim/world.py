@@ -116,7 +116,8 @@ class World:
         uid = pb.createMultiBody(baseMass=mass, baseCollisionShapeIndex=shape, baseVisualShapeIndex=visual,
                                  basePosition=[position[0], position[1], 0.001], baseOrientation=quat,
                                  physicsClientId=self.client)
-        pb.changeDynamics(uid, -1, lateralFriction=1.0, physicsClientId=self.client)
+        pb.changeDynamics(uid, -1, lateralFriction=1.0, activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING,
+                          physicsClientId=self.client)
         body = Body(uid, name, category, mesh, labels)
         self.bodies[name] = body
         return body
@@ -224,7 +225,9 @@ class World:
             local = np.array([rr * np.cos(a), rr * np.sin(a), 0.03 * top + (k % 8) * 2.1 * radius])
             uid = pb.createMultiBody(0.002, shape, visual, (pos + rot.apply(local)).tolist(),
                                      physicsClientId=self.client)
-            pb.changeDynamics(uid, -1, lateralFriction=0.1, rollingFriction=0.0, physicsClientId=self.client)
+            # particles at rest sleep (a still cup of water costs little); contact with a moving body wakes them
+            pb.changeDynamics(uid, -1, lateralFriction=0.1, rollingFriction=0.0,
+                              activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING, physicsClientId=self.client)
             self.particles.append(uid)
         return self.particles
 
