@@ -107,6 +107,12 @@ DETERMINERS = frozenset(
 )
 PRONOUNS = frozenset(("it", "them", "itself", "themselves", "that", "this", "these", "those", "one"))
 
+# verbs outside the primitive set: a clause that starts with one is reported and skipped, not misread
+OTHER_VERBS = frozenset(
+    "open close shut turn switch press wipe clean wash dry drink eat look wait go come stop say tell shake stir "
+    "cut chop slice fold throw toss rotate spin flip hang unplug knock tap touch point watch find check".split()
+)
+
 # contents of a container, for "pour water into the cup" (the source is then the held container)
 CONTENTS = frozenset(
     "water milk tea coffee juice wine beer soup liquid liquids oil sauce broth soda lemonade vinegar "

@@ -141,8 +141,11 @@ def _parse_clause(tokens: list[str], verb: str, lemma: str, text: str) -> Clause
             source = _first(pairs, lx.SOURCE_PREPS) or (None if _is_contents(tool) else tool)
             return replace(c, target=head, source=source)
         source = _first(pairs, lx.SOURCE_PREPS) or _first(pairs, lx.TOOL_PREPS)
+        dests = [np_ for p, np_ in pairs if p in lx.DESTINATION_PREPS]
         if source is None and not _is_contents(head):
             source = head  # "pour the cup into the bowl", "empty the jug into the sink"
+        elif source is None and len(dests) >= 2 and pairs[0][0] in ("in", "inside"):
+            source = dests[0]  # "pour the water in the teapot into the mug"
         return replace(c, target=_last(pairs, lx.DESTINATION_PREPS), source=source)
     if verb == "water":
         tool = _first(pairs, lx.TOOL_PREPS)
@@ -168,7 +171,7 @@ def _parse(tokens: list[str], previous: Clause | None) -> Clause | None:
     form = lx.VERB_FORMS.get(tokens[0])
     if form is not None:
         return _parse_clause(tokens[1:], form[0], form[1], text)
-    if previous is None:
+    if previous is None or tokens[0] in lx.OTHER_VERBS:
         return None
     c = _parse_clause(tokens, lx.VERB_FORMS[previous.lemma][0], previous.lemma, text)
     if c.bare and previous.verb == "pour":  # "pour from the kettle into the cup and the bowl"
@@ -191,12 +194,14 @@ def parse_clauses(instruction: str) -> tuple[list[Clause], list[str]]:
     for tokens in token_clauses:
         c = _parse(tokens, clauses[-1] if clauses else None)
         if c is None:
-            warnings.append(f"ignored '{' '.join(tokens)}': no manipulation verb")
+            other = tokens[0] in lx.OTHER_VERBS
+            why = f"'{tokens[0]}' is not one of the primitives" if other else "no manipulation verb"
+            warnings.append(f"ignored '{' '.join(tokens)}': {why}")
         else:
             clauses.append(c)
     # "put the cup and the bowl in the sink": a missing target comes from the verbless clauses after it
     for i, c in enumerate(clauses):
-        if c.target is None and not c.verbless:
+        if c.target is None:
             j = i + 1
             while j < len(clauses) and clauses[j].verbless:
                 if clauses[j].target is not None:

@@ -233,3 +233,22 @@ def test_any_word_salad_gives_a_valid_plan_or_a_clear_error(text: str) -> None:
 def test_arbitrary_text_never_crashes(text: str) -> None:
     with contextlib.suppress(DecomposeError):
         decompose(text)
+
+
+def test_a_list_of_objects_shares_the_target() -> None:
+    assert steps("Put the soup can, the mustard bottle and the cracker box in the cupboard.") == [
+        ("grasp", G, "soup can"), ("place", "soup can", "cupboard"),
+        ("grasp", G, "mustard bottle"), ("place", "mustard bottle", "cupboard"),
+        ("grasp", G, "cracker box"), ("place", "cracker box", "cupboard")]
+
+
+def test_liquid_in_a_container_names_the_source() -> None:
+    assert steps("Pour the water in the teapot into the mug.") == [("grasp", G, "teapot"), ("pour", "teapot", "mug")]
+
+
+def test_verbs_outside_the_primitives_are_reported_not_misread() -> None:
+    plan = decompose("Put the cup into the microwave, then close the door.")
+    assert [(s.action, s.actor, s.object) for s in plan.steps] == [("grasp", G, "cup"), ("place", "cup", "microwave")]
+    assert "'close' is not one of the primitives" in plan.warnings[0]
+    with pytest.raises(DecomposeError, match="no manipulation verb"):
+        decompose("open the door")
