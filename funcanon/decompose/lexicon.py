@@ -100,7 +100,9 @@ TRANSPORT_PREPS = frozenset(("to", "into", "onto", "in to", "on to", "towards", 
 SOURCE_PREPS = frozenset(("from", "out of", "off", "off of", "away from"))
 TOOL_PREPS = frozenset(("with", "using", "via"))
 
-PARTICLES = frozenset("up down back away out over there here".split())
+PARTICLES = frozenset("up down upside back away out over there here".split())
+# "the handle of the mug" names the mug: the part is how it is held, not what is manipulated
+PART_WORDS = frozenset("handle handles spout rim edge side top bottom neck base body opening".split())
 DETERMINERS = frozenset(
     "the a an some this that these those my your our his her their its any all each both every few "
     "several one two three four five six seven eight nine ten".split()

@@ -82,8 +82,8 @@ def _noun_phrase(tokens: list[str]) -> str | None:
         return _PRONOUN_MARK
     while words and (words[0] in lx.DETERMINERS or words[0].isdigit()):
         words.pop(0)
-    if words[:2] == ["contents", "of"]:
-        words = words[2:]
+    if len(words) > 2 and (words[0] == "contents" or words[0] in lx.PART_WORDS) and words[1] == "of":
+        words = words[2:]  # "the contents of the kettle", "the handle of the mug"
         while words and words[0] in lx.DETERMINERS:
             words.pop(0)
     if not words:

@@ -252,3 +252,9 @@ def test_verbs_outside_the_primitives_are_reported_not_misread() -> None:
     assert "'close' is not one of the primitives" in plan.warnings[0]
     with pytest.raises(DecomposeError, match="no manipulation verb"):
         decompose("open the door")
+
+
+def test_a_part_of_an_object_names_the_object() -> None:
+    assert steps("Grasp the handle of the mug.") == [("grasp", G, "mug")]
+    assert steps("pour the contents of the jug into the bowl")[-1] == ("pour", "jug", "bowl")
+    assert steps("Place the cup upside down on the tray.")[-1] == ("place", "cup", "tray")
