@@ -13,7 +13,7 @@ import numpy as np
 import pybullet as pb
 import pybullet_data
 import trimesh
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from funcanon.objects.families import ProceduralObject
 from funcanon.objects.mesh_io import NormalizedMesh
@@ -199,14 +199,26 @@ class World:
             self._try_grasp()
 
     def move_to(self, position: np.ndarray, quat_xyzw: np.ndarray | None = None, tolerance: float = 0.005,
-                max_steps: int = 480) -> bool:
-        """Command a pose and step until the TCP is within `tolerance` (m) of it; False if it never got there."""
-        for _ in range(max_steps // 8):
-            self.command_pose(position, quat_xyzw)
-            self.step(8)
-            if np.linalg.norm(self.ee_pose()[0] - position) < tolerance:
+                max_steps: int = 480, speed: float = 0.3) -> bool:
+        """Move the TCP along a straight line (orientation slerped) at `speed` m/s, then settle until it is
+        within `tolerance` (m) of the target; False if it never got there. A single far IK target would swing
+        the arm through joint space instead."""
+        target = np.asarray(position, dtype=float)
+        start_pos, start_quat = self.ee_pose()
+        goal_quat = DOWN.as_quat() if quat_xyzw is None else np.asarray(quat_xyzw, dtype=float)
+        slerp = Slerp([0.0, 1.0], Rotation.from_quat([start_quat, goal_quat]))
+        per_step = speed * self.time_step * 4
+        n = max(1, int(np.ceil(np.linalg.norm(target - start_pos) / per_step)))
+        for k in range(1, n + 1):
+            u = k / n
+            self.command_pose(start_pos + u * (target - start_pos), slerp([u]).as_quat()[0])
+            self.step(4)
+        for _ in range(max(1, max_steps // 8)):
+            if np.linalg.norm(self.ee_pose()[0] - target) < tolerance:
                 return True
-        return False
+            self.command_pose(target, goal_quat)
+            self.step(8)
+        return bool(np.linalg.norm(self.ee_pose()[0] - target) < tolerance)
 
     # liquid --------------------------------------------------------------------------------------------
     def fill(self, name: str, n: int = 40, radius: float = 0.006, inner_radius: float | None = None,

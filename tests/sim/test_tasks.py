@@ -1,0 +1,31 @@
+"""The put_in task and its scripted expert at pose level; the success check can fail."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from funcanon.objects import make_object
+from funcanon.sim.tasks import BASE, put_in_success, run_put_in
+from funcanon.sim.world import World
+
+
+def test_expert_solves_put_in_at_pose_level() -> None:
+    results = [run_put_in(seed) for seed in range(3)]
+    assert all(r.subtask_success == [True, True] and r.success for r in results)
+    assert len({r.sim_steps for r in results}) > 1  # different poses per seed, different episodes
+
+
+def test_success_needs_the_object_inside_and_released() -> None:
+    obj = make_object(*BASE["put_in"]["object"])
+    rec = make_object(*BASE["put_in"]["receptacle"])
+    with World(seed=1) as w:
+        w.add_object("object", obj, (0.0, -0.2))
+        w.add_object("receptacle", rec, (0.1, 0.15))
+        w.step(120)
+        assert not put_in_success(w, rec)  # on the table beside it
+
+
+def test_deterministic_episode() -> None:
+    a, b = run_put_in(7), run_put_in(7)
+    assert a.sim_steps == b.sim_steps and a.subtask_success == b.subtask_success
+    assert np.isfinite(a.seconds)
