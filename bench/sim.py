@@ -1,5 +1,6 @@
-"""Physics speed of the PyBullet world (issue 4, first part): steps per second of wall time, for the robot and
-objects alone and with liquid particles in a hollow cup. Target: >= 2,000 steps/s with the particles.
+"""The PyBullet world (issue 4, first part): physics steps per second of wall time, for the robot and objects
+alone and with liquid particles in a hollow cup (target >= 2,000 steps/s with the particles), and the put_in
+expert at pose level over 50 seeds (targets: success >= 95 %, <= 5 s per episode).
 
 Run: .venv/bin/python bench/sim.py ; writes bench/results/sim.json
 """
@@ -15,6 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from funcanon.objects import make_object  # noqa: E402
+from funcanon.sim.tasks import run_put_in  # noqa: E402
 from funcanon.sim.world import World  # noqa: E402
 
 
@@ -39,6 +41,13 @@ def main() -> None:
             w.step(240)
             out[f"with_{n}_particles_steps_per_s"] = rate(w)
     out["target_steps_per_s"] = 2000
+    episodes = [run_put_in(seed) for seed in range(50)]
+    out["put_in_pose_expert"] = {
+        "episodes": len(episodes), "success_rate": sum(e.success for e in episodes) / len(episodes),
+        "subtask_success_rate": [sum(e.subtask_success[k] for e in episodes) / len(episodes) for k in (0, 1)],
+        "seconds_per_episode_median": round(sorted(e.seconds for e in episodes)[len(episodes) // 2], 3),
+        "target_seconds_per_episode": 5.0, "target_success_rate": 0.95,
+    }
     path = ROOT / "bench" / "results" / "sim.json"
     path.write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps(out, indent=2))
