@@ -132,8 +132,8 @@ def align(
 
 @app.command()
 def demo(out: Annotated[Path, typer.Option(help="where the demo writes its pictures")] = Path("out/demo")) -> None:
-    """Run the main job end to end in one process: decompose instructions, then align the objects of a plan
-    through their functional frames (writes preview PNGs)."""
+    """Run the main job end to end in one process: decompose instructions, align the objects of a plan through
+    their functional frames (preview PNGs), and run an expert episode in the sim (a GIF)."""
     from rich.console import Console
     from rich.table import Table
 
@@ -175,6 +175,13 @@ def demo(out: Annotated[Path, typer.Option(help="where the demo writes its pictu
     console.print(f"A pour demonstrated with the teapot transfers to the kettle by turning it "
                   f"{np.degrees(yaw):.1f} deg about z (spout onto spout).")
     console.print(f"Pictures: {out}/*.png")
+
+    console.rule("[bold]3. Simulation: the scripted expert puts a can in a bowl (PyBullet, Franka Panda)")
+    from funcanon.sim.tasks import run_put_in
+
+    episode = run_put_in(seed=3, record=out / "put_in_expert.gif")
+    console.print(f"put_in, pose level, seed 3: sub-tasks {episode.subtask_success}, "
+                  f"{episode.sim_steps} physics steps, {episode.seconds:.1f} s; video: {out / 'put_in_expert.gif'}")
 
 
 def main() -> None:

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from funcanon.objects import make_object
 from funcanon.objects.families import ProceduralObject
+from funcanon.sim.camera import Recorder
 from funcanon.sim.world import DOWN, ROBOT_BASE, World
 
 WORKSPACE_X = (-0.15, 0.2)
@@ -108,8 +110,9 @@ def put_in_success(world: World, receptacle: ProceduralObject) -> bool:
     return bool(inside)
 
 
-def run_put_in(seed: int, level: str = "pose") -> EpisodeResult:
-    """One put_in episode with the expert, at pose level (base instances, random poses)."""
+def run_put_in(seed: int, level: str = "pose", record: str | Path | None = None) -> EpisodeResult:
+    """One put_in episode with the expert, at pose level (base instances, random poses); `record` writes a GIF
+    of it from the sim camera."""
     if level != "pose":
         raise ValueError(f"put_in at level '{level}' is not built yet (only 'pose')")
     t0 = time.perf_counter()
@@ -118,11 +121,16 @@ def run_put_in(seed: int, level: str = "pose") -> EpisodeResult:
     rec = make_object(*BASE["put_in"]["receptacle"])
     with World(seed) as world:
         (xa, ya), (xb, yb) = _place_apart(rng, [_footprint_radius(obj), _footprint_radius(rec)])
-        world.add_object("object", obj, (xa, ya), yaw=float(rng.uniform(-np.pi, np.pi)), mass=0.2)
-        world.add_object("receptacle", rec, (xb, yb), yaw=float(rng.uniform(-np.pi, np.pi)), mass=1.0)
+        world.add_object("object", obj, (xa, ya), yaw=float(rng.uniform(-np.pi, np.pi)), mass=0.2,
+                         rgba=(0.85, 0.2, 0.15, 1.0))
+        world.add_object("receptacle", rec, (xb, yb), yaw=float(rng.uniform(-np.pi, np.pi)), mass=1.0,
+                         rgba=(0.25, 0.45, 0.85, 1.0))
         start = np.array([rng.uniform(-0.1, 0.15), rng.uniform(-0.2, 0.2), rng.uniform(0.3, 0.45)])
         world.move_to(start)
         world.step(60)
+        recorder = Recorder().attach(world) if record is not None else None
         subs = put_in_expert(world, obj, rec)
         steps = world.steps
+        if recorder is not None and record is not None:
+            recorder.save(record)
     return EpisodeResult("put_in", level, seed, all(subs), subs, steps, round(time.perf_counter() - t0, 3))

@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -79,6 +80,11 @@ class World:
         self._arm_target = np.array(HOME)
         self._finger_target = FINGER_OPEN
         self._tmp = tempfile.mkdtemp(prefix="funcanon-sim-")
+        self._observers: list[tuple[int, Callable[[World], None]]] = []
+
+    def observe(self, callback: Callable[[World], None], every: int) -> None:
+        """Call `callback(world)` every `every` physics steps (recorders, demonstration loggers)."""
+        self._observers.append((max(1, every), callback))
 
     def close(self) -> None:
         if pb.isConnected(self.client):
@@ -93,7 +99,8 @@ class World:
 
     # objects -------------------------------------------------------------------------------------------
     def add_object(self, name: str, obj: ProceduralObject | NormalizedMesh, position: tuple[float, float],
-                   yaw: float = 0.0, mass: float = 0.3) -> Body:
+                   yaw: float = 0.0, mass: float = 0.3,
+                   rgba: tuple[float, float, float, float] = (0.8, 0.6, 0.4, 1.0)) -> Body:
         """Place an object on the table at (x, y) turned by `yaw`: visual mesh plus convex collision parts
         (a procedural container keeps its hollow wall pieces; a user's mesh is split by V-HACD)."""
         if name in self.bodies:
@@ -110,7 +117,7 @@ class World:
         _write_parts_obj(hulls, collision_file)
         shape = pb.createCollisionShape(pb.GEOM_MESH, fileName=collision_file, physicsClientId=self.client)
         visual = pb.createVisualShape(pb.GEOM_MESH, vertices=mesh.vertices.tolist(),
-                                      indices=mesh.faces.reshape(-1).tolist(), rgbaColor=[0.8, 0.6, 0.4, 1.0],
+                                      indices=mesh.faces.reshape(-1).tolist(), rgbaColor=list(rgba),
                                       physicsClientId=self.client)
         quat = Rotation.from_euler("z", yaw).as_quat().tolist()
         uid = pb.createMultiBody(baseMass=mass, baseCollisionShapeIndex=shape, baseVisualShapeIndex=visual,
@@ -197,6 +204,9 @@ class World:
             pb.stepSimulation(physicsClientId=self.client)
             self.steps += 1
             self._try_grasp()
+            for every, callback in self._observers:
+                if self.steps % every == 0:
+                    callback(self)
 
     def move_to(self, position: np.ndarray, quat_xyzw: np.ndarray | None = None, tolerance: float = 0.005,
                 max_steps: int = 480, speed: float = 0.3) -> bool:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from funcanon.objects import make_object
@@ -29,3 +31,14 @@ def test_deterministic_episode() -> None:
     a, b = run_put_in(7), run_put_in(7)
     assert a.sim_steps == b.sim_steps and a.subtask_success == b.subtask_success
     assert np.isfinite(a.seconds)
+
+
+def test_an_episode_can_be_watched(tmp_path: Path) -> None:
+    from PIL import Image
+
+    r = run_put_in(2, record=tmp_path / "ep.gif")
+    gif = Image.open(tmp_path / "ep.gif")
+    assert r.success and gif.n_frames >= 20 and gif.size == (320, 240)
+    first = np.asarray(gif.convert("RGB")).astype(int)
+    gif.seek(gif.n_frames - 1)
+    assert np.abs(np.asarray(gif.convert("RGB")).astype(int) - first).mean() > 1  # the scene changed
