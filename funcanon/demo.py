@@ -1,0 +1,55 @@
+"""A demonstration: what a recorder saw at a fixed rate during one episode (pure numpy; no simulator inside).
+
+Per frame: time, the world pose of every object and of the end effector (position + quat_xyzw), the gripper's
+opening and which object it holds. Plus the scene: each object's name, category and mesh SHA-256.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class Demonstration:
+    task: str
+    hz: float
+    times: list[float] = field(default_factory=list)
+    ee: list[np.ndarray] = field(default_factory=list)  # (7,) position + quat_xyzw
+    gripper: list[float] = field(default_factory=list)  # finger opening (m)
+    held: list[str] = field(default_factory=list)  # "" when nothing is held
+    objects: dict[str, list[np.ndarray]] = field(default_factory=dict)  # name -> (7,) poses
+    scene: dict[str, dict[str, str]] = field(default_factory=dict)  # name -> {"category", "mesh_sha256"}
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+    def object_poses(self, name: str) -> np.ndarray:
+        return np.asarray(self.objects[name])
+
+    def save(self, path: str | Path) -> Path:
+        """One compressed npz file per demonstration."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays: dict[str, np.ndarray] = {f"object/{k}": np.asarray(v) for k, v in self.objects.items()}
+        arrays.update(task=np.asarray(self.task), hz=np.asarray(self.hz), times=np.asarray(self.times),
+                      ee=np.asarray(self.ee), gripper=np.asarray(self.gripper), held=np.asarray(self.held),
+                      scene=np.asarray([[k, v["category"], v["mesh_sha256"]] for k, v in self.scene.items()]))
+        np.savez_compressed(path, **arrays)  # type: ignore[arg-type]
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> Demonstration:
+        with np.load(path, allow_pickle=False) as z:
+            objects = {k.split("/", 1)[1]: list(z[k]) for k in z.files if k.startswith("object/")}
+            scene = {row[0]: {"category": row[1], "mesh_sha256": row[2]} for row in z["scene"].tolist()}
+            return cls(str(z["task"]), float(z["hz"]), z["times"].tolist(), list(z["ee"]), z["gripper"].tolist(),
+                       z["held"].tolist(), objects, scene)
+
+
+def mesh_sha256(vertices: np.ndarray, faces: np.ndarray) -> str:
+    """A mesh's key when it has no file: the SHA-256 of its vertex and face arrays."""
+    return hashlib.sha256(np.ascontiguousarray(vertices).tobytes() + np.ascontiguousarray(faces).tobytes()).hexdigest()

@@ -1,0 +1,32 @@
+"""Demonstration recording from the sim at a fixed rate of simulated time (>= 10 Hz)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as pb
+
+from funcanon.demo import Demonstration, mesh_sha256
+from funcanon.sim.world import FINGERS, World
+
+
+def record_demonstration(world: World, task: str, hz: float = 10.0) -> Demonstration:
+    """Attach a recorder to `world`; the returned Demonstration fills as the world steps."""
+    demo = Demonstration(task=task, hz=hz)
+    for name, body in world.bodies.items():
+        demo.scene[name] = {"category": body.category or "", "mesh_sha256": mesh_sha256(body.mesh.vertices,
+                                                                                         body.mesh.faces)}
+        demo.objects[name] = []
+
+    def frame(w: World) -> None:
+        demo.times.append(w.steps * w.time_step)
+        pos, quat = w.ee_pose()
+        demo.ee.append(np.concatenate([pos, quat]))
+        opening = sum(pb.getJointState(w.robot, f, physicsClientId=w.client)[0] for f in FINGERS)
+        demo.gripper.append(float(opening))
+        demo.held.append(w.held() or "")
+        for name in demo.objects:
+            p, q = w.pose(name)
+            demo.objects[name].append(np.concatenate([p, q]))
+
+    world.observe(frame, every=max(1, round(1.0 / (hz * world.time_step))))
+    return demo
