@@ -23,7 +23,7 @@ def preview_png(a: Alignment, size_px: int = 900) -> bytes:
     pts = s.points
     cmap = plt.get_cmap("tab20")
     colours = cmap(a.regions % 20)
-    grey = np.where(a.accepted[:, None], colours, 0.55 * colours + 0.45)
+    grey = np.where(a.accepted[:, None], colours, 0.35 * colours + 0.65)
     length = 0.35 * s.size
     c, sn = np.cos(a.yaw_norm), np.sin(a.yaw_norm)
     axes = {"x": (np.array([c, sn, 0.0]), "red"), "y": (np.array([-sn, c, 0.0]), "green"),
@@ -40,7 +40,7 @@ def preview_png(a: Alignment, size_px: int = 900) -> bytes:
         ax = fig.add_subplot(1, 2, k + 1, projection="3d")
         rest = ~a.accepted
         ax.scatter(*pts[rest].T, s=2, c=grey[rest], depthshade=False)
-        ax.scatter(*pts[a.accepted].T, s=9, c=colours[a.accepted], edgecolors="black", linewidths=0.3,
+        ax.scatter(*pts[a.accepted].T, s=16, c=colours[a.accepted], edgecolors="black", linewidths=0.4,
                    depthshade=False)
         o = a.point_norm
         ax.scatter(*o, s=80, c="black", marker="*")
