@@ -6,7 +6,6 @@ opening and which object it holds. Plus the scene: each object's name, category 
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -49,7 +48,3 @@ class Demonstration:
             return cls(str(z["task"]), float(z["hz"]), z["times"].tolist(), list(z["ee"]), z["gripper"].tolist(),
                        z["held"].tolist(), objects, scene)
 
-
-def mesh_sha256(vertices: np.ndarray, faces: np.ndarray) -> str:
-    """A mesh's key when it has no file: the SHA-256 of its vertex and face arrays."""
-    return hashlib.sha256(np.ascontiguousarray(vertices).tobytes() + np.ascontiguousarray(faces).tobytes()).hexdigest()

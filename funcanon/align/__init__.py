@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -20,7 +19,7 @@ from funcanon.align.recognition import CLASSIFIERS, VLMSettings, recognise_rules
 from funcanon.align.regions import DEFAULT_REGIONS, propose_regions
 from funcanon.align.surface import Surface, analyse
 from funcanon.geometry import pose_matrix
-from funcanon.objects.mesh_io import MeshError, NormalizedMesh, load_mesh, normalize
+from funcanon.objects.mesh_io import MeshError, NormalizedMesh, load_mesh, mesh_sha256, normalize
 from funcanon.schemas import FunctionalFrame, Pose, Region
 
 ALGORITHM_VERSION = "align-3"
@@ -57,8 +56,7 @@ def as_normalized(mesh: MeshInput) -> NormalizedMesh:
     if isinstance(mesh, NormalizedMesh):
         return mesh
     if isinstance(mesh, trimesh.Trimesh):
-        digest = hashlib.sha256(mesh.vertices.tobytes() + mesh.faces.tobytes()).hexdigest()
-        return normalize(mesh, digest)
+        return normalize(mesh, mesh_sha256(mesh))
     return load_mesh(mesh)
 
 
@@ -110,15 +108,15 @@ def align_detailed(mesh: MeshInput, action: str, role: str, category: str | None
             accepted = np.zeros(len(surface.points), dtype=bool)
             region_parts: dict[int, str | None] = {}
         else:
+            masks = part_masks(surface)
             if classifier == "rules":
-                rec = recognise_rules(surface, regions, action, role)
+                rec = recognise_rules(regions, masks, action, role)
             else:
                 rec = recognise_vlm(surface, regions, action, role, category, vlm_settings)
             part, region_parts = rec.part, rec.region_parts
             accepted = np.isin(regions, rec.accepted)
             if not accepted.any():
                 raise AlignError(f"no region of this object serves ({action}, {role})")
-            masks = part_masks(surface)
             asym = {p: surface.points[masks[p]] for p in ASYMMETRIC_PARTS if p != part}
             fr = functional_frame(surface.points[accepted], surface.axis_xy, body_r, asym)
     except RoleError as e:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic_settings import SettingsConfigDict
 
-from funcanon.align.parts import part_masks, role_parts
+from funcanon.align.parts import role_parts
 from funcanon.align.render import project
 from funcanon.align.surface import Surface
 from funcanon.chat import ChatClient, ChatSettings
@@ -31,9 +31,9 @@ class Recognition:
     region_parts: dict[int, str | None]
 
 
-def recognise_rules(s: Surface, regions: np.ndarray, action: str, role: str) -> Recognition:
-    """Accept the regions whose points mostly show the first available part for (action, role)."""
-    masks = part_masks(s)
+def recognise_rules(regions: np.ndarray, masks: dict[str, np.ndarray], action: str, role: str) -> Recognition:
+    """Accept the regions whose points mostly show (`parts.part_masks`) the first available part for
+    (action, role)."""
     ids = np.unique(regions)
     region_parts: dict[int, str | None] = {}
     for m in ids:

@@ -36,7 +36,6 @@ class Surface:
     body_top: float  # height of the body's top (protrusions excluded)
     axis_xy: np.ndarray  # (2,) the body's central vertical axis
     protrusion: np.ndarray  # (N,) bool
-    protrusion_depth: np.ndarray  # (N,) distance from the body / opening radius
     component: np.ndarray  # (N,) protrusion component id, -1 on the body
     component_kind: dict[int, str]  # component id -> "handle" | "spout"
     facing_axis: np.ndarray  # (N,) > 0 when the normal faces the central axis (inner walls)
@@ -44,7 +43,6 @@ class Surface:
     covered: np.ndarray  # (N,) bool: a ray straight up hits the object (shelves)
     visible: np.ndarray  # (N, K) bool: seen in view k
     views: list[View] = field(repr=False, default_factory=list)
-    neighbours: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 2), dtype=int))
 
     @property
     def height(self) -> float:
@@ -211,5 +209,5 @@ def _analyse(mesh: trimesh.Trimesh, n_points: int, seed: int, view_size: int) ->
 
     views = render_views(mesh, scene, size=view_size)
     visible = visibility(origins, views, tolerance=max(0.002, 0.01 * size))
-    return Surface(points, normals, faces, size, body_top, axis_xy, protrusion, depth, comp, kinds, facing,
-                   enclosed, covered, visible, views, pairs)
+    return Surface(points, normals, faces, size, body_top, axis_xy, protrusion, comp, kinds, facing, enclosed,
+                   covered, visible, views)

@@ -94,9 +94,9 @@ def run_instance(category: str, seed: int, n_points: int = 3000) -> list[Row]:
             labels = obj.labels[s.faces]
             gt_mask = np.isin(labels, gt)
             iou = float((gt_mask & a.accepted).sum() / max((gt_mask | a.accepted).sum(), 1))
-            shift = nm.to_input[:3, 3] if condition != "moved" else None
-            axis_norm = axis - (shift[:2] if shift is not None else 0.0) if condition != "moved" else \
-                trimesh.transform_points(np.array([[*obj.axis_xy, 0.0]]), np.linalg.inv(nm.to_input) @ transform)[0, :2]
+            # the body axis: as built -> as given (transform) -> this input's normalised frame
+            to_norm = np.linalg.inv(nm.to_input) @ transform
+            axis_norm = trimesh.transform_points(np.array([[*axis, 0.0]]), to_norm)[0, :2]
             body_r = float(np.median(np.linalg.norm(s.points[labels == "body", :2] - axis_norm, axis=1))) \
                 if (labels == "body").any() else s.size / 2
             v_gt, yaw_gt = _gt_heading(s.points, labels, gt, axis_norm, body_r)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from itertools import pairwise
 from pathlib import Path
 from typing import Any
@@ -30,11 +30,15 @@ class ProceduralObject:
     yaw_convention: float  # rad: the random yaw applied after building (handle along +x before it)
     axis_xy: tuple[float, float]  # the body's central vertical axis in the normalised frame
     part: Part
-    functional: dict[str, list[str]] = field(default_factory=dict)  # "verb/role" -> ground-truth part labels
 
     @property
     def mesh(self) -> trimesh.Trimesh:
         return self.part.mesh
+
+    @property
+    def functional(self) -> dict[str, list[str]]:
+        """"verb/role" -> the ground-truth part labels that serve it, for this object's family."""
+        return APPLIES[self.category]
 
     @property
     def labels(self) -> np.ndarray:
@@ -327,4 +331,4 @@ def make_object(category: str, seed: int = 0) -> ProceduralObject:
     shift = trimesh.transformations.translation_matrix([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
     part = part.transformed(shift)
     axis = (float(shift[0, 3]), float(shift[1, 3]))  # where the body's axis (the build origin) went
-    return ProceduralObject(category, seed, params, yaw, axis, part, dict(APPLIES[category]))
+    return ProceduralObject(category, seed, params, yaw, axis, part)

@@ -35,6 +35,12 @@ class NormalizedMesh:
         return trimesh.transform_points(np.asarray(points, dtype=float).reshape(-1, 3), self.to_input)
 
 
+def mesh_sha256(mesh: trimesh.Trimesh) -> str:
+    """A mesh's key when it has no file: the SHA-256 of its vertex and face arrays."""
+    return hashlib.sha256(np.ascontiguousarray(mesh.vertices).tobytes()
+                          + np.ascontiguousarray(mesh.faces).tobytes()).hexdigest()
+
+
 def _as_trimesh(loaded: object) -> trimesh.Trimesh:
     if isinstance(loaded, trimesh.Scene):
         geoms = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces)]

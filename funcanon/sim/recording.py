@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pybullet as pb
 
-from funcanon.demo import Demonstration, mesh_sha256
+from funcanon.demo import Demonstration
+from funcanon.objects.mesh_io import mesh_sha256
 from funcanon.sim.world import FINGERS, World
 
 
@@ -13,8 +14,7 @@ def record_demonstration(world: World, task: str, hz: float = 10.0) -> Demonstra
     """Attach a recorder to `world`; the returned Demonstration fills as the world steps."""
     demo = Demonstration(task=task, hz=hz)
     for name, body in world.bodies.items():
-        demo.scene[name] = {"category": body.category or "", "mesh_sha256": mesh_sha256(body.mesh.vertices,
-                                                                                         body.mesh.faces)}
+        demo.scene[name] = {"category": body.category or "", "mesh_sha256": mesh_sha256(body.mesh)}
         demo.objects[name] = []
 
     def frame(w: World) -> None:

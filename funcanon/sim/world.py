@@ -8,7 +8,7 @@ import os
 import shutil
 import tempfile
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pybullet as pb
@@ -38,8 +38,6 @@ class Body:
     name: str
     category: str | None
     mesh: trimesh.Trimesh  # in the object's own (normalised) frame
-    labels: np.ndarray | None = None
-    extra: dict[str, float] = field(default_factory=dict)
 
 
 def _write_parts_obj(parts: list[trimesh.Trimesh], path: str) -> None:
@@ -108,10 +106,10 @@ class World:
         mesh = obj.mesh
         if isinstance(obj, ProceduralObject):
             hulls = obj.part.convex_meshes()
-            category, labels = obj.category, obj.labels
+            category: str | None = obj.category
         else:
             hulls = self._vhacd(mesh)
-            category, labels = None, None
+            category = None
         # one compound collision shape: every convex part an object of one OBJ file, as V-HACD writes them
         collision_file = os.path.join(self._tmp, f"{name}-collision.obj")
         _write_parts_obj(hulls, collision_file)
@@ -125,7 +123,7 @@ class World:
                                  physicsClientId=self.client)
         pb.changeDynamics(uid, -1, lateralFriction=1.0, activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING,
                           physicsClientId=self.client)
-        body = Body(uid, name, category, mesh, labels)
+        body = Body(uid, name, category, mesh)
         self.bodies[name] = body
         return body
 
