@@ -1,53 +1,107 @@
-"""The PyBullet world (issue 4, first part): physics steps per second of wall time, for the robot and objects
-alone and with liquid particles in a hollow cup (target >= 2,000 steps/s with the particles), and the put_in
-expert at pose level over 50 seeds (targets: success >= 95 %, <= 5 s per episode).
+"""The PyBullet benchmark (issue 4): for each task and level, the scripted expert's success (target >= 95 %),
+the paper's sub-task rates, wall time per episode (target <= 5 s) and physics steps per second of stepping
+wall time with the task's particles (target >= 2,000); and the depth tracker's pose error against ground
+truth, at registration and while the object moves.
 
-Run: .venv/bin/python bench/sim.py ; writes bench/results/sim.json
+Run: .venv/bin/python bench/sim.py [--episodes 20] ; writes bench/results/sim.json
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import time
+from multiprocessing import Pool
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from funcanon.objects import make_object  # noqa: E402
-from funcanon.sim.tasks import run_put_in  # noqa: E402
-from funcanon.sim.world import World  # noqa: E402
+from funcanon.cli import subtask_rates  # noqa: E402
+from funcanon.sim.tasks import TASKS, EpisodeResult, run_episode  # noqa: E402
+
+LEVELS = ("pose", "instance", "category")
 
 
-def rate(world: World, steps: int = 960) -> float:
-    t0 = time.perf_counter()
-    world.step(steps)
-    return round(steps / (time.perf_counter() - t0), 1)
+def _episode(args: tuple[str, str, int]) -> EpisodeResult:
+    return run_episode(*args)
+
+
+def expert(episodes: int) -> dict[str, object]:
+    jobs = [(t, lv, s) for t in TASKS for lv in LEVELS for s in range(episodes)]
+    with Pool(2) as pool:
+        results = pool.map(_episode, jobs, chunksize=1)
+    table: dict[str, object] = {}
+    for t in TASKS:
+        for lv in LEVELS:
+            rs = [r for r in results if r.task == t and r.level == lv]
+            table[f"{t}/{lv}"] = {
+                "episodes": len(rs), "success_rate": round(sum(r.success for r in rs) / len(rs), 3),
+                "subtask_success_rate": subtask_rates([r.subtask_success for r in rs]),
+                "seconds_per_episode_median": round(float(np.median([r.seconds for r in rs])), 2),
+                "steps_per_s_median": round(float(np.median([r.sim_steps / r.step_seconds for r in rs])), 0),
+                "failed": [{"seed": r.seed, "subtasks": r.subtask_success, "instances": r.instances}
+                           for r in rs if not r.success],
+            }
+    return table
+
+
+def depth_tracker(frames: int = 20) -> dict[str, object]:
+    import pybullet as pb
+    from scipy.spatial.transform import Rotation
+
+    from funcanon.objects import make_object
+    from funcanon.sim.camera import Camera
+    from funcanon.sim.tracking import DepthTracker, pose_error, true_pose
+    from funcanon.sim.world import World
+
+    out: dict[str, object] = {}
+    for category, symmetric in (("mug", False), ("kettle", False), ("can", True)):
+        obj = make_object(category, 0)
+        with World(seed=0) as w:
+            w.add_object(category, obj, (0.05, 0.05), yaw=0.7)
+            w.step(60)
+            cam = Camera(eye=(0.45, -0.45, 0.5), target=(0.05, 0.05, 0.05))
+            rgb, depth, seg = cam.rgbd(w)
+            tracker = DepthTracker(obj.mesh, cam.pose)
+            t0 = time.perf_counter()
+            first = tracker.register(cam.K, rgb, depth, seg == w.bodies[category].uid)
+            reg_s = time.perf_counter() - t0
+            reg = pose_error(first, true_pose(w, category), symmetric)
+            errs, times = [], []
+            uid = w.bodies[category].uid
+            for _ in range(frames):  # 1 cm and 3 deg per frame
+                p, q = w.pose(category)
+                pb.resetBasePositionAndOrientation(uid, (p + np.array([0.01, 0.004, 0.0])).tolist(),
+                                                   (Rotation.from_euler("z", 0.05) * Rotation.from_quat(q)).as_quat(),
+                                                   physicsClientId=w.client)
+                depth = cam.rgbd(w)[1]
+                t0 = time.perf_counter()
+                est = tracker.track(None, depth)
+                times.append(time.perf_counter() - t0)
+                errs.append(pose_error(est, true_pose(w, category), symmetric))
+        e = np.array(errs)
+        out[category] = {"symmetric": symmetric, "register_error_mm": round(reg[0] * 1000, 2),
+                         "register_error_deg": round(reg[1], 2), "register_seconds": round(reg_s, 2),
+                         "track_error_mm_median": round(float(np.median(e[:, 0])) * 1000, 2),
+                         "track_error_mm_max": round(float(e[:, 0].max()) * 1000, 2),
+                         "track_error_deg_median": round(float(np.median(e[:, 1])), 2),
+                         "track_error_deg_max": round(float(e[:, 1].max()), 2),
+                         "track_ms_median": round(float(np.median(times)) * 1000, 1), "frames": frames}
+    return out
 
 
 def main() -> None:
-    out: dict[str, object] = {"bench": "sim", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
-    with World(seed=0) as w:
-        out["robot_and_table_steps_per_s"] = rate(w)
-        w.add_object("can", make_object("can", 1), (0.0, 0.0))
-        cup = make_object("cup", 0)
-        w.add_object("cup", cup, (0.15, 0.2))
-        out["cup_hulls"] = len(cup.part.convex)
-        out["with_can_and_cup_steps_per_s"] = rate(w)
-        for n in (10, 40):
-            w.fill("cup", n if n == 10 else n - 10, 0.005,
-                   inner_radius=float(cup.params["radius_bottom"]) - float(cup.params["wall"]))
-            w.step(240)
-            out[f"with_{n}_particles_steps_per_s"] = rate(w)
-    out["target_steps_per_s"] = 2000
-    episodes = [run_put_in(seed) for seed in range(50)]
-    out["put_in_pose_expert"] = {
-        "episodes": len(episodes), "success_rate": sum(e.success for e in episodes) / len(episodes),
-        "subtask_success_rate": [sum(e.subtask_success[k] for e in episodes) / len(episodes) for k in (0, 1)],
-        "seconds_per_episode_median": round(sorted(e.seconds for e in episodes)[len(episodes) // 2], 3),
-        "target_seconds_per_episode": 5.0, "target_success_rate": 0.95,
-    }
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--episodes", type=int, default=20)
+    args = ap.parse_args()
+    out: dict[str, object] = {"bench": "sim", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+                              "targets": {"success_rate": 0.95, "seconds_per_episode": 5.0, "steps_per_s": 2000}}
+    out["expert"] = expert(args.episodes)
+    out["depth_tracker"] = depth_tracker()
     path = ROOT / "bench" / "results" / "sim.json"
     path.write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps(out, indent=2))

@@ -31,6 +31,10 @@ objects_app = typer.Typer(help="Procedural object families with part labels.", n
 app.add_typer(objects_app, name="objects")
 
 
+sim_app = typer.Typer(help="The PyBullet benchmark: tasks, the scripted expert.", no_args_is_help=True)
+app.add_typer(sim_app, name="sim")
+
+
 def _split_names(text: str | None) -> list[str] | None:
     return None if text is None else [n.strip() for n in text.split(",") if n.strip()]
 
@@ -130,6 +134,63 @@ def align(
         typer.echo(f"preview: {preview}")
 
 
+def subtask_rates(subtasks: list[list[bool]]) -> list[float]:
+    """The paper's Sub1-SR and Sub2-SR: Sub2 successes over Sub1 successes."""
+    n1 = sum(s[0] for s in subtasks)
+    return [round(n1 / max(1, len(subtasks)), 4), round(sum(s[0] and s[1] for s in subtasks) / max(1, n1), 4)]
+
+
+@sim_app.command("expert")
+def sim_expert(
+    task: Annotated[str, typer.Option(help="put_in, pour or water")],
+    level: Annotated[str, typer.Option(help="pose, instance or category")] = "pose",
+    episodes: Annotated[int, typer.Option(min=1, help="how many episodes")] = 10,
+    seed: Annotated[int, typer.Option(help="seed of the first episode (then seed+1, ...)")] = 0,
+    split: Annotated[str, typer.Option(help="instances from the train or test split")] = "test",
+    record: Annotated[Path | None, typer.Option(help="write the first episode as an animated GIF")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Run the scripted expert as an oracle: proves a task variant solvable, and shows it (--record)."""
+    import time
+
+    from rich.console import Console
+    from rich.progress import Progress
+
+    from funcanon.sim import splits
+    from funcanon.sim.tasks import TASKS, run_episode
+
+    if task not in TASKS:
+        fail(f"unknown task '{task}': choose one of {', '.join(TASKS)}")
+    if level not in splits.LEVELS:
+        fail(f"unknown level '{level}': choose one of {', '.join(splits.LEVELS)}")
+    if split not in splits.SPLITS:
+        fail(f"unknown split '{split}': choose train or test")
+    if record is not None and record.suffix.lower() != ".gif":
+        fail(f"episodes are recorded as animated GIF: use a .gif path, not '{record.name}'")
+    t0 = time.perf_counter()
+    results = []
+    with Progress(transient=True, console=Console(stderr=True)) as bar:
+        job = bar.add_task(f"{task}/{level}", total=episodes)
+        for k in range(episodes):
+            results.append(run_episode(task, level, seed + k, split, record=record if k == 0 else None))
+            bar.advance(job)
+    rates = subtask_rates([r.subtask_success for r in results])
+    out = {"task": task, "level": level, "episodes": episodes,
+           "success_rate": round(sum(r.success for r in results) / episodes, 4), "subtask_success_rate": rates,
+           "seconds": round(time.perf_counter() - t0, 2)}
+    if as_json:
+        typer.echo(json.dumps(out))
+        return
+    typer.echo(f"{task} at {level} level ({split} split), {episodes} episodes: success {out['success_rate']:.0%}, "
+               f"Sub1-SR {rates[0]:.0%}, Sub2-SR {rates[1]:.0%}, "
+               f"{out['seconds']} s")
+    for r in results:
+        if not r.success:
+            typer.echo(f"  seed {r.seed} failed: sub-tasks {r.subtask_success}, instances {r.instances}")
+    if record is not None:
+        typer.echo(f"video: {record}")
+
+
 @app.command()
 def demo(out: Annotated[Path, typer.Option(help="where the demo writes its pictures")] = Path("out/demo")) -> None:
     """Run the main job end to end in one process: decompose instructions, align the objects of a plan through
@@ -176,12 +237,13 @@ def demo(out: Annotated[Path, typer.Option(help="where the demo writes its pictu
                   f"{np.degrees(yaw):.1f} deg about z (spout onto spout).")
     console.print(f"Pictures: {out}/*.png")
 
-    console.rule("[bold]3. Simulation: the scripted expert puts a can in a bowl (PyBullet, Franka Panda)")
-    from funcanon.sim.tasks import run_put_in
+    console.rule("[bold]3. Simulation: the scripted expert at work (PyBullet, Franka Panda)")
+    from funcanon.sim.tasks import run_episode
 
-    episode = run_put_in(seed=3, record=out / "put_in_expert.gif")
-    console.print(f"put_in, pose level, seed 3: sub-tasks {episode.subtask_success}, "
-                  f"{episode.sim_steps} physics steps, {episode.seconds:.1f} s; video: {out / 'put_in_expert.gif'}")
+    for task in ("put_in", "pour"):
+        episode = run_episode(task, "pose", seed=3, record=out / f"{task}_expert.gif")
+        console.print(f"{task}, pose level, seed 3: sub-tasks {episode.subtask_success}, {episode.sim_steps} "
+                      f"physics steps, {episode.seconds:.1f} s; video: {out / f'{task}_expert.gif'}")
 
 
 def main() -> None:

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from funcanon.objects.shapes import Part, box, combine, revolve, tube, vessel
+from funcanon.objects.shapes import Part, box, combine, pierce, revolve, tube, vessel
 
 
 @dataclass
@@ -99,15 +99,18 @@ def _c_handle(rng: np.random.Generator, attach_r: float, z_lo: float, z_hi: floa
     return tube(path, thick, "handle", aspect=aspect), params
 
 
-def _spout(rng: np.random.Generator, attach_r: float, z0: float, length: float, elev: float, r0: float,
+def _spout(rng: np.random.Generator, body: Part, attach_r: float, z0: float, length: float, elev: float, r0: float,
            r1: float, wall: float) -> tuple[Part, dict[str, float | str]]:
-    """A hollow tapered spout leaving the body at height z0 on the -x side, rising at `elev` rad."""
+    """A hollow tapered spout leaving the body at height z0 on the -x side, rising at `elev` rad; the body's wall
+    is pierced where the spout's bore passes through it, so liquid can run out through the spout."""
     s = np.linspace(0, 1, 12)
     start = np.array([-(attach_r - 0.4 * r0), 0.0, z0])  # from just inside the wall
     direction = np.array([-np.cos(elev), 0.0, np.sin(elev)])
     path = start + (length + 0.4 * r0) * s[:, None] * direction
     radii = r0 + (r1 - r0) * s
     part = tube(path, radii, "spout", inner=np.maximum(radii - wall, 0.3 * radii))
+    through = start + np.linspace(0.0, 1.4 * r0, 6)[:, None] * direction
+    part = combine([pierce(body, through), part])
     return part, {"spout_length": length, "spout_angle": elev, "spout_height": z0, "spout_r0": r0, "spout_r1": r1}
 
 
@@ -167,8 +170,8 @@ def pitcher(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
     body, params, wall = _vessel_with(rng, r, r * _u(rng, 0.9, 1.05), h)
     handle, hp = _c_handle(rng, r, h * _u(rng, 0.3, 0.45), h * _u(rng, 0.8, 0.9), r, reach=(0.35, 0.5))
     r_lip = r * _u(rng, 0.25, 0.35)
-    lip, sp = _spout(rng, r, h * 0.9, r * _u(rng, 0.35, 0.6), _u(rng, 0.3, 0.6), r_lip, r_lip * 0.8, wall)
-    return combine([body, handle, lip]), {**params, **hp, **sp}
+    spouted, sp = _spout(rng, body, r, h * 0.9, r * _u(rng, 0.35, 0.6), _u(rng, 0.3, 0.6), r_lip, r_lip * 0.8, wall)
+    return combine([spouted, handle]), {**params, **hp, **sp}
 
 
 def _spouted_vessel(rng: np.random.Generator, r_bottom: float, r_top: float, h: float, bulge: float,
@@ -178,12 +181,12 @@ def _spouted_vessel(rng: np.random.Generator, r_bottom: float, r_top: float, h: 
     z_s = h * _u(rng, *spout_h)
     r_at = float(np.interp(z_s, [0, h], [r_bottom, r_top])) + bulge * float(np.sin(np.pi * z_s / h))
     r0 = _u(rng, *spout_r)
-    spout, sp = _spout(rng, r_at, z_s, h * _u(rng, *spout_len), _u(rng, *spout_angle), r0, r0 * _u(rng, 0.45, 0.7),
-                       min(wall, 0.3 * r0))
+    spouted, sp = _spout(rng, body, r_at, z_s, h * _u(rng, *spout_len), _u(rng, *spout_angle), r0,
+                         r0 * _u(rng, 0.45, 0.7), min(wall, 0.3 * r0))
     z_lo, z_hi = h * handle_z[0], h * handle_z[1]
     r_h = float(np.interp((z_lo + z_hi) / 2, [0, h], [r_bottom, r_top])) + bulge * 0.9
     handle, hp = _c_handle(rng, r_h, z_lo, z_hi, max(r_bottom, r_top))
-    return combine([body, spout, handle]), {**params, **sp, **hp}
+    return combine([spouted, handle]), {**params, **sp, **hp}
 
 
 @family("kettle", SPOUTED)

@@ -24,6 +24,7 @@ class Part:
     mesh: trimesh.Trimesh
     labels: np.ndarray  # (F,) str
     convex: list[np.ndarray] = field(default_factory=list)  # (k, 3) points per convex piece
+    _hulls: list[trimesh.Trimesh] | None = field(default=None, repr=False, compare=False)
 
     def transformed(self, matrix: np.ndarray) -> Part:
         m = self.mesh.copy()
@@ -31,8 +32,10 @@ class Part:
         return Part(m, self.labels.copy(), [trimesh.transform_points(c, matrix) for c in self.convex])
 
     def convex_meshes(self) -> list[trimesh.Trimesh]:
-        """The convex pieces as meshes (for collision shapes)."""
-        return [h for c in self.convex if (h := _hull(c)) is not None]
+        """The convex pieces as meshes (for collision shapes); computed once per part."""
+        if self._hulls is None:
+            self._hulls = [h for c in self.convex if (h := _hull(c)) is not None]
+        return self._hulls
 
 
 def combine(parts: Sequence[Part]) -> Part:
@@ -40,6 +43,22 @@ def combine(parts: Sequence[Part]) -> Part:
     mesh = cast(trimesh.Trimesh, trimesh.util.concatenate([p.mesh for p in parts]))
     labels = np.concatenate([p.labels for p in parts])
     return Part(mesh, labels, [c for p in parts for c in p.convex])
+
+
+def pierce(part: Part, points: np.ndarray) -> Part:
+    """The part without the convex pieces that contain any of `points`: a hole in a wall for the physics (where
+    a spout's bore passes through it); the visual mesh is unchanged."""
+    from scipy.spatial import Delaunay
+
+    keep = []
+    for piece in part.convex:
+        try:
+            inside = bool((Delaunay(piece).find_simplex(points) >= 0).any())
+        except Exception:  # a flat piece holds nothing
+            inside = False
+        if not inside:
+            keep.append(piece)
+    return Part(part.mesh, part.labels, keep)
 
 
 def _hull(points: np.ndarray) -> trimesh.Trimesh | None:
@@ -192,7 +211,14 @@ def tube(path: np.ndarray, radius: float | np.ndarray, label: str, sections: int
                 faces.extend([(a, b, c), (a, c, d)])
     mesh = trimesh.Trimesh(np.vstack(verts), np.array(faces), process=False)
     mesh.fix_normals()
-    convex = [outer[i : i + 2].reshape(-1, 3) for i in range(m - 1)]
+    if inner is None:
+        convex = [outer[i : i + 2].reshape(-1, 3) for i in range(m - 1)]
+    else:  # a hollow tube stays hollow for the physics: annular sector pieces, so liquid can run through it
+        bore = rings(np.broadcast_to(np.asarray(inner, dtype=float), (m,)))
+        step = max(1, sections // 8)
+        arcs = [np.arange(j, j + step + 1) % sections for j in range(0, sections, step)]
+        convex = [np.concatenate([outer[i : i + 2][:, a], bore[i : i + 2][:, a]]).reshape(-1, 3)
+                  for i in range(m - 1) for a in arcs]
     return Part(mesh, np.full(len(mesh.faces), label), convex)
 
 

@@ -21,13 +21,45 @@ class Camera:
     height: int = 240
     fov_deg: float = 50.0
 
+    near: float = 0.05
+    far: float = 5.0
+
+    def _capture(self, world: World) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        view = pb.computeViewMatrix(self.eye, self.target, [0, 0, 1])
+        proj = pb.computeProjectionMatrixFOV(self.fov_deg, self.width / self.height, self.near, self.far)
+        _, _, rgba, depth, seg = pb.getCameraImage(self.width, self.height, view, proj,
+                                                   renderer=pb.ER_TINY_RENDERER, physicsClientId=world.client)
+        shape = (self.height, self.width)
+        return (np.asarray(rgba, dtype=np.uint8).reshape(*shape, 4)[..., :3], np.asarray(depth).reshape(shape),
+                np.asarray(seg).reshape(shape))
+
     def render(self, world: World) -> np.ndarray:
         """(H, W, 3) uint8 RGB."""
-        view = pb.computeViewMatrix(self.eye, self.target, [0, 0, 1])
-        proj = pb.computeProjectionMatrixFOV(self.fov_deg, self.width / self.height, 0.05, 5.0)
-        _, _, rgba, _, _ = pb.getCameraImage(self.width, self.height, view, proj, renderer=pb.ER_TINY_RENDERER,
-                                             physicsClientId=world.client)
-        return np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)[..., :3]
+        return self._capture(world)[0]
+
+    @property
+    def K(self) -> np.ndarray:
+        """Pinhole intrinsics (OpenCV convention, pixels)."""
+        f = self.height / 2 / np.tan(np.radians(self.fov_deg) / 2)
+        return np.array([[f, 0.0, self.width / 2], [0.0, f, self.height / 2], [0.0, 0.0, 1.0]])
+
+    @property
+    def pose(self) -> np.ndarray:
+        """Camera-to-world 4x4 (OpenCV convention: x right, y down, z forward)."""
+        z = np.subtract(self.target, self.eye)
+        z /= np.linalg.norm(z)
+        x = np.cross(z, [0.0, 0.0, 1.0])
+        x /= np.linalg.norm(x)
+        m = np.eye(4)
+        m[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+        m[:3, 3] = self.eye
+        return m
+
+    def rgbd(self, world: World) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """RGB, depth in metres along the optical axis, and the segmentation (body id per pixel, -1 none)."""
+        rgb, buf, seg = self._capture(world)
+        depth = self.far * self.near / (self.far - (self.far - self.near) * buf)
+        return rgb, depth, seg
 
 
 @dataclass

@@ -1,29 +1,39 @@
-"""Tasks of the sim benchmark and their scripted expert (issue 4, in progress: `put_in` at pose level).
+"""The sim benchmark's three tasks (the paper's T1-T3), their scenes at each variation level and their success
+checks; `run_episode` runs one episode with the scripted expert.
 
-The expert plans waypoints from ground-truth part labels (the RLBench analogue): approach above, descend,
-close, lift, carry above the receptacle's interior, lower, release, retreat.
+| task     | roles                | sub-tasks                     | success                                        |
+| put_in   | object, receptacle   | grasp A; place A in B         | A released and at rest inside B's volume       |
+| pour     | actor, target        | grasp A; pour A into B        | >= threshold of the particles in B's cavity    |
+| water    | actor, target        | grasp A; water B with A       | >= threshold of the particles in B's cavity    |
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import Delaunay
 from scipy.spatial.transform import Rotation
 
 from funcanon.demo import Demonstration
 from funcanon.objects import make_object
 from funcanon.objects.families import ProceduralObject
+from funcanon.sim import splits
 from funcanon.sim.camera import Recorder
+from funcanon.sim.cavity import Cavity, fraction_inside, pour_liquid
+from funcanon.sim.experts import pour_expert, put_in_expert
 from funcanon.sim.recording import record_demonstration
-from funcanon.sim.world import DOWN, ROBOT_BASE, World
+from funcanon.sim.world import World
 
+TASKS = ("put_in", "pour", "water")
 WORKSPACE_X = (-0.15, 0.2)
 WORKSPACE_Y = (-0.3, 0.3)
-# base instances (pose level): a can narrow enough for the Panda's 8 cm opening, a bowl wide enough to take it
-BASE = {"put_in": {"object": ("can", 26), "receptacle": ("bowl", 6)}}
+PARTICLES = 20
+POUR_THRESHOLD = 0.6
+COLOURS = [(0.85, 0.2, 0.15, 1.0), (0.25, 0.45, 0.85, 1.0)]
 
 
 @dataclass
@@ -35,10 +45,41 @@ class EpisodeResult:
     subtask_success: list[bool]
     sim_steps: int
     seconds: float
+    step_seconds: float  # of `seconds`, the time spent stepping the physics
+    instances: dict[str, tuple[str, int]]  # role -> (category, seed)
     demonstration: Demonstration | None = None
 
 
-def _place_apart(rng: np.random.Generator, radii: list[float], gap: float = 0.04) -> list[tuple[float, float]]:
+@dataclass
+class Scene:
+    """A task's objects by role, each named in the world by its category."""
+
+    task: str
+    objects: dict[str, ProceduralObject]
+
+    def name(self, role: str) -> str:
+        return self.objects[role].category
+
+
+@cache
+def instance(category: str, seed: int) -> ProceduralObject:
+    """A procedural instance, built once per process (episodes reuse its mesh and convex pieces)."""
+    return make_object(category, seed)
+
+
+def sample_scene(task: str, level: str, split: str, rng: np.random.Generator) -> Scene:
+    """Instances for every role of the task, drawn from the level's split."""
+    objects = {}
+    for role in splits.roles(task):
+        options = splits.choices(task, role, level, split)
+        objects[role] = instance(*options[int(rng.integers(len(options)))])
+    names = [o.category for o in objects.values()]
+    if len(set(names)) != len(names):
+        raise ValueError(f"the {task} scene needs objects of different categories, got {names}")
+    return Scene(task, objects)
+
+
+def place_apart(rng: np.random.Generator, radii: list[float], gap: float = 0.04) -> list[tuple[float, float]]:
     """Random table positions in the workspace whose footprints do not overlap."""
     for _ in range(1000):
         pts = [(float(rng.uniform(*WORKSPACE_X)), float(rng.uniform(*WORKSPACE_Y))) for _ in radii]
@@ -49,95 +90,63 @@ def _place_apart(rng: np.random.Generator, radii: list[float], gap: float = 0.04
     raise RuntimeError("could not place the objects apart in the workspace")
 
 
-def _up(dz: float) -> np.ndarray:
-    return np.array([0.0, 0.0, dz])
-
-
-def _footprint_radius(obj: ProceduralObject) -> float:
+def footprint_radius(obj: ProceduralObject) -> float:
     return float(np.linalg.norm(obj.mesh.extents[:2]) / 2)
 
 
-def _world_points(world: World, name: str, local: np.ndarray) -> np.ndarray:
-    pos, quat = world.pose(name)
-    return Rotation.from_quat(quat).apply(local) + pos
-
-
-def _grasp_yaw(world: World, name: str) -> np.ndarray:
-    """Gripper orientation: pointing down, turned to the object's yaw modulo a half turn (the fingers are
-    symmetric), whichever is nearest the direction from the robot's base: no wrist spin on the way down."""
-    pos, quat = world.pose(name)
-    radial = float(np.arctan2(pos[1] - ROBOT_BASE[1], pos[0] - ROBOT_BASE[0]))
-    yaw = float(Rotation.from_quat(quat).as_euler("xyz")[2])
-    yaw = min((yaw + k * np.pi for k in range(-3, 4)), key=lambda a: abs(np.angle(np.exp(1j * (a - radial)))))
-    yaw = radial + float(np.angle(np.exp(1j * (yaw - radial))))
-    return (Rotation.from_euler("z", yaw) * DOWN).as_quat()
-
-
-def put_in_expert(world: World, obj: ProceduralObject, receptacle: ProceduralObject) -> list[bool]:
-    """Grasp `object` and place it in `receptacle`; returns [grasp succeeded, placed inside]."""
-    h = float(obj.mesh.bounds[1, 2])
-    top_b = float(receptacle.mesh.bounds[1, 2])
-    a, b = obj.category, receptacle.category  # objects are named by their category in the scene
-    centre = _world_points(world, a, np.array([0.0, 0.0, 0.0]))
-    quat = _grasp_yaw(world, a)
-    grip_z = max(h - 0.03, 0.5 * h)
-    world.command_gripper(False)
-    world.move_to(centre + _up(h + 0.12), quat, max_steps=720)
-    world.move_to(centre + _up(grip_z), quat)
-    world.command_gripper(True)
-    world.step(90)
-    world.move_to(centre + _up(h + top_b + 0.08), quat)
-    sub1 = world.held() == a
-    interior = receptacle.mesh.triangles_center[receptacle.labels == "interior"]
-    target = _world_points(world, b, np.array([*interior[:, :2].mean(axis=0), 0.0]))
-    carry = target + _up(top_b + h + 0.06)
-    world.move_to(carry, quat, max_steps=960)
-    floor = float(interior[:, 2].min())  # lower until the object's base is just above the receptacle's floor
-    world.move_to(target + _up(floor + 0.015 + grip_z), quat)
-    world.command_gripper(False)
-    world.step(120)
-    world.move_to(carry, quat)
-    world.step(240)
-    return [sub1, sub1 and put_in_success(world, a, receptacle)]
-
-
-def put_in_success(world: World, name: str, receptacle: ProceduralObject) -> bool:
-    """Object `name` released and inside the receptacle's volume."""
-    if world.held() is not None:
+def put_in_success(world: World, name: str, receptacle_name: str, receptacle: ProceduralObject) -> bool:
+    """Object `name` released, at rest, and inside the receptacle's volume (over its floor, below its top)."""
+    if world.held() is not None or np.linalg.norm(world.velocity(name)) > 0.05:
         return False
     pos, _ = world.pose(name)
-    rec_pos, rec_quat = world.pose(receptacle.category)
+    rec_pos, rec_quat = world.pose(receptacle_name)
     local = Rotation.from_quat(rec_quat).inv().apply(pos - rec_pos)
-    interior = receptacle.mesh.triangles_center[receptacle.labels == "interior"]
-    r_in = float(np.max(np.linalg.norm(interior[:, :2] - interior[:, :2].mean(axis=0), axis=1)))
-    inside = np.linalg.norm(local[:2] - interior[:, :2].mean(axis=0)) < r_in and local[2] < receptacle.mesh.bounds[1, 2]
-    return bool(inside)
+    mesh = receptacle.mesh
+    interior = mesh.vertices[np.unique(mesh.faces[receptacle.labels == "interior"])]
+    inside_xy = Delaunay(interior[:, :2]).find_simplex(local[:2]) >= 0
+    return bool(inside_xy and interior[:, 2].min() - 0.01 <= local[2] < receptacle.mesh.bounds[1, 2])
 
 
-def run_put_in(seed: int, level: str = "pose", record: str | Path | None = None, demo: bool = False
-               ) -> EpisodeResult:
-    """One put_in episode with the expert, at pose level (base instances, random poses); `record` writes a GIF
-    of it from the sim camera, `demo` keeps a 10 Hz demonstration of it."""
-    if level != "pose":
-        raise ValueError(f"put_in at level '{level}' is not built yet (only 'pose')")
+def build_world(scene: Scene, seed: int, rng: np.random.Generator) -> World:
+    """The scene's objects at random positions and yaws on the table, liquid in a pouring actor, and the
+    gripper at a random start pose."""
+    world = World(seed)
+    objs = list(scene.objects.values())
+    for k, ((x, y), obj) in enumerate(zip(place_apart(rng, [footprint_radius(o) for o in objs]), objs, strict=True)):
+        world.add_object(obj.category, obj, (x, y), yaw=float(rng.uniform(-np.pi, np.pi)), mass=0.3 if k == 0 else 1.0,
+                         rgba=COLOURS[k % len(COLOURS)])
+    start = np.array([rng.uniform(-0.1, 0.15), rng.uniform(-0.2, 0.2), rng.uniform(0.3, 0.45)])
+    world.move_to(start)
+    if scene.task in ("pour", "water"):
+        pour_liquid(world, scene.name("actor"), scene.objects["actor"], PARTICLES)
+    world.step(120)
+    return world
+
+
+def run_episode(task: str, level: str = "pose", seed: int = 0, split: str = "test",
+                record: str | Path | None = None, demo: bool = False, threshold: float = POUR_THRESHOLD
+                ) -> EpisodeResult:
+    """One episode of `task` with the scripted expert: instances drawn from the level's split, random poses.
+    `record` writes a GIF of it from the sim camera; `demo` keeps a 10 Hz demonstration of it."""
+    if task not in TASKS:
+        raise ValueError(f"unknown task '{task}': choose one of {', '.join(TASKS)}")
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    obj = make_object(*BASE["put_in"]["object"])
-    rec = make_object(*BASE["put_in"]["receptacle"])
-    with World(seed) as world:
-        (xa, ya), (xb, yb) = _place_apart(rng, [_footprint_radius(obj), _footprint_radius(rec)])
-        world.add_object(obj.category, obj, (xa, ya), yaw=float(rng.uniform(-np.pi, np.pi)), mass=0.2,
-                         rgba=(0.85, 0.2, 0.15, 1.0))
-        world.add_object(rec.category, rec, (xb, yb), yaw=float(rng.uniform(-np.pi, np.pi)), mass=1.0,
-                         rgba=(0.25, 0.45, 0.85, 1.0))
-        start = np.array([rng.uniform(-0.1, 0.15), rng.uniform(-0.2, 0.2), rng.uniform(0.3, 0.45)])
-        world.move_to(start)
-        world.step(60)
+    scene = sample_scene(task, level, split, rng)
+    with build_world(scene, seed, rng) as world:
         recorder = Recorder().attach(world) if record is not None else None
-        demonstration = record_demonstration(world, "put_in") if demo else None
-        subs = put_in_expert(world, obj, rec)
-        steps = world.steps
+        demonstration = record_demonstration(world, task) if demo else None
+        if task == "put_in":
+            a, b = scene.objects["object"], scene.objects["receptacle"]
+            held = put_in_expert(world, a.category, a, b.category, b)
+            done = held and put_in_success(world, a.category, b.category, b)
+        else:
+            a, b = scene.objects["actor"], scene.objects["target"]
+            held = pour_expert(world, a.category, a, b.category, b)
+            done = held and fraction_inside(world, b.category, Cavity.of(b)) >= threshold
+        steps, step_seconds = world.steps, world.step_seconds
         if recorder is not None and record is not None:
             recorder.save(record)
-    return EpisodeResult("put_in", level, seed, all(subs), subs, steps, round(time.perf_counter() - t0, 3),
-                         demonstration)
+    return EpisodeResult(task, level, seed, bool(done), [bool(held), bool(done)], steps,
+                         round(time.perf_counter() - t0, 3), round(step_seconds, 3),
+                         {role: (o.category, o.seed) for role, o in scene.objects.items()}, demonstration)

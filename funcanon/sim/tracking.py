@@ -3,14 +3,16 @@
 
 `GroundTruthTracker` reads the sim's true pose and adds the failure modes of the paper's analysis: Gaussian
 position and rotation noise, and dropped frames (the last pose is returned again, and `dropped` says so).
-The depth-registration tracker (open3d FPFH + RANSAC, then ICP) is still to come.
+`DepthTracker` registers the object's mesh to the points of a depth image: FPFH features and RANSAC for the
+first pose (inside the segmentation mask), then ICP seeded with the previous pose near where it was.
 """
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
+import trimesh
 from scipy.spatial.transform import Rotation
 
 from funcanon.sim.world import World
@@ -62,3 +64,102 @@ class GroundTruthTracker:
         if not self.dropped:
             self.last = self._observe()
         return self.last.copy()
+
+
+def backproject(K: np.ndarray, depth: np.ndarray, cam_to_world: np.ndarray, mask: np.ndarray | None = None,
+                max_depth: float = 3.0) -> np.ndarray:
+    """World points (N x 3) of the valid depth pixels (OpenCV camera convention), optionally inside `mask`."""
+    v, u = np.nonzero((depth < max_depth) & (mask if mask is not None else True))
+    z = depth[v, u]
+    cam = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=1)
+    return cam @ cam_to_world[:3, :3].T + cam_to_world[:3, 3]
+
+
+def pose_error(estimate: np.ndarray, truth: np.ndarray, symmetric: bool = False) -> tuple[float, float]:
+    """Translation error (m) and rotation error (deg) between two 4x4 poses; for an object symmetric about its
+    z axis only the tilt of that axis counts (any turn about it looks the same)."""
+    if symmetric:
+        cos = float(np.clip(estimate[:3, 2] @ truth[:3, 2], -1.0, 1.0))
+        dr = float(np.arccos(cos))
+    else:
+        dr = float(Rotation.from_matrix(estimate[:3, :3] @ truth[:3, :3].T).magnitude())
+    return float(np.linalg.norm(estimate[:3, 3] - truth[:3, 3])), float(np.degrees(dr))
+
+
+class DepthTracker:
+    """Pose of a known mesh from depth images of a calibrated camera (`cam_to_world`, OpenCV convention)."""
+
+    def __init__(self, mesh: trimesh.Trimesh, cam_to_world: np.ndarray, voxel: float = 0.004, seed: int = 0) -> None:
+        import open3d as o3d
+
+        self.o3d = o3d
+        o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+        self.cam_to_world = np.asarray(cam_to_world, dtype=float)
+        self.voxel = voxel
+        self.seed = seed
+        pts = trimesh.sample.sample_surface_even(mesh, 3000, seed=seed)[0]
+        self.model = self._cloud(pts)
+        self.radius = float(np.linalg.norm(mesh.extents) / 2)
+        self.K: np.ndarray | None = None
+        self.last: np.ndarray | None = None
+
+    def _cloud(self, points: np.ndarray) -> Any:
+        o3d = self.o3d
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=float)))
+        pcd = pcd.voxel_down_sample(self.voxel)
+        pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * self.voxel, max_nn=30))
+        return pcd
+
+    def _fpfh(self, pcd: Any) -> Any:
+        reg = self.o3d.pipelines.registration
+        return reg.compute_fpfh_feature(pcd, self.o3d.geometry.KDTreeSearchParamHybrid(radius=6 * self.voxel,
+                                                                                      max_nn=100))
+
+    def _icp(self, scene: Any, init: np.ndarray) -> np.ndarray:
+        reg = self.o3d.pipelines.registration
+        for dist in (4 * self.voxel, 1.5 * self.voxel):
+            init = reg.registration_icp(self.model, scene, dist, init,
+                                        reg.TransformationEstimationPointToPlane()).transformation
+        return np.asarray(init)
+
+    def register(self, K: np.ndarray, rgb: np.ndarray | None, depth: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """The first pose: global registration (FPFH + RANSAC) of the mesh to the masked points, then ICP."""
+        o3d, reg = self.o3d, self.o3d.pipelines.registration
+        self.K = np.asarray(K, dtype=float)
+        points = backproject(self.K, depth, self.cam_to_world, mask.astype(bool))
+        if len(points) < 30:
+            raise ValueError(f"the object shows only {len(points)} depth points: too few to register")
+        scene = self._cloud(points)
+        o3d.utility.random.seed(self.seed)
+        best = None
+        for _ in range(2):  # RANSAC is randomised: keep the better of two tries
+            result = reg.registration_ransac_based_on_feature_matching(
+                self.model, scene, self._fpfh(self.model), self._fpfh(scene), True, 2 * self.voxel,
+                reg.TransformationEstimationPointToPoint(False), 3,
+                [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+                 reg.CorrespondenceCheckerBasedOnDistance(2 * self.voxel)],
+                reg.RANSACConvergenceCriteria(100000, 0.999))
+            if best is None or result.fitness > best.fitness:
+                best = result
+        assert best is not None
+        self.last = self._icp(scene, np.asarray(best.transformation))
+        return self.last.copy()
+
+    def track(self, rgb: np.ndarray | None, depth: np.ndarray) -> np.ndarray:
+        """The next pose: ICP from the previous one, on the depth points near where the object was."""
+        if self.last is None or self.K is None:
+            raise RuntimeError("call register() before track()")
+        points = backproject(self.K, depth, self.cam_to_world)
+        near = np.linalg.norm(points - self.last[:3, 3], axis=1) < 1.5 * self.radius
+        if near.sum() >= 30:
+            self.last = self._icp(self._cloud(points[near]), self.last)
+        return self.last.copy()
+
+
+def true_pose(world: World, name: str) -> np.ndarray:
+    """An object's ground-truth 4x4 pose."""
+    pos, quat = world.pose(name)
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_quat(quat).as_matrix()
+    m[:3, 3] = pos
+    return m

@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -20,6 +21,7 @@ from funcanon.objects.families import ProceduralObject
 from funcanon.objects.mesh_io import NormalizedMesh
 
 TIME_STEP = 1.0 / 240.0
+SOLVER_ITERATIONS = 15  # contact solver iterations: PyBullet's default 50 costs 1.7x the time, no better here
 TABLE_TOP = 0.626  # height of pybullet_data's table top above its base
 ROBOT_BASE = (-0.55, 0.0, 0.0)
 ARM_JOINTS = tuple(range(7))
@@ -52,6 +54,52 @@ def _write_parts_obj(parts: list[trimesh.Trimesh], path: str) -> None:
         f.write("\n".join(lines) + "\n")
 
 
+class Kinematics:
+    """A physics-free twin of the Panda for inverse kinematics: PyBullet's solver seeds from the body's joint
+    state, so on a twin it can be re-run from its own answer until it converges, within the joint limits,
+    without touching the simulated arm."""
+
+    def __init__(self) -> None:
+        self.client = pb.connect(pb.DIRECT)
+        pb.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
+        self.robot = pb.loadURDF("franka_panda/panda.urdf", ROBOT_BASE, useFixedBase=True,
+                                 physicsClientId=self.client)
+        movable = [j for j in range(pb.getNumJoints(self.robot, physicsClientId=self.client))
+                   if pb.getJointInfo(self.robot, j, physicsClientId=self.client)[2] != pb.JOINT_FIXED]
+        info = [pb.getJointInfo(self.robot, j, physicsClientId=self.client) for j in movable]
+        self.lower = np.array([i[8] for i in info])
+        self.upper = np.array([i[9] for i in info])
+
+    def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """TCP position and quaternion for arm joints q."""
+        for j, v in zip(ARM_JOINTS, q, strict=True):
+            pb.resetJointState(self.robot, j, float(v), physicsClientId=self.client)
+        state = pb.getLinkState(self.robot, TCP_LINK, computeForwardKinematics=True, physicsClientId=self.client)
+        return np.array(state[4]), np.array(state[5])
+
+    def solve(self, seed: np.ndarray, position: np.ndarray, quat: np.ndarray, rounds: int = 4
+              ) -> tuple[np.ndarray, float]:
+        """Arm joints reaching the TCP pose, near `seed`; and the remaining position error (m)."""
+        q = np.clip(np.asarray(seed, dtype=float), self.lower[:7], self.upper[:7])
+        err = np.inf
+        for _ in range(rounds):
+            self.forward(q)
+            rest = np.concatenate([q, [FINGER_OPEN, FINGER_OPEN]])
+            sol = pb.calculateInverseKinematics(
+                self.robot, TCP_LINK, position.tolist(), quat.tolist(), lowerLimits=self.lower.tolist(),
+                upperLimits=self.upper.tolist(), jointRanges=(self.upper - self.lower).tolist(),
+                restPoses=rest.tolist(), maxNumIterations=100, residualThreshold=1e-6, physicsClientId=self.client)
+            q = np.clip(np.array(sol[:7]), self.lower[:7], self.upper[:7])
+            err = float(np.linalg.norm(self.forward(q)[0] - position))
+            if err < 5e-4:
+                break
+        return q, err
+
+    def close(self) -> None:
+        if pb.isConnected(self.client):
+            pb.disconnect(self.client)
+
+
 class World:
     """One isolated PyBullet world (its own client), deterministic for a seed."""
 
@@ -60,10 +108,12 @@ class World:
         self.rng = np.random.default_rng(seed)
         self.time_step = time_step
         self.steps = 0
+        self.step_seconds = 0.0  # wall time spent stepping (physics, joint control, grasp checks, observers)
         pb.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
         pb.setGravity(0, 0, -9.81, physicsClientId=self.client)
         pb.setTimeStep(time_step, physicsClientId=self.client)
-        pb.setPhysicsEngineParameter(deterministicOverlappingPairs=1, physicsClientId=self.client)
+        pb.setPhysicsEngineParameter(deterministicOverlappingPairs=1, numSolverIterations=SOLVER_ITERATIONS,
+                                    physicsClientId=self.client)
         self.table = pb.loadURDF("table/table.urdf", [0, 0, -TABLE_TOP], physicsClientId=self.client)
         self.robot = pb.loadURDF("franka_panda/panda.urdf", ROBOT_BASE, useFixedBase=True,
                                  physicsClientId=self.client)
@@ -79,6 +129,7 @@ class World:
         self._finger_target = FINGER_OPEN
         self._tmp = tempfile.mkdtemp(prefix="funcanon-sim-")
         self._observers: list[tuple[int, Callable[[World], None]]] = []
+        self.kinematics = Kinematics()
 
     def observe(self, callback: Callable[[World], None], every: int) -> None:
         """Call `callback(world)` every `every` physics steps (recorders, demonstration loggers)."""
@@ -87,6 +138,7 @@ class World:
     def close(self) -> None:
         if pb.isConnected(self.client):
             pb.disconnect(self.client)
+        self.kinematics.close()
         shutil.rmtree(self._tmp, ignore_errors=True)
 
     def __enter__(self) -> World:
@@ -142,25 +194,32 @@ class World:
         pos, quat = pb.getBasePositionAndOrientation(self.bodies[name].uid, physicsClientId=self.client)
         return np.array(pos), np.array(quat)
 
+    def velocity(self, name: str) -> np.ndarray:
+        """Linear velocity (m/s) of an object."""
+        return np.array(pb.getBaseVelocity(self.bodies[name].uid, physicsClientId=self.client)[0])
+
     # robot ---------------------------------------------------------------------------------------------
     def ee_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """The gripper TCP's world position and quaternion (x, y, z, w)."""
         state = pb.getLinkState(self.robot, TCP_LINK, computeForwardKinematics=True, physicsClientId=self.client)
         return np.array(state[4]), np.array(state[5])
 
-    def command_pose(self, position: np.ndarray, quat_xyzw: np.ndarray | None = None) -> None:
-        """Set the arm's joint targets to reach a TCP pose (PyBullet's IK; the gripper points down by default)."""
+    def command_pose(self, position: np.ndarray, quat_xyzw: np.ndarray | None = None) -> float:
+        """Set the arm's joint targets to reach a TCP pose (IK on the kinematic twin, seeded with the arm's current
+        targets, within the joint limits; the gripper points down by default). Returns the IK's position
+        residual in metres: large when the pose is out of reach."""
         position = np.asarray(position, dtype=float)
         if position.shape != (3,) or not np.all(np.isfinite(position)):
             raise ValueError("a pose target needs 3 finite coordinates")
         quat = DOWN.as_quat() if quat_xyzw is None else np.asarray(quat_xyzw, dtype=float)
         if quat.shape != (4,) or not np.all(np.isfinite(quat)) or np.linalg.norm(quat) < 1e-6:
             raise ValueError("a pose target needs a finite, non-zero quaternion (x, y, z, w)")
-        quat = quat / np.linalg.norm(quat)
-        q = pb.calculateInverseKinematics(self.robot, TCP_LINK, position.tolist(), quat.tolist(),
-                                          maxNumIterations=100, residualThreshold=1e-5,
-                                          physicsClientId=self.client)
-        self._arm_target = np.array(q[:7])
+        self._arm_target, residual = self.kinematics.solve(self._arm_target, position, quat / np.linalg.norm(quat))
+        return residual
+
+    def arm_targets(self) -> np.ndarray:
+        """The arm's current joint targets (a copy): the seed for planning on the kinematic twin."""
+        return self._arm_target.copy()
 
     def command_gripper(self, closed: bool) -> None:
         """Close or open the fingers; opening releases a held object."""
@@ -192,6 +251,7 @@ class World:
 
     def step(self, n: int = 1) -> None:
         """Advance the physics n steps, driving the joints towards their targets."""
+        t0 = time.perf_counter()
         for _ in range(n):
             pb.setJointMotorControlArray(self.robot, list(ARM_JOINTS), pb.POSITION_CONTROL,
                                          targetPositions=self._arm_target.tolist(), forces=[87.0] * 7,
@@ -205,6 +265,7 @@ class World:
             for every, callback in self._observers:
                 if self.steps % every == 0:
                     callback(self)
+        self.step_seconds += time.perf_counter() - t0
 
     def move_to(self, position: np.ndarray, quat_xyzw: np.ndarray | None = None, tolerance: float = 0.005,
                 max_steps: int = 480, speed: float = 0.3) -> bool:
@@ -228,37 +289,43 @@ class World:
             self.step(8)
         return bool(np.linalg.norm(self.ee_pose()[0] - target) < tolerance)
 
-    # liquid --------------------------------------------------------------------------------------------
-    def fill(self, name: str, n: int = 40, radius: float = 0.006, inner_radius: float | None = None,
-             depth: float | None = None) -> list[int]:
-        """Drop `n` sphere particles into a container's cavity (a cylinder about its axis)."""
-        body = self.bodies[name]
+    # liquid ---------------------------------------------------------------------------------------------
+    def fill(self, name: str, n: int, radius: float, center_xy: tuple[float, float], inner_radius: float,
+             floor: float = 0.0) -> list[int]:
+        """Drop `n` sphere particles into a container: in layers inside a cylinder of `inner_radius` about the
+        vertical axis through `center_xy`, from `floor` up (both in the object's frame)."""
+        if n < 1 or radius <= 0 or inner_radius <= radius:
+            raise ValueError("fill needs n >= 1 particles narrower than the cavity")
         pos, quat = self.pose(name)
-        r_in = inner_radius if inner_radius is not None else 0.5 * float(np.min(body.mesh.extents[:2])) / 2
-        top = float(body.mesh.bounds[1, 2]) if depth is None else depth
         shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=radius, physicsClientId=self.client)
         visual = pb.createVisualShape(pb.GEOM_SPHERE, radius=radius, rgbaColor=[0.2, 0.4, 1.0, 1.0],
                                       physicsClientId=self.client)
         rot = Rotation.from_quat(quat)
+        # a square grid of non-overlapping spheres inside the cylinder, layer on layer, slightly jittered
+        pitch = 2.2 * radius
+        g = np.arange(-inner_radius, inner_radius + 1e-9, pitch)
+        gx, gy = np.meshgrid(g, g)
+        keep = np.hypot(gx, gy) <= inner_radius - radius
+        layer = np.stack([gx[keep], gy[keep]], axis=1)
+        if len(layer) == 0:
+            raise ValueError("the cavity is too narrow for particles of this radius")
         for k in range(n):
-            a, rr = self.rng.uniform(0, 2 * np.pi), r_in * np.sqrt(self.rng.uniform(0, 1)) * 0.7
-            local = np.array([rr * np.cos(a), rr * np.sin(a), 0.03 * top + (k % 8) * 2.1 * radius])
+            dx, dy = layer[k % len(layer)] + self.rng.uniform(-0.05, 0.05, 2) * radius
+            local = np.array([center_xy[0] + dx, center_xy[1] + dy, floor + radius * (1.1 + 2.2 * (k // len(layer)))])
             uid = pb.createMultiBody(0.002, shape, visual, (pos + rot.apply(local)).tolist(),
                                      physicsClientId=self.client)
-            # particles at rest sleep (a still cup of water costs little); contact with a moving body wakes them
-            pb.changeDynamics(uid, -1, lateralFriction=0.1, rollingFriction=0.0,
+            # some friction, so that a stream leaves a tilted rim slowly and lands where it is aimed; particles at
+            # rest sleep (a still cup of water costs little) until a moving body touches them
+            pb.changeDynamics(uid, -1, lateralFriction=0.3, rollingFriction=0.003, spinningFriction=0.003,
                               activationState=pb.ACTIVATION_STATE_ENABLE_SLEEPING, physicsClientId=self.client)
             self.particles.append(uid)
         return self.particles
 
-    def particles_in(self, name: str, inner_radius: float, height: float) -> float:
-        """Fraction of the particles inside a container's cylinder (in its frame)."""
-        if not self.particles:
-            return 0.0
-        pos, quat = self.pose(name)
-        inv = Rotation.from_quat(quat).inv()
-        inside = 0
-        for uid in self.particles:
-            p = inv.apply(np.array(pb.getBasePositionAndOrientation(uid, physicsClientId=self.client)[0]) - pos)
-            inside += int(np.hypot(p[0], p[1]) <= inner_radius and -0.01 <= p[2] <= height)
-        return inside / len(self.particles)
+    def particle_positions(self, frame: str | None = None) -> np.ndarray:
+        """Particle centres (N x 3), in world coordinates or in the frame of object `frame`."""
+        pts = np.array([pb.getBasePositionAndOrientation(uid, physicsClientId=self.client)[0]
+                        for uid in self.particles]).reshape(-1, 3)
+        if frame is None:
+            return pts
+        pos, quat = self.pose(frame)
+        return Rotation.from_quat(quat).inv().apply(pts - pos)

@@ -1,34 +1,64 @@
-"""The put_in task and its scripted expert at pose level; the success check can fail."""
+"""The three tasks with the scripted expert at every level; their success checks can fail."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from funcanon.objects import make_object
-from funcanon.sim.tasks import BASE, put_in_success, run_put_in
+from funcanon.sim.cavity import Cavity, fraction_inside, pour_liquid
+from funcanon.sim.tasks import put_in_success, run_episode
 from funcanon.sim.world import World
 
 
-def test_expert_solves_put_in_at_pose_level() -> None:
-    results = [run_put_in(seed) for seed in range(3)]
-    assert all(r.subtask_success == [True, True] and r.success for r in results)
-    assert len({r.sim_steps for r in results}) > 1  # different poses per seed, different episodes
+@pytest.mark.parametrize(("task", "level", "seed"), [
+    ("put_in", "pose", 0), ("put_in", "instance", 1), ("put_in", "category", 2),
+    ("pour", "pose", 0), ("pour", "instance", 1), ("pour", "category", 2),
+    ("water", "pose", 0), ("water", "instance", 1), ("water", "category", 3),
+])
+def test_expert_solves_each_task_at_each_level(task: str, level: str, seed: int) -> None:
+    r = run_episode(task, level, seed)
+    assert r.subtask_success == [True, True] and r.success, r.instances
 
 
-def test_success_needs_the_object_inside_and_released() -> None:
-    obj = make_object(*BASE["put_in"]["object"])
-    rec = make_object(*BASE["put_in"]["receptacle"])
+def test_levels_draw_their_instances() -> None:
+    pose = run_episode("put_in", "pose", 5)
+    assert pose.instances == {"object": ("can", 26), "receptacle": ("bowl", 6)}
+    cat = run_episode("put_in", "category", 5, split="test")
+    assert cat.instances["object"][0] == "box" and cat.instances["receptacle"][0] == "basket"
+
+
+def test_put_in_success_needs_the_object_inside_and_released() -> None:
+    obj, rec = make_object("can", 26), make_object("bowl", 6)
     with World(seed=1) as w:
-        w.add_object(obj.category, obj, (0.0, -0.2))
-        w.add_object(rec.category, rec, (0.1, 0.15))
+        w.add_object("can", obj, (0.0, -0.2))
+        w.add_object("bowl", rec, (0.1, 0.15))
         w.step(120)
-        assert not put_in_success(w, obj.category, rec)  # on the table beside it
+        assert not put_in_success(w, "can", "bowl", rec)  # on the table beside it
+
+
+def test_pour_success_counts_particles_in_the_target() -> None:
+    mug, bowl = make_object("mug", 0), make_object("bowl", 6)
+    with World(seed=2) as w:
+        w.add_object("mug", mug, (0.0, -0.2))
+        w.add_object("bowl", bowl, (0.1, 0.15))
+        pour_liquid(w, "mug", mug, 12)
+        w.step(240)
+        assert fraction_inside(w, "mug", Cavity.of(mug)) == 1.0
+        assert fraction_inside(w, "bowl", Cavity.of(bowl)) == 0.0  # nothing poured yet
+
+
+def test_unknown_task_or_level_is_refused() -> None:
+    with pytest.raises(ValueError, match="unknown task"):
+        run_episode("juggle")
+    with pytest.raises(ValueError, match="unknown level"):
+        run_episode("pour", "galaxy")
 
 
 def test_deterministic_episode() -> None:
-    a, b = run_put_in(7), run_put_in(7)
+    a, b = run_episode("put_in", "pose", 7), run_episode("put_in", "pose", 7)
     assert a.sim_steps == b.sim_steps and a.subtask_success == b.subtask_success
     assert np.isfinite(a.seconds)
 
@@ -36,7 +66,7 @@ def test_deterministic_episode() -> None:
 def test_an_episode_can_be_watched(tmp_path: Path) -> None:
     from PIL import Image
 
-    r = run_put_in(2, record=tmp_path / "ep.gif")
+    r = run_episode("pour", "pose", 2, record=tmp_path / "ep.gif")
     gif = Image.open(tmp_path / "ep.gif")
     assert r.success and gif.n_frames >= 20 and gif.size == (320, 240)
     first = np.asarray(gif.convert("RGB")).astype(int)
@@ -48,7 +78,7 @@ def test_demonstration_is_recorded_and_segmented(tmp_path: Path) -> None:
     from funcanon.decompose.segment import segment
     from funcanon.demo import Demonstration
 
-    r = run_put_in(4, demo=True)
+    r = run_episode("put_in", "pose", 4, demo=True)
     demo = r.demonstration
     assert demo is not None and demo.hz >= 10 and len(demo) > 30
     assert set(demo.scene) == {"can", "bowl"} and len(demo.scene["can"]["mesh_sha256"]) == 64
@@ -59,3 +89,12 @@ def test_demonstration_is_recorded_and_segmented(tmp_path: Path) -> None:
     assert steps == [("grasp", "robot gripper", "can"), ("place", "can", "bowl")]
     seg = segment(again)
     assert seg[0].end == seg[1].start and again.held[seg[1].start] == "can"
+
+
+def test_a_pour_demonstration_segments_into_grasp_then_pour() -> None:
+    from funcanon.decompose.segment import segment
+
+    r = run_episode("pour", "pose", 6, demo=True)
+    assert r.success and r.demonstration is not None
+    steps = [(s.step.action, s.step.actor, s.step.object) for s in segment(r.demonstration)]
+    assert steps == [("grasp", "robot gripper", "mug"), ("pour", "mug", "bowl")]

@@ -57,3 +57,43 @@ def test_errors(world: World) -> None:
         GroundTruthTracker(world, "ghost")
     with pytest.raises(RuntimeError, match="register"):
         GroundTruthTracker(world, "can").track()
+
+
+def test_depth_tracker_registers_and_follows_a_mug() -> None:
+    import pybullet as pb
+    from scipy.spatial.transform import Rotation
+
+    from funcanon.sim.camera import Camera
+    from funcanon.sim.tracking import DepthTracker, pose_error, true_pose
+
+    mug = make_object("mug", 0)
+    with World(seed=0) as w:
+        w.add_object("mug", mug, (0.05, 0.05), yaw=0.7)
+        w.step(60)
+        cam = Camera(eye=(0.45, -0.45, 0.5), target=(0.05, 0.05, 0.05))
+        rgb, depth, seg = cam.rgbd(w)
+        tracker = DepthTracker(mug.mesh, cam.pose)
+        first = tracker.register(cam.K, rgb, depth, seg == w.bodies["mug"].uid)
+        dt, dr = pose_error(first, true_pose(w, "mug"))
+        assert dt < 0.01 and dr < 3.0
+        uid = w.bodies["mug"].uid
+        for _ in range(5):  # the mug slides and turns; ICP from the last pose follows it
+            p, q = w.pose("mug")
+            pb.resetBasePositionAndOrientation(uid, (p + np.array([0.01, 0.0, 0.0])).tolist(),
+                                               (Rotation.from_euler("z", 0.05) * Rotation.from_quat(q)).as_quat(),
+                                               physicsClientId=w.client)
+            est = tracker.track(None, cam.rgbd(w)[1])
+        dt, dr = pose_error(est, true_pose(w, "mug"))
+        assert dt < 0.01 and dr < 3.0
+        assert pose_error(first, true_pose(w, "mug"))[0] > 0.04  # it did move: the check can fail
+
+
+def test_pose_error_with_symmetry() -> None:
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from funcanon.sim.tracking import pose_error
+
+    a, b = np.eye(4), np.eye(4)
+    b[:3, :3] = Rotation.from_euler("z", 2.0).as_matrix()
+    assert pose_error(a, b)[1] > 100 and pose_error(a, b, symmetric=True)[1] < 1e-6

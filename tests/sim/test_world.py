@@ -9,6 +9,7 @@ import pytest
 import trimesh
 
 from funcanon.objects import make_object
+from funcanon.sim.cavity import fraction_inside, pour_liquid
 from funcanon.sim.world import World
 
 
@@ -46,9 +47,10 @@ def test_closing_on_nothing_holds_nothing(world: World) -> None:
 def test_hollow_cup_holds_particles(world: World) -> None:
     cup = make_object("cup", 0)
     world.add_object("cup", cup, (0.1, 0.1))
-    world.fill("cup", 20, 0.005, inner_radius=float(cup.params["radius_bottom"]) - float(cup.params["wall"]))
+    cavity = pour_liquid(world, "cup", cup, 20, radius=0.005)
     world.step(360)
-    assert world.particles_in("cup", float(cup.params["radius_top"]), float(cup.params["height"])) == 1.0
+    assert fraction_inside(world, "cup", cavity) == 1.0
+    assert np.all(world.particle_positions()[:, 2] > 0.0)  # none fell through the floor
 
 
 def test_bad_pose_targets_are_refused(world: World) -> None:
@@ -67,7 +69,7 @@ def test_deterministic_for_a_seed() -> None:
         with World(seed=3) as w:
             cup = make_object("cup", 1)
             w.add_object("cup", cup, (0.05, -0.1), yaw=0.4)
-            w.fill("cup", 10, 0.005, inner_radius=float(cup.params["radius_bottom"]) - float(cup.params["wall"]))
+            pour_liquid(w, "cup", cup, 10, radius=0.005)
             w.step(200)
             finals.append(np.concatenate([w.pose("cup")[0], w.ee_pose()[0]]))
     assert np.allclose(finals[0], finals[1])
