@@ -3,7 +3,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 export REDIS_URL ?= redis://127.0.0.1:6379/0
 
-.PHONY: setup demo test lint bench clean images
+.PHONY: setup demo test lint bench clean images protos
 
 $(VENV)/.installed: pyproject.toml constraints.txt scripts/setup.sh
 	bash scripts/setup.sh
@@ -28,6 +28,12 @@ bench: setup
 	$(BIN)/python bench/decompose.py
 	$(BIN)/python bench/align_service.py
 	$(BIN)/python bench/align.py
+	$(BIN)/python bench/sim.py
+
+# gRPC code for services/ from protos/ (checked in; tests/services/test_protos.py checks it is current)
+protos: setup
+	$(BIN)/python -m grpc_tools.protoc -Iservices/gen=protos --python_out=. --grpc_python_out=. --pyi_out=. \
+		$$(find protos -name '*.proto')
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

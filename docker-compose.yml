@@ -64,3 +64,25 @@ services:
       interval: 10s
       timeout: 3s
       retries: 5
+
+  sim:
+    <<: *service
+    build:
+      context: .
+      dockerfile: services/sim/Dockerfile
+      args: { BASE_IMAGE: "funcanon-base:latest" }
+    image: funcanon-sim:latest
+    command: ["python", "-m", "services.sim"]
+    environment:
+      <<: *env
+      FUNCANON_HOST: 0.0.0.0
+      FUNCANON_PORT: "8004"
+      FUNCANON_GRPC_PORT: "50052"
+      FUNCANON_MAX_SESSIONS: ${FUNCANON_SIM_MAX_SESSIONS:-8}
+      FUNCANON_IDLE_TIMEOUT_S: ${FUNCANON_SIM_IDLE_TIMEOUT_S:-300}
+    ports: ["8004:8004", "50052:50052"]
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8004/healthz', timeout=2)"]
+      interval: 10s
+      timeout: 3s
+      retries: 5

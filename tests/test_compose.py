@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from pathlib import Path
 from typing import Any
 
@@ -36,9 +37,12 @@ def test_every_command_names_an_importable_app() -> None:
         if "build" not in svc:
             continue
         cmd = svc["command"]
-        assert cmd[0] == "uvicorn", f"{name}: expected a uvicorn command"
-        module, attr = cmd[1].split(":")
-        assert getattr(importlib.import_module(module), attr) is not None
+        if cmd[0] == "uvicorn":
+            module, attr = cmd[1].split(":")
+            assert getattr(importlib.import_module(module), attr) is not None
+        else:  # `python -m package`: the package has a __main__
+            assert cmd[:2] == ["python", "-m"], f"{name}: expected uvicorn or python -m"
+            assert importlib.util.find_spec(cmd[2] + ".__main__") is not None, f"{name}: no {cmd[2]}.__main__"
         dockerfile = ROOT / svc["build"]["dockerfile"]
         text = dockerfile.read_text()
         assert "FROM ${BASE_IMAGE}" in text, f"{dockerfile} must build on the shared base image"

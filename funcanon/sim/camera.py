@@ -41,7 +41,7 @@ class Camera:
     def K(self) -> np.ndarray:
         """Pinhole intrinsics (OpenCV convention, pixels)."""
         f = self.height / 2 / np.tan(np.radians(self.fov_deg) / 2)
-        return np.array([[f, 0.0, self.width / 2], [0.0, f, self.height / 2], [0.0, 0.0, 1.0]])
+        return np.array([[f, 0.0, (self.width - 1) / 2], [0.0, f, (self.height - 1) / 2], [0.0, 0.0, 1.0]])
 
     @property
     def pose(self) -> np.ndarray:

@@ -147,7 +147,7 @@ def pour_lips(obj: ProceduralObject, direction: np.ndarray) -> list[tuple[np.nda
     spout = c[lab == "spout"]
     if len(spout) == 0:
         return [*lips, (rim[int(np.argmin(front))], pitch)]
-    if spout[:, 2].max() >= obj.mesh.bounds[1, 2] - 0.1 * obj.mesh.extents[2]:  # a pouring lip at the rim
+    if spout[:, 2].min() >= obj.mesh.bounds[1, 2] - 0.2 * obj.mesh.extents[2]:  # a pouring lip at the rim
         return [*lips, (spout[int(np.argmin((spout[:, :2] - np.asarray(obj.axis_xy)) @ direction))], pitch)]
     return lips  # a spout low on the body stands in front of the rim
 

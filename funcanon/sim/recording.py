@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-import pybullet as pb
 
 from funcanon.demo import Demonstration
 from funcanon.objects.mesh_io import mesh_sha256
-from funcanon.sim.world import FINGERS, World
+from funcanon.sim.world import World
 
 
 def record_demonstration(world: World, task: str, hz: float = 10.0) -> Demonstration:
@@ -21,8 +20,7 @@ def record_demonstration(world: World, task: str, hz: float = 10.0) -> Demonstra
         demo.times.append(w.steps * w.time_step)
         pos, quat = w.ee_pose()
         demo.ee.append(np.concatenate([pos, quat]))
-        opening = sum(pb.getJointState(w.robot, f, physicsClientId=w.client)[0] for f in FINGERS)
-        demo.gripper.append(float(opening))
+        demo.gripper.append(w.gripper_opening())
         demo.held.append(w.held() or "")
         for name in demo.objects:
             p, q = w.pose(name)

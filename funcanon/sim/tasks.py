@@ -123,6 +123,15 @@ def build_world(scene: Scene, seed: int, rng: np.random.Generator) -> World:
     return world
 
 
+def succeeded(world: World, scene: Scene, threshold: float = POUR_THRESHOLD) -> bool:
+    """The task's success check on the world as it is now."""
+    if scene.task == "put_in":
+        rec = scene.objects["receptacle"]
+        return put_in_success(world, scene.name("object"), rec.category, rec)
+    target = scene.objects["target"]
+    return fraction_inside(world, target.category, Cavity.of(target)) >= threshold
+
+
 def run_episode(task: str, level: str = "pose", seed: int = 0, split: str = "test",
                 record: str | Path | None = None, demo: bool = False, threshold: float = POUR_THRESHOLD
                 ) -> EpisodeResult:
@@ -136,14 +145,10 @@ def run_episode(task: str, level: str = "pose", seed: int = 0, split: str = "tes
     with build_world(scene, seed, rng) as world:
         recorder = Recorder().attach(world) if record is not None else None
         demonstration = record_demonstration(world, task) if demo else None
-        if task == "put_in":
-            a, b = scene.objects["object"], scene.objects["receptacle"]
-            held = put_in_expert(world, a.category, a, b.category, b)
-            done = held and put_in_success(world, a.category, b.category, b)
-        else:
-            a, b = scene.objects["actor"], scene.objects["target"]
-            held = pour_expert(world, a.category, a, b.category, b)
-            done = held and fraction_inside(world, b.category, Cavity.of(b)) >= threshold
+        a, b = (scene.objects[r] for r in splits.roles(task))
+        expert = put_in_expert if task == "put_in" else pour_expert
+        held = expert(world, a.category, a, b.category, b)
+        done = held and succeeded(world, scene, threshold)
         steps, step_seconds = world.steps, world.step_seconds
         if recorder is not None and record is not None:
             recorder.save(record)

@@ -217,6 +217,10 @@ class World:
         self._arm_target, residual = self.kinematics.solve(self._arm_target, position, quat / np.linalg.norm(quat))
         return residual
 
+    def gripper_opening(self) -> float:
+        """Distance between the fingers (m)."""
+        return float(sum(pb.getJointState(self.robot, f, physicsClientId=self.client)[0] for f in FINGERS))
+
     def arm_targets(self) -> np.ndarray:
         """The arm's current joint targets (a copy): the seed for planning on the kinematic twin."""
         return self._arm_target.copy()

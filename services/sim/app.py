@@ -1,0 +1,115 @@
+"""Sim service, HTTP mirror of SimService: sessions, observe, command, step, success, render. Transport only;
+the work is funcanon.sim.session. `python -m services.sim` serves this and the gRPC server on one pool."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import numpy as np
+from fastapi import FastAPI, Query, Request
+from fastapi.responses import JSONResponse, Response
+from pydantic import BaseModel, Field
+
+from funcanon.sim.session import MAX_STEPS_PER_CALL, Session, SessionPool, SimObservation
+from services.common.app import create_service_app
+from services.sim.errors import EXPECTED, status_of
+from services.sim.settings import SimSettings
+
+
+class ResetRequest(BaseModel):
+    task: str = Field(examples=["pour"])
+    level: str = "pose"
+    seed: int = 0
+    split: str = "test"
+
+
+class PoseRequest(BaseModel):
+    position: list[float] = Field(min_length=3, max_length=3, examples=[[0.1, 0.0, 0.3]])
+    quaternion: list[float] = Field(default=[1.0, 0.0, 0.0, 0.0], min_length=4, max_length=4)
+
+
+class GripperRequest(BaseModel):
+    closed: bool
+
+
+class StepRequest(BaseModel):
+    steps: int = Field(default=24, ge=1, le=MAX_STEPS_PER_CALL)
+
+
+def create_app(settings: SimSettings | None = None, pool: SessionPool | None = None) -> FastAPI:
+    settings = settings or SimSettings()
+    pool = pool or SessionPool(settings.max_sessions, settings.idle_timeout_s)
+    app = create_service_app("sim", settings)
+    app.state.pool = pool
+
+    @app.exception_handler(ValueError)
+    @app.exception_handler(OverflowError)
+    @app.exception_handler(KeyError)
+    async def _expected(_: Request, exc: Exception) -> JSONResponse:
+        if not isinstance(exc, EXPECTED):
+            raise exc
+        http, _, message = status_of(exc)
+        return JSONResponse({"detail": message}, status_code=http)
+
+    def session(session_id: str) -> Session:
+        return pool.get(session_id)
+
+    @app.post("/sessions", status_code=201, responses={422: {"description": "unknown task, level or split"},
+                                                       429: {"description": "all sessions in use"}})
+    def reset(req: ResetRequest) -> SimObservation:
+        """A new world for a task at a level; returns its first observation (with `session_id`)."""
+        s = pool.create(req.task, req.level, req.seed, req.split)
+        with s.lock:
+            return s.observe()
+
+    @app.get("/sessions/{session_id}", responses={404: {"description": "no such session"}})
+    def observe(session_id: str) -> SimObservation:
+        s = session(session_id)
+        with s.lock:
+            return s.observe()
+
+    @app.post("/sessions/{session_id}/pose", responses={404: {}, 422: {"description": "NaN or bad quaternion"}})
+    def command_pose(session_id: str, req: PoseRequest) -> dict[str, float]:
+        """Set an end-effector pose target (IK); `ik_residual` is large when it is out of reach."""
+        s = session(session_id)
+        with s.lock:
+            return {"ik_residual": s.command_pose(np.array(req.position), np.array(req.quaternion))}
+
+    @app.post("/sessions/{session_id}/gripper", responses={404: {}})
+    def command_gripper(session_id: str, req: GripperRequest) -> SimObservation:
+        s = session(session_id)
+        with s.lock:
+            s.command_gripper(req.closed)
+            return s.observe()
+
+    @app.post("/sessions/{session_id}/step", responses={404: {}})
+    def step(session_id: str, req: StepRequest) -> SimObservation:
+        """Advance the physics (1/240 s a step)."""
+        s = session(session_id)
+        with s.lock:
+            s.step(req.steps)
+            return s.observe()
+
+    @app.get("/sessions/{session_id}/success", responses={404: {}})
+    def success(session_id: str) -> dict[str, object]:
+        s = session(session_id)
+        with s.lock:
+            subs = s.success()
+        return {"success": subs[1], "subtask_success": subs}
+
+    @app.get("/sessions/{session_id}/render.png", response_class=Response, responses={404: {}, 422: {}})
+    def render(session_id: str, width: Annotated[int, Query(ge=16, le=1280)] = 320,
+               height: Annotated[int, Query(ge=16, le=960)] = 240) -> Response:
+        s = session(session_id)
+        with s.lock:
+            return Response(s.render_png(width, height), media_type="image/png")
+
+    @app.delete("/sessions/{session_id}", status_code=204, responses={404: {}})
+    def close(session_id: str) -> Response:
+        pool.close(session_id)
+        return Response(status_code=204)
+
+    return app
+
+
+app = create_app()
