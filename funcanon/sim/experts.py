@@ -270,6 +270,23 @@ def _reachable(world: World, plan: PourPlan, clearance: float, samples: int, tol
     return True
 
 
+def _correct_aim(world: World, a: str, cavity: Cavity, plan: PourPlan, aimed: np.ndarray, limit: float,
+                 gain: float = 0.5) -> None:
+    """Watch the stream (the oracle sees the particles): predict where the falling ones cross the target's rim
+    height and move the lip against the miss, at most `limit` (m) from where it was first aimed."""
+    pts, vel = world.particle_positions(), world.particle_velocities()
+    out = ~cavity.contains(world.particle_positions(frame=a))
+    falling = out & (pts[:, 2] > plan.rim_z + 0.005) & (vel[:, 2] < -0.05)
+    if falling.sum() < 2:
+        return
+    p, v, g = pts[falling], vel[falling], 9.81
+    t = (v[:, 2] + np.sqrt(v[:, 2] ** 2 + 2 * g * (p[:, 2] - plan.rim_z))) / g
+    miss = (p[:, :2] + v[:, :2] * t[:, None]).mean(axis=0) - plan.target_xy
+    shift = plan.lip_xy - gain * miss - aimed
+    norm = float(np.linalg.norm(shift))
+    plan.lip_xy = aimed + (shift if norm <= limit else shift * limit / norm)
+
+
 def pour_expert(world: World, a: str, actor: ProceduralObject, b: str, target: ProceduralObject,
                 clearance: float = 0.01, lead: float = 0.4, tilt_steps: int = 30
                 ) -> bool:
@@ -295,10 +312,12 @@ def pour_expert(world: World, a: str, actor: ProceduralObject, b: str, target: P
     # quickly to where the liquid reaches the rim, then slowly: a stream that leaves as soon as the wall passes
     # the horizontal leaves slowly and lands where it is aimed
     brim = min(np.radians(80.0), 0.7 * tilt)
-    for theta in [*np.linspace(0.0, brim, tilt_steps // 3), *np.linspace(brim, tilt, tilt_steps)]:
+    cavity, aimed = Cavity.of(actor), plan.lip_xy.copy()
+    hold = [tilt] * 20  # then hold while it runs out
+    for theta in [*np.linspace(0.0, brim, tilt_steps // 3), *np.linspace(brim, tilt, tilt_steps), *hold]:
         world.command_pose(*plan.hand(float(theta), clearance))
         world.step(12)
-    world.step(240)
+        _correct_aim(world, a, cavity, plan, aimed, limit=0.6 * plan.target_radius)
     for theta in np.linspace(tilt, 0.0, tilt_steps // 2):
         world.command_pose(*plan.hand(float(theta), clearance + 0.03))
         world.step(8)

@@ -325,6 +325,11 @@ class World:
             self.particles.append(uid)
         return self.particles
 
+    def particle_velocities(self) -> np.ndarray:
+        """Particle linear velocities (N x 3, world frame, m/s)."""
+        return np.array([pb.getBaseVelocity(uid, physicsClientId=self.client)[0]
+                         for uid in self.particles]).reshape(-1, 3)
+
     def particle_positions(self, frame: str | None = None) -> np.ndarray:
         """Particle centres (N x 3), in world coordinates or in the frame of object `frame`."""
         pts = np.array([pb.getBasePositionAndOrientation(uid, physicsClientId=self.client)[0]
