@@ -287,6 +287,13 @@ def _correct_aim(world: World, a: str, cavity: Cavity, plan: PourPlan, aimed: np
     plan.lip_xy = aimed + (shift if norm <= limit else shift * limit / norm)
 
 
+def _settled(world: World, a: str, cavity: Cavity, rim_z: float) -> bool:
+    """Nothing left to pour: at most one particle in vessel `a` and none still falling above the rim."""
+    pts, vel = world.particle_positions(), world.particle_velocities()
+    falling = (pts[:, 2] > rim_z) & (vel[:, 2] < -0.05)
+    return int(cavity.contains(world.particle_positions(frame=a)).sum()) <= 1 and not falling.any()
+
+
 def pour_expert(world: World, a: str, actor: ProceduralObject, b: str, target: ProceduralObject,
                 clearance: float = 0.01, lead: float = 0.4, tilt_steps: int = 30
                 ) -> bool:
@@ -313,11 +320,13 @@ def pour_expert(world: World, a: str, actor: ProceduralObject, b: str, target: P
     # the horizontal leaves slowly and lands where it is aimed
     brim = min(np.radians(80.0), 0.7 * tilt)
     cavity, aimed = Cavity.of(actor), plan.lip_xy.copy()
-    hold = [tilt] * 20  # then hold while it runs out
-    for theta in [*np.linspace(0.0, brim, tilt_steps // 3), *np.linspace(brim, tilt, tilt_steps), *hold]:
+    hold = [tilt] * 60  # then hold while it runs out: 3 s at most, less once the vessel is empty
+    for k, theta in enumerate([*np.linspace(0.0, brim, tilt_steps // 3), *np.linspace(brim, tilt, tilt_steps), *hold]):
         world.command_pose(*plan.hand(float(theta), clearance))
         world.step(12)
         _correct_aim(world, a, cavity, plan, aimed, limit=0.6 * plan.target_radius)
+        if k >= tilt_steps + tilt_steps // 3 + 20 and _settled(world, a, cavity, plan.rim_z):
+            break
     for theta in np.linspace(tilt, 0.0, tilt_steps // 2):
         world.command_pose(*plan.hand(float(theta), clearance + 0.03))
         world.step(8)
