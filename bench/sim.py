@@ -20,8 +20,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from funcanon.cli import subtask_rates  # noqa: E402
-from funcanon.sim.tasks import TASKS, EpisodeResult, run_episode  # noqa: E402
+from funcanon.sim.tasks import TASKS, EpisodeResult, run_episode, subtask_rates  # noqa: E402
 
 LEVELS = ("pose", "instance", "category")
 

@@ -134,12 +134,6 @@ def align(
         typer.echo(f"preview: {preview}")
 
 
-def subtask_rates(subtasks: list[list[bool]]) -> list[float]:
-    """The paper's Sub1-SR and Sub2-SR: Sub2 successes over Sub1 successes."""
-    n1 = sum(s[0] for s in subtasks)
-    return [round(n1 / max(1, len(subtasks)), 4), round(sum(s[0] and s[1] for s in subtasks) / max(1, n1), 4)]
-
-
 @sim_app.command("expert")
 def sim_expert(
     task: Annotated[str, typer.Option(help="put_in, pour or water")],
@@ -157,7 +151,7 @@ def sim_expert(
     from rich.progress import Progress
 
     from funcanon.sim import splits
-    from funcanon.sim.tasks import TASKS, run_episode
+    from funcanon.sim.tasks import TASKS, run_episode, subtask_rates
 
     if task not in TASKS:
         fail(f"unknown task '{task}': choose one of {', '.join(TASKS)}")

@@ -16,6 +16,7 @@ import trimesh
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from funcanon.geometry import wrap
 from funcanon.objects.families import ProceduralObject
 from funcanon.sim.cavity import Cavity
 from funcanon.sim.world import DOWN, ROBOT_BASE, World
@@ -23,10 +24,6 @@ from funcanon.sim.world import DOWN, ROBOT_BASE, World
 
 def _up(dz: float) -> np.ndarray:
     return np.array([0.0, 0.0, dz])
-
-
-def _wrap(a: float) -> float:
-    return float(np.angle(np.exp(1j * a)))
 
 
 def world_points(world: World, name: str, local: np.ndarray) -> np.ndarray:
@@ -42,8 +39,8 @@ def _top_down(world: World, name: str, closing_local: np.ndarray) -> Rotation:
     closing = Rotation.from_quat(quat).apply(np.array([closing_local[0], closing_local[1], 0.0]))
     yaw = float(np.arctan2(closing[1], closing[0])) + np.pi / 2  # DOWN closes its fingers along world -y
     radial = float(np.arctan2(pos[1] - ROBOT_BASE[1], pos[0] - ROBOT_BASE[0]))
-    yaw = min((yaw, yaw + np.pi), key=lambda a: abs(_wrap(a - radial)))
-    return Rotation.from_euler("z", radial + _wrap(yaw - radial)) * DOWN
+    yaw = min((yaw, yaw + np.pi), key=lambda a: abs(wrap(a - radial)))
+    return Rotation.from_euler("z", radial + wrap(yaw - radial)) * DOWN
 
 
 def closing_direction(obj: ProceduralObject) -> np.ndarray:
@@ -181,16 +178,23 @@ class PourPlan:
     cavity_hand: np.ndarray  # the vessel's inner wall and floor
     tilt: float = 0.0  # rad: how far to tilt, set by `empty_at`
 
-    def hand(self, theta: float, clearance: float) -> tuple[np.ndarray, np.ndarray]:
-        """TCP pose at tilt `theta` (rad): the lip `clearance` above the target's rim, or higher where the vessel
-        or the hand would otherwise come down on the target."""
-        r = Rotation.from_rotvec(self.axis * self.sign * theta) * self.carry
-        lip = r.apply(self.lip_hand)
-        pts = r.apply(self.points_hand) - lip  # relative to the lip
+    def rotation(self, theta: float) -> Rotation:
+        """The hand's orientation at tilt `theta` (rad)."""
+        return Rotation.from_rotvec(self.axis * self.sign * theta) * self.carry
+
+    def lip_world(self, theta: float, clearance: float) -> np.ndarray:
+        """Where the lip is at tilt `theta`: over `lip_xy`, `clearance` above the target's rim, or higher where the
+        vessel or the hand would otherwise come down on the target."""
+        r = self.rotation(theta)
+        pts = r.apply(self.points_hand) - r.apply(self.lip_hand)  # relative to the lip
         over = np.linalg.norm(pts[:, :2] + self.lip_xy - self.target_xy, axis=1) < self.target_radius + 0.02
         lowest = float(pts[over, 2].min()) if over.any() else 0.0
-        lip_world = np.array([self.lip_xy[0], self.lip_xy[1], self.rim_z + clearance + max(0.0, -lowest)])
-        return lip_world - lip, r.as_quat()
+        return np.array([self.lip_xy[0], self.lip_xy[1], self.rim_z + clearance + max(0.0, -lowest)])
+
+    def hand(self, theta: float, clearance: float) -> tuple[np.ndarray, np.ndarray]:
+        """TCP pose at tilt `theta` (rad) that puts the lip at `lip_world`."""
+        r = self.rotation(theta)
+        return self.lip_world(theta, clearance) - r.apply(self.lip_hand), r.as_quat()
 
     def empty_at(self, slope_deg: float, limit: float) -> float:
         """The least tilt (rad, at most `limit`) at which every point of the cavity lies above the lip at a slope of
@@ -199,17 +203,13 @@ class PourPlan:
         across = np.cross(self.axis, [0.0, 0.0, 1.0])
         across /= np.linalg.norm(across)
         for theta in np.radians(np.arange(60.0, 181.0, 2.5)):
-            r = Rotation.from_rotvec(self.axis * self.sign * theta) * self.carry
+            r = self.rotation(theta)
             rel = r.apply(self.cavity_hand) - r.apply(self.lip_hand)
             run = np.abs(rel @ across)
             far = run > 0.01
             if rel[:, 2].min() >= -0.002 and np.all(rel[far, 2] >= slope * run[far]):
                 return float(min(theta, limit))
         return limit
-
-    def carry_lip_z(self, theta: float) -> float:
-        """The lip's height above the TCP at tilt `theta`."""
-        return float((Rotation.from_rotvec(self.axis * self.sign * theta) * self.carry).apply(self.lip_hand)[2])
 
 
 def plan_pour(world: World, a: str, actor: ProceduralObject, b: str, target: ProceduralObject,
@@ -237,7 +237,7 @@ def plan_pour(world: World, a: str, actor: ProceduralObject, b: str, target: Pro
         outward = (hand * in_hand).apply(np.array([*(lip[:2] - np.asarray(actor.axis_xy)), 0.0]))
         now = float(np.arctan2(outward[1], outward[0]))
         for heading in np.radians(np.arange(-180, 180, 15)):
-            turn = _wrap(heading - now)
+            turn = wrap(heading - now)
             carry = Rotation.from_euler("z", turn) * hand
             axis = carry.apply(tilt_axis)
             drop = [(Rotation.from_rotvec(axis * s * 0.3) * carry).apply(lip_hand - middle)[2] for s in (1.0, -1.0)]
@@ -250,8 +250,7 @@ def plan_pour(world: World, a: str, actor: ProceduralObject, b: str, target: Pro
                 tilt = plan.empty_at(slope_deg, max_tilt) if tilt is None else tilt
                 plan.tilt = tilt
                 # lowest pour first (the hand and the body kept off the target), then the least turn
-                height = max(plan.hand(th, clearance)[0][2] + plan.carry_lip_z(th)
-                             for th in np.linspace(0.6, 1, 3) * plan.tilt)
+                height = max(plan.lip_world(th, clearance)[2] for th in np.linspace(0.6, 1, 3) * plan.tilt)
                 candidates.append((round(height, 2), abs(turn) + abs(shift), plan))
     candidates.sort(key=lambda c: (c[0], c[1]))
     for _, _, plan in candidates:
@@ -270,13 +269,28 @@ def _reachable(world: World, plan: PourPlan, clearance: float, samples: int, tol
     return True
 
 
-def _correct_aim(world: World, a: str, cavity: Cavity, plan: PourPlan, aimed: np.ndarray, limit: float,
-                 gain: float = 0.5) -> None:
+@dataclass
+class Stream:
+    """The particles as the oracle sees them in one control cycle: positions, velocities, which are in the vessel."""
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    in_vessel: np.ndarray
+
+    @classmethod
+    def observe(cls, world: World, a: str, cavity: Cavity) -> Stream:
+        return cls(world.particle_positions(), world.particle_velocities(),
+                   cavity.contains(world.particle_positions(frame=a)))
+
+    def falling(self, above_z: float) -> np.ndarray:
+        return (self.positions[:, 2] > above_z) & (self.velocities[:, 2] < -0.05)
+
+
+def _correct_aim(stream: Stream, plan: PourPlan, aimed: np.ndarray, limit: float, gain: float = 0.5) -> None:
     """Watch the stream (the oracle sees the particles): predict where the falling ones cross the target's rim
     height and move the lip against the miss, at most `limit` (m) from where it was first aimed."""
-    pts, vel = world.particle_positions(), world.particle_velocities()
-    out = ~cavity.contains(world.particle_positions(frame=a))
-    falling = out & (pts[:, 2] > plan.rim_z + 0.005) & (vel[:, 2] < -0.05)
+    pts, vel = stream.positions, stream.velocities
+    falling = ~stream.in_vessel & stream.falling(plan.rim_z + 0.005)
     if falling.sum() < 2:
         return
     p, v, g = pts[falling], vel[falling], 9.81
@@ -287,11 +301,9 @@ def _correct_aim(world: World, a: str, cavity: Cavity, plan: PourPlan, aimed: np
     plan.lip_xy = aimed + (shift if norm <= limit else shift * limit / norm)
 
 
-def _settled(world: World, a: str, cavity: Cavity, rim_z: float) -> bool:
-    """Nothing left to pour: at most one particle in vessel `a` and none still falling above the rim."""
-    pts, vel = world.particle_positions(), world.particle_velocities()
-    falling = (pts[:, 2] > rim_z) & (vel[:, 2] < -0.05)
-    return int(cavity.contains(world.particle_positions(frame=a)).sum()) <= 1 and not falling.any()
+def _settled(stream: Stream, rim_z: float) -> bool:
+    """Nothing left to pour: at most one particle in the vessel and none still falling above the rim."""
+    return int(stream.in_vessel.sum()) <= 1 and not stream.falling(rim_z).any()
 
 
 def pour_expert(world: World, a: str, actor: ProceduralObject, b: str, target: ProceduralObject,
@@ -320,12 +332,14 @@ def pour_expert(world: World, a: str, actor: ProceduralObject, b: str, target: P
     # the horizontal leaves slowly and lands where it is aimed
     brim = min(np.radians(80.0), 0.7 * tilt)
     cavity, aimed = Cavity.of(actor), plan.lip_xy.copy()
-    hold = [tilt] * 60  # then hold while it runs out: 3 s at most, less once the vessel is empty
-    for k, theta in enumerate([*np.linspace(0.0, brim, tilt_steps // 3), *np.linspace(brim, tilt, tilt_steps), *hold]):
+    ramp = [*np.linspace(0.0, brim, tilt_steps // 3), *np.linspace(brim, tilt, tilt_steps)]
+    hold = [tilt] * 60  # then hold while it runs out: 3 s at most, less (after 1 s) once the vessel is empty
+    for k, theta in enumerate([*ramp, *hold]):
         world.command_pose(*plan.hand(float(theta), clearance))
         world.step(12)
-        _correct_aim(world, a, cavity, plan, aimed, limit=0.6 * plan.target_radius)
-        if k >= tilt_steps + tilt_steps // 3 + 20 and _settled(world, a, cavity, plan.rim_z):
+        stream = Stream.observe(world, a, cavity)
+        _correct_aim(stream, plan, aimed, limit=0.6 * plan.target_radius)
+        if k >= len(ramp) + 20 and _settled(stream, plan.rim_z):
             break
     for theta in np.linspace(tilt, 0.0, tilt_steps // 2):
         world.command_pose(*plan.hand(float(theta), clearance + 0.03))

@@ -37,7 +37,7 @@ DESIGN: dict[str, dict[str, tuple[tuple[str, int], list[str], list[str]]]] = {
 }
 
 
-def usable(task: str, role: str, obj: ProceduralObject) -> bool:
+def usable(role: str, obj: ProceduralObject) -> bool:
     """Whether the robot can play this role with the object at all (what any expert or policy needs)."""
     try:
         if role == "object":
@@ -57,7 +57,7 @@ def _seeds(task: str, role: str, category: str, skip: set[int], n: int) -> list[
     seeds: list[int] = []
     seed = 0
     while len(seeds) < n:
-        if seed not in skip and usable(task, role, make_object(category, seed)):
+        if seed not in skip and usable(role, make_object(category, seed)):
             seeds.append(seed)
         seed += 1
         if seed > 500:

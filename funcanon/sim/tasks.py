@@ -123,6 +123,12 @@ def build_world(scene: Scene, seed: int, rng: np.random.Generator) -> World:
     return world
 
 
+def subtask_rates(subtasks: list[list[bool]]) -> list[float]:
+    """The paper's Sub1-SR and Sub2-SR: Sub2 successes over Sub1 successes."""
+    n1 = sum(s[0] for s in subtasks)
+    return [round(n1 / max(1, len(subtasks)), 4), round(sum(s[0] and s[1] for s in subtasks) / max(1, n1), 4)]
+
+
 def succeeded(world: World, scene: Scene, threshold: float = POUR_THRESHOLD) -> bool:
     """The task's success check on the world as it is now."""
     if scene.task == "put_in":

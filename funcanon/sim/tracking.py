@@ -41,12 +41,11 @@ class GroundTruthTracker:
         self.dropped = False
 
     def _observe(self) -> np.ndarray:
-        pos, quat = self.world.pose(self.name)
+        m = true_pose(self.world, self.name)
         noise_rot = Rotation.from_rotvec(self.rng.normal(0.0, self.rotation_sigma, 3) if self.rotation_sigma else
                                          np.zeros(3))
-        m = np.eye(4)
-        m[:3, :3] = (noise_rot * Rotation.from_quat(quat)).as_matrix()
-        m[:3, 3] = pos + (self.rng.normal(0.0, self.position_sigma, 3) if self.position_sigma else 0.0)
+        m[:3, :3] = noise_rot.as_matrix() @ m[:3, :3]
+        m[:3, 3] += self.rng.normal(0.0, self.position_sigma, 3) if self.position_sigma else 0.0
         return m
 
     def register(self, K: np.ndarray | None = None, rgb: np.ndarray | None = None, depth: np.ndarray | None = None,

@@ -42,14 +42,12 @@ def create_app(settings: SimSettings | None = None, pool: SessionPool | None = N
     app = create_service_app("sim", settings)
     app.state.pool = pool
 
-    @app.exception_handler(ValueError)
-    @app.exception_handler(OverflowError)
-    @app.exception_handler(KeyError)
     async def _expected(_: Request, exc: Exception) -> JSONResponse:
-        if not isinstance(exc, EXPECTED):
-            raise exc
         http, _, message = status_of(exc)
         return JSONResponse({"detail": message}, status_code=http)
+
+    for kind in EXPECTED:
+        app.add_exception_handler(kind, _expected)
 
     def session(session_id: str) -> Session:
         return pool.get(session_id)
