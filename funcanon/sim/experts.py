@@ -307,8 +307,8 @@ def _settled(stream: Stream, rim_z: float) -> bool:
 
 
 def pour_expert(world: World, a: str, actor: ProceduralObject, b: str, target: ProceduralObject,
-                clearance: float = 0.01, lead: float = 0.4, tilt_steps: int = 30
-                ) -> bool:
+                clearance: float = 0.01, lead: float = 0.4, tilt_steps: int = 30,
+                max_tilt: float = np.radians(160.0)) -> bool:
     """Pinch vessel `a` by its handle, lift it and pour it into `b` sideways; returns whether the grasp held
     (sub-task 1). Whether the pour succeeded is the task's to judge, from the particles."""
     grasp = handle_grasp(actor)
@@ -321,7 +321,7 @@ def pour_expert(world: World, a: str, actor: ProceduralObject, b: str, target: P
     world.step(90)
     held = world.held() == a
     world.move_to(world.ee_pose()[0] + _up(0.15), quat)
-    plan = plan_pour(world, a, actor, b, target, grasp, clearance, lead) if held else None
+    plan = plan_pour(world, a, actor, b, target, grasp, clearance, lead, max_tilt=max_tilt) if held else None
     if plan is None:
         return held
     tilt = plan.tilt
@@ -333,14 +333,22 @@ def pour_expert(world: World, a: str, actor: ProceduralObject, b: str, target: P
     brim = min(np.radians(80.0), 0.7 * tilt)
     cavity, aimed = Cavity.of(actor), plan.lip_xy.copy()
     ramp = [*np.linspace(0.0, brim, tilt_steps // 3), *np.linspace(brim, tilt, tilt_steps)]
-    hold = [tilt] * 60  # then hold while it runs out: 3 s at most, less (after 1 s) once the vessel is empty
-    for k, theta in enumerate([*ramp, *hold]):
+    theta, still, left = 0.0, 0, len(world.particles)
+    # then hold while it runs out: 3 s at most, less (after 1 s) once the vessel is empty; where the vessel has not
+    # lost a particle for half a second, tip it further (the particles jam in a narrow cavity)
+    for k in range(len(ramp) + 60):
+        theta = ramp[k] if k < len(ramp) else theta
         world.command_pose(*plan.hand(float(theta), clearance))
         world.step(12)
         stream = Stream.observe(world, a, cavity)
         _correct_aim(stream, plan, aimed, limit=0.6 * plan.target_radius)
         if k >= len(ramp) + 20 and _settled(stream, plan.rim_z):
             break
+        inside = int(stream.in_vessel.sum())
+        still, left = (still + 1 if k >= len(ramp) and inside >= left else 0), min(left, inside)
+        if still >= 10:
+            theta, still = min(theta + np.radians(8.0), max_tilt), 0
+    tilt = theta
     for theta in np.linspace(tilt, 0.0, tilt_steps // 2):
         world.command_pose(*plan.hand(float(theta), clearance + 0.03))
         world.step(8)
