@@ -186,6 +186,54 @@ def sim_expert(
 
 
 @app.command()
+def datagen(
+    out: Annotated[Path, typer.Option(help="the data set's directory (an interrupted run continues there)")],
+    tasks: Annotated[str, typer.Option(help="comma-separated tasks")] = "put_in,pour,water",
+    base_demos: Annotated[int, typer.Option(min=1, help="expert demonstrations per task, on base instances")] = 10,
+    per_demo: Annotated[int, typer.Option(min=0, help="transfers per base demonstration and level")] = 2,
+    split: Annotated[str, typer.Option(help="target instances from this split (train for training data)")] = "train",
+    frames: Annotated[str, typer.Option(help="functional, raw or geom-only")] = "functional",
+    monolithic: Annotated[bool, typer.Option(help="store each task as one trajectory (no AVO steps)")] = False,
+    seed: Annotated[int, typer.Option(help="seed of the whole run")] = 0,
+    workers: Annotated[int, typer.Option(min=1, help="processes")] = 2,
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Build the augmented training set: expert demonstrations on base instances, transferred through frames to
+    the split's instances and categories, validated by open-loop replay in the sim."""
+    import time
+
+    from rich.console import Console
+    from rich.progress import Progress
+
+    from funcanon.datagen import Settings, generate, summary, validate
+
+    settings = Settings(_split_names(tasks) or [], base_demos, per_demo, split, frames, monolithic, seed)
+    try:
+        validate(settings)
+    except ValueError as e:
+        fail(str(e))
+    t0 = time.perf_counter()
+    with Progress(transient=True, console=Console(stderr=True)) as bar:
+        job = bar.add_task("datagen", total=None)
+
+        def progress(done: int, total: int) -> None:
+            bar.update(job, completed=done, total=total)
+
+        try:
+            index = generate(settings, out, workers, progress)
+        except ValueError as e:
+            fail(str(e))
+    result = {"out": str(out), "frames": frames, "monolithic": monolithic, **summary(index),
+              "seconds": round(time.perf_counter() - t0, 1)}
+    if as_json:
+        typer.echo(json.dumps(result))
+        return
+    typer.echo(f"{result['episodes']} validated episodes of {result['jobs']} in {out} ({result['seconds']} s)")
+    for key, row in result["levels"].items():
+        typer.echo(f"  {key:18s} {row['validated']:4d} / {row['jobs']:4d}  ({row['success_rate']:.0%})")
+
+
+@app.command()
 def demo(out: Annotated[Path, typer.Option(help="where the demo writes its pictures")] = Path("out/demo")) -> None:
     """Run the main job end to end in one process: decompose instructions, align the objects of a plan through
     their functional frames (preview PNGs), and run an expert episode in the sim (a GIF)."""

@@ -1,7 +1,9 @@
 """A demonstration: what a recorder saw at a fixed rate during one episode (pure numpy; no simulator inside).
 
-Per frame: time, the world pose of every object and of the end effector (position + quat_xyzw), the gripper's
-opening and which object it holds. Plus the scene: each object's name, category and mesh SHA-256.
+Per frame: time, the world pose of every object and of the end effector (position + quat_xyzw), the end-effector
+pose last commanded (the action, which the measured pose follows with a lag), the gripper's opening, whether it
+is commanded closed, and which object it holds. Plus the scene: each object's name, category
+and mesh SHA-256.
 """
 
 from __future__ import annotations
@@ -18,8 +20,10 @@ class Demonstration:
     hz: float
     times: list[float] = field(default_factory=list)
     ee: list[np.ndarray] = field(default_factory=list)  # (7,) position + quat_xyzw
+    ee_command: list[np.ndarray] = field(default_factory=list)  # (7,) the commanded TCP pose
     gripper: list[float] = field(default_factory=list)  # finger opening (m)
     held: list[str] = field(default_factory=list)  # "" when nothing is held
+    gripper_closed: list[bool] = field(default_factory=list)  # the command, which leads the opening
     objects: dict[str, list[np.ndarray]] = field(default_factory=dict)  # name -> (7,) poses
     scene: dict[str, dict[str, str]] = field(default_factory=dict)  # name -> {"category", "mesh_sha256"}
 
@@ -35,7 +39,8 @@ class Demonstration:
         path.parent.mkdir(parents=True, exist_ok=True)
         arrays: dict[str, np.ndarray] = {f"object/{k}": np.asarray(v) for k, v in self.objects.items()}
         arrays.update(task=np.asarray(self.task), hz=np.asarray(self.hz), times=np.asarray(self.times),
-                      ee=np.asarray(self.ee), gripper=np.asarray(self.gripper), held=np.asarray(self.held),
+                      ee=np.asarray(self.ee), ee_command=np.asarray(self.ee_command), gripper=np.asarray(self.gripper),
+                      held=np.asarray(self.held), gripper_closed=np.asarray(self.gripper_closed, dtype=bool),
                       scene=np.asarray([[k, v["category"], v["mesh_sha256"]] for k, v in self.scene.items()]))
         np.savez_compressed(path, **arrays)  # type: ignore[arg-type]
         return path
@@ -45,6 +50,6 @@ class Demonstration:
         with np.load(path, allow_pickle=False) as z:
             objects = {k.split("/", 1)[1]: list(z[k]) for k in z.files if k.startswith("object/")}
             scene = {row[0]: {"category": row[1], "mesh_sha256": row[2]} for row in z["scene"].tolist()}
-            return cls(str(z["task"]), float(z["hz"]), z["times"].tolist(), list(z["ee"]), z["gripper"].tolist(),
-                       z["held"].tolist(), objects, scene)
+            return cls(str(z["task"]), float(z["hz"]), z["times"].tolist(), list(z["ee"]), list(z["ee_command"]),
+                       z["gripper"].tolist(), z["held"].tolist(), z["gripper_closed"].tolist(), objects, scene)
 

@@ -20,7 +20,9 @@ def record_demonstration(world: World, task: str, hz: float = 10.0) -> Demonstra
         demo.times.append(w.steps * w.time_step)
         pos, quat = w.ee_pose()
         demo.ee.append(np.concatenate([pos, quat]))
+        demo.ee_command.append(w.commanded_pose())
         demo.gripper.append(w.gripper_opening())
+        demo.gripper_closed.append(w.gripper_closed)
         demo.held.append(w.held() or "")
         for name in demo.objects:
             p, q = w.pose(name)

@@ -126,6 +126,7 @@ class World:
         self.particles: list[int] = []
         self.grasp: tuple[int, str] | None = None  # (constraint id, body name)
         self._arm_target = np.array(HOME)
+        self._commanded: np.ndarray | None = None
         self._finger_target = FINGER_OPEN
         self._tmp = tempfile.mkdtemp(prefix="funcanon-sim-")
         self._observers: list[tuple[int, Callable[[World], None]]] = []
@@ -215,7 +216,14 @@ class World:
         if quat.shape != (4,) or not np.all(np.isfinite(quat)) or np.linalg.norm(quat) < 1e-6:
             raise ValueError("a pose target needs a finite, non-zero quaternion (x, y, z, w)")
         self._arm_target, residual = self.kinematics.solve(self._arm_target, position, quat / np.linalg.norm(quat))
+        self._commanded = np.concatenate([position, quat / np.linalg.norm(quat)])
         return residual
+
+    def commanded_pose(self) -> np.ndarray:
+        """The last TCP pose commanded (7: position + quat_xyzw); the present pose before any command."""
+        if self._commanded is None:
+            return np.concatenate(self.ee_pose())
+        return self._commanded.copy()
 
     def gripper_opening(self) -> float:
         """Distance between the fingers (m)."""
@@ -224,6 +232,11 @@ class World:
     def arm_targets(self) -> np.ndarray:
         """The arm's current joint targets (a copy): the seed for planning on the kinematic twin."""
         return self._arm_target.copy()
+
+    @property
+    def gripper_closed(self) -> bool:
+        """Whether the gripper is commanded closed."""
+        return self._finger_target == 0.0
 
     def command_gripper(self, closed: bool) -> None:
         """Close or open the fingers; opening releases a held object."""

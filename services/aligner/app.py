@@ -1,5 +1,5 @@
-"""Aligner service: POST /align, POST /align/pair, GET /align/{key}/preview.png. Transport and caching only;
-the work is funcanon.align. Results are cached in Redis under the mesh's SHA-256, the parameters and the
+"""Aligner service: POST /align, POST /align/pair, GET /align/{key}/preview.png, POST /transfer. Transport and
+caching only; the work is funcanon.align and funcanon.transfer. Results are cached in Redis under the mesh's SHA-256, the parameters and the
 algorithm version; uploaded meshes are kept under their SHA-256, so later requests can name them by key."""
 
 from __future__ import annotations
@@ -9,15 +9,19 @@ import json
 from pathlib import PurePath
 from typing import Annotated, Any
 
+import numpy as np
 from fastapi import FastAPI, File, Form, HTTPException, UploadFile
 from fastapi.responses import Response
 from prometheus_client import Counter
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from funcanon.align import ALGORITHM_VERSION, AlignError, align_detailed
 from funcanon.align.frame import alignment_yaw
 from funcanon.align.preview import preview_png
 from funcanon.chat import ChatUnavailable
 from funcanon.objects import FORMATS, MeshError, load_mesh
+from funcanon.schemas import GRIPPER, VERBS, Pose
+from funcanon.transfer import FORMS, VARIANTS, Frame, object_frame, to_pose7, transfer_step
 from services.aligner.settings import AlignerSettings
 from services.common.app import create_service_app
 from services.common.cache import ByteStore
@@ -29,6 +33,56 @@ Role = Annotated[str, Form(description="active or passive")]
 Text = Annotated[str | None, Form()]
 Choice = Annotated[str, Form()]
 MeshFile = Annotated[UploadFile | None, File(description="OBJ, STL, PLY, GLB/GLTF or OFF")]
+
+
+class TransferRequest(BaseModel):
+    """A demonstration step and the meshes (by key) it goes from and to."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    verb: str
+    actor_poses: list[Pose] = Field(min_length=1, max_length=10_000,
+                                    description="world poses of the source actor's body (of the TCP for the gripper)")
+    object_pose: Pose = Field(description="world pose of the source object's body during the step")
+    target_object_pose: Pose = Field(description="world pose of the target object's body")
+    source_actor_key: str | None = Field(None, description="mesh key; none for the robot gripper")
+    source_object_key: str
+    target_actor_key: str | None = None
+    target_object_key: str
+    source_actor_category: str | None = None
+    source_object_category: str | None = None
+    target_actor_category: str | None = None
+    target_object_category: str | None = None
+    frames: str = "functional"
+    form: str = "frame"
+
+    @field_validator("verb")
+    @classmethod
+    def _verb(cls, v: str) -> str:
+        if v not in VERBS:
+            raise ValueError(f"unknown verb '{v}': choose one of {', '.join(VERBS)}")
+        return v
+
+    @field_validator("frames")
+    @classmethod
+    def _frames(cls, v: str) -> str:
+        if v not in VARIANTS:
+            raise ValueError(f"unknown frames '{v}': choose one of {', '.join(VARIANTS)}")
+        return v
+
+    @field_validator("form")
+    @classmethod
+    def _form(cls, v: str) -> str:
+        if v not in FORMS:
+            raise ValueError(f"unknown form '{v}': choose one of {', '.join(FORMS)}")
+        return v
+
+
+def _pose_array(p: Pose) -> np.ndarray:
+    a = np.array([*p.position, *p.quat_xyzw], dtype=float)
+    if not np.all(np.isfinite(a)) or np.linalg.norm(a[3:]) < 1e-9:
+        raise HTTPException(422, "poses need finite positions and non-zero quaternions")
+    return a
 
 
 def result_key(mesh_sha: str, params: dict[str, Any]) -> str:
@@ -134,7 +188,40 @@ def create_app(settings: AlignerSettings | None = None, store: ByteStore | None 
             store.set(f"preview:{key}", png, settings.cache_ttl_s)
         return Response(png, media_type="image/png")
 
+    def frame_for(key: str | None, category: str | None, verb: str, role: str, variant: str) -> Frame:
+        if key is None:
+            return Frame.identity()
+        data, fmt, _ = mesh_bytes(None, None, key)
+        try:
+            return object_frame(load_mesh(data, fmt, max_faces=settings.max_faces), category, verb, role, variant)
+        except (MeshError, AlignError) as e:
+            raise HTTPException(422, str(e)) from None
+
+    @app.post("/transfer", responses={200: {"content": {JSON: {}}}, 404: {}, 422: {}})
+    def transfer_route(req: TransferRequest) -> dict[str, Any]:
+        """A demonstration step carried from a source actor and object to a target pair through their frames
+        (`frames`: functional, raw or geom-only; `form`: frame, or the paper's translation)."""
+        if (req.source_actor_key is None) != (req.target_actor_key is None):
+            raise HTTPException(422, "give both actor keys, or neither (the actor is then the robot gripper)")
+        actor = GRIPPER if req.source_actor_key is None else "actor"
+        frames = (frame_for(req.source_actor_key, req.source_actor_category, req.verb, "active", req.frames),
+                  frame_for(req.source_object_key, req.source_object_category, req.verb, "passive", req.frames),
+                  frame_for(req.target_actor_key, req.target_actor_category, req.verb, "active", req.frames),
+                  frame_for(req.target_object_key, req.target_object_category, req.verb, "passive", req.frames))
+        poses = np.array([_pose_array(p) for p in req.actor_poses])
+        body, relative = transfer_step(req.verb, actor, poses, _pose_array(req.object_pose),
+                                       _pose_array(req.target_object_pose), frames, req.form)
+        out = to_pose7(body)
+        rel = to_pose7(relative)
+        return {"verb": req.verb, "frames": req.frames, "form": req.form,
+                "actor_poses": [{"position": _round(p[:3]), "quat_xyzw": _round(p[3:])} for p in out],
+                "relative_poses": [{"position": _round(p[:3]), "quat_xyzw": _round(p[3:])} for p in rel]}
+
     return app
+
+
+def _round(v: np.ndarray) -> list[float]:
+    return [round(float(x), 6) for x in v]
 
 
 app = create_app()

@@ -3,14 +3,17 @@
 from __future__ import annotations
 
 import io
+import json
 import os
 import socket
 import uuid
 from collections.abc import Iterator
 
 import httpx
+import numpy as np
 import pytest
 import schemathesis
+from scipy.spatial.transform import Rotation
 
 from funcanon.objects import make_object
 from services.aligner.app import create_app
@@ -151,3 +154,60 @@ def test_api_key_protects_align(store: ByteStore) -> None:
 @pytest.mark.parametrize("mode", list(schemathesis.GenerationMode), ids=lambda m: m.value)
 def test_no_input_gives_a_server_error(url: str, mode: schemathesis.GenerationMode) -> None:
     assert_no_server_errors(url, mode, max_examples=25)
+
+
+def _handle(seed: int) -> np.ndarray:
+    mug = make_object("mug", seed)
+    return mug.mesh.triangles_center[mug.labels == "handle"].mean(axis=0)
+
+
+def _transfer_body(keys: tuple[str, str], actor_poses: list[dict[str, list[float]]], **extra: object
+                   ) -> dict[str, object]:
+    body: dict[str, object] = {
+        "verb": "grasp", "actor_poses": actor_poses,
+        "object_pose": {"position": [0.0, 0.0, 0.0], "quat_xyzw": [0.0, 0.0, 0.0, 1.0]},
+        "target_object_pose": {"position": [0.3, -0.1, 0.0], "quat_xyzw": [0.0, 0.0, 0.8414710, 0.5403023]},
+        "source_object_key": keys[0], "target_object_key": keys[1],
+        "source_object_category": "mug", "target_object_category": "mug"}
+    body.update(extra)
+    return body
+
+
+def test_transfer_carries_a_grasp_to_another_mug(url: str) -> None:
+    keys = (post_align(url, mesh_file(seed=1)).json()["mesh_sha256"],
+            post_align(url, mesh_file(seed=2)).json()["mesh_sha256"])
+    down = Rotation.from_euler("x", np.pi).as_quat().tolist()
+    src = _handle(1)
+    poses = [{"position": (src + [0, 0, 0.1 - 0.02 * k]).tolist(), "quat_xyzw": down} for k in range(6)]
+    r = httpx.post(url + "/transfer", json=_transfer_body(keys, poses), timeout=60)
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert len(out["actor_poses"]) == 6 and len(out["relative_poses"]) == 6
+    target = Rotation.from_quat([0.0, 0.0, 0.8414710, 0.5403023]).apply(_handle(2)) + [0.3, -0.1, 0.0]
+    end = np.array(out["actor_poses"][-1]["position"])
+    assert np.linalg.norm(end - target) < 0.015  # onto the other mug's handle, wherever it stands
+    # raw frames only follow the mesh's own frame, and the translation form only the functional points
+    raw = httpx.post(url + "/transfer", json=_transfer_body(keys, poses, frames="raw"), timeout=60).json()
+    assert np.linalg.norm(np.array(raw["actor_poses"][-1]["position"]) - target) > 0.02
+    moved = httpx.post(url + "/transfer", json=_transfer_body(keys, poses, form="translation"), timeout=60).json()
+    assert moved["actor_poses"][0]["quat_xyzw"] == pytest.approx(down, abs=1e-6)
+
+
+@pytest.mark.parametrize(("change", "status", "needle"), [
+    ({"verb": "juggle"}, 422, "unknown verb"), ({"frames": "magic"}, 422, "unknown frames"),
+    ({"target_object_key": "f" * 64}, 404, "f" * 64), ({"source_actor_key": "a" * 64}, 422, "both actor keys"),
+    ({"actor_poses": []}, 422, "actor_poses"),
+])
+def test_transfer_bad_input(url: str, change: dict[str, object], status: int, needle: str) -> None:
+    key = post_align(url, mesh_file(seed=1)).json()["mesh_sha256"]
+    poses = [{"position": [0.0, 0.0, 0.2], "quat_xyzw": [0.0, 0.0, 0.0, 1.0]}]
+    r = httpx.post(url + "/transfer", json={**_transfer_body((key, key), poses), **change}, timeout=60)
+    assert r.status_code == status and needle in r.text
+
+
+def test_transfer_refuses_nan(url: str) -> None:
+    key = post_align(url, mesh_file(seed=1)).json()["mesh_sha256"]
+    body = json.dumps(_transfer_body((key, key), [{"position": [0.0, 0.0, 0.2], "quat_xyzw": [0.0, 0.0, 0.0, 1.0]}]))
+    body = body.replace("0.2]", "NaN]")
+    r = httpx.post(url + "/transfer", content=body, headers={"content-type": "application/json"}, timeout=60)
+    assert r.status_code == 422 and "finite" in r.text

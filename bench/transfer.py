@@ -1,0 +1,127 @@
+"""The transfer benchmark (issue 5): open-loop replay success of transferred demonstrations per task x level x
+frame variant (and the paper's translation form with functional frames), from expert demonstrations on the
+base instances to training-split scenes; and the wall time of `funcanon datagen` per 100 validated episodes.
+
+Targets with functional frames: >= 80 % at instance level, >= 70 % at category level; 100 validated episodes
+in <= 10 minutes on this 2-core CPU.
+
+Run: .venv/bin/python bench/transfer.py [--base-demos 5] [--per-demo 2] ; writes bench/results/transfer.{json,md}
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from funcanon.datagen import Job, Settings, base_scene, source_demo, transfer_episode  # noqa: E402
+from funcanon.sim.tasks import TASKS, sample_scene  # noqa: E402
+
+LEVELS = ("pose", "instance", "category")
+CELLS = [("functional", "frame"), ("functional", "translation"), ("geom-only", "frame"), ("raw", "frame")]
+
+
+def _replay(args: tuple[Settings, Path, str, str, str, str, int, int]) -> dict[str, object]:
+    settings, out, task, level, variant, form, base, copy = args
+    demo = source_demo(settings, out, task, base)
+    if demo is None:
+        return {"task": task, "level": level, "variant": variant, "form": form, "skipped": True}
+    seed = 1000 * base + copy + 1  # the same target scenes for every variant
+    scene = sample_scene(task, level, "train", np.random.default_rng(seed))
+    r = transfer_episode(demo, base_scene(task), scene, seed, variant, form)
+    return {"task": task, "level": level, "variant": variant, "form": form, "success": r.success,
+            "subtask_success": r.subtask_success, "residual": r.residual, "seconds": r.seconds,
+            "instances": {k: [o.category, o.seed] for k, o in scene.objects.items()}}
+
+
+def transfer_table(base_demos: int, per_demo: int) -> dict[str, object]:
+    settings = Settings(list(TASKS), base_demos, per_demo, "train", "functional", False, 0)
+    with tempfile.TemporaryDirectory() as tmp, get_context("spawn").Pool(2) as pool:
+        out = Path(tmp)
+        bases = [(settings, out, t, b) for t in TASKS for b in range(base_demos)]
+        pool.starmap(source_demo, bases, chunksize=1)
+        jobs = [(settings, out, t, lv, v, f, b, c) for t in TASKS for lv in LEVELS for v, f in CELLS
+                for b in range(base_demos) for c in range(per_demo)]
+        rows = pool.map(_replay, jobs, chunksize=1)
+    table: dict[str, object] = {}
+    for t in TASKS:
+        for lv in LEVELS:
+            for v, f in CELLS:
+                rs = [r for r in rows if (r["task"], r["level"], r["variant"], r["form"]) == (t, lv, v, f)
+                      and not r.get("skipped")]
+                if not rs:
+                    continue
+                table[f"{t}/{lv}/{v}/{f}"] = {
+                    "episodes": len(rs), "success_rate": round(sum(bool(r["success"]) for r in rs) / len(rs), 3),
+                    "sub1_rate": round(sum(bool(r["subtask_success"][0]) for r in rs) / len(rs), 3),  # type: ignore[index]
+                    "seconds_median": round(float(np.median([r["seconds"] for r in rs])), 2),
+                    "failed": [r["instances"] for r in rs if not r["success"]]}
+    return table
+
+
+def datagen_speed(base_demos: int, per_demo: int) -> dict[str, object]:
+    """Wall time of the real command, end to end (its processes, its imports), per 100 validated episodes."""
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        p = subprocess.run([str(ROOT / ".venv" / "bin" / "funcanon"), "datagen", "--out", tmp, "--base-demos",
+                            str(base_demos), "--per-demo", str(per_demo), "--json"],
+                           capture_output=True, text=True, check=True)
+        seconds = time.perf_counter() - t0
+    out = json.loads(p.stdout)
+    return {"command": f"funcanon datagen --base-demos {base_demos} --per-demo {per_demo}", "jobs": out["jobs"],
+            "validated": out["episodes"], "seconds": round(seconds, 1),
+            "seconds_per_100_validated": round(100 * seconds / max(1, out["episodes"]), 1),
+            "levels": out["levels"]}
+
+
+def markdown(result: dict[str, object]) -> str:
+    lines = [f"# Transfer benchmark ({result['date']})", "",
+             "Open-loop replay success of transferred expert demonstrations (base instances -> training-split "
+             "scenes), per task, level and frame variant. Targets with functional frames: >= 80 % at instance "
+             "level, >= 70 % at category level.", "",
+             "| task | level | " + " | ".join(f"{v} ({f})" for v, f in CELLS) + " |",
+             "|---|---|" + "---|" * len(CELLS)]
+    table = result["transfer"]
+    assert isinstance(table, dict)
+    for t in TASKS:
+        for lv in LEVELS:
+            cells = [table.get(f"{t}/{lv}/{v}/{f}") for v, f in CELLS]
+            lines.append(f"| {t} | {lv} | " + " | ".join(
+                f"{c['success_rate']:.0%} ({c['episodes']})" if c else "-" for c in cells) + " |")
+    speed = result["datagen"]
+    assert isinstance(speed, dict)
+    lines += ["", f"`{speed['command']}`: {speed['validated']} validated episodes of {speed['jobs']} in "
+              f"{speed['seconds']} s, {speed['seconds_per_100_validated']} s per 100 validated (target <= 600 s).", ""]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--base-demos", type=int, default=5)
+    ap.add_argument("--per-demo", type=int, default=2)
+    ap.add_argument("--speed-base-demos", type=int, default=6)
+    ap.add_argument("--speed-per-demo", type=int, default=3)
+    args = ap.parse_args()
+    result = {"bench": "transfer", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+              "targets": {"functional_instance": 0.8, "functional_category": 0.7, "seconds_per_100_validated": 600},
+              "transfer": transfer_table(args.base_demos, args.per_demo),
+              "datagen": datagen_speed(args.speed_base_demos, args.speed_per_demo)}
+    out = ROOT / "bench" / "results"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "transfer.json").write_text(json.dumps(result, indent=1) + "\n")
+    (out / "transfer.md").write_text(markdown(result))
+    print(markdown(result))
+
+
+if __name__ == "__main__":
+    main()

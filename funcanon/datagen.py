@@ -1,0 +1,405 @@
+"""The augmented training set (the paper's component C at scale): expert demonstrations on base instances,
+segmented into AVO steps, transferred through frames to training instances and categories, validated by
+open-loop replay in the sim, and written as one npz file per episode with an index.
+
+Layout of an output directory (documented in the README):
+- `index.json`: settings and one entry per job (episode file, its SHA-256, success, instances);
+- `episodes/<task>/<level>/<job>.npz`: per step k, `step<k>/relative` (T, 9: position + rot6d of the actor's
+  frame in the object's frame), `actor_world`, `object_world`, `ee` (T, 7: position + quat_xyzw),
+  `gripper` (T,: opening, m), `gripper_closed` (T,), `progress` (T,), and `step<k>/meta` (JSON: verb, actor,
+  object, their categories and mesh SHA-256);
+- `meshes/<sha256>.npz`: `points` (N, 3, the object's body frame), and per (verb, role) used, `frame/<verb>/<role>`
+  (4 x 4, in the body frame) and `mask/<verb>/<role>` (N,: the functional points).
+A job whose file is missing, unreadable or not the one indexed is redone; a finished job is not.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from functools import cache
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from funcanon.align import align_detailed
+from funcanon.decompose.segment import TASK_VERBS, segment
+from funcanon.demo import Demonstration
+from funcanon.objects.families import ProceduralObject
+from funcanon.objects.mesh_io import mesh_sha256
+from funcanon.schemas import GRIPPER
+from funcanon.sim import splits
+from funcanon.sim.recording import record_demonstration
+from funcanon.sim.replay import approach, follow, grasp_transform, reachable
+from funcanon.sim.tasks import POUR_THRESHOLD, TASKS, Scene, build_world, instance, run_episode, sample_scene, succeeded
+from funcanon.sim.world import World
+from funcanon.transfer import (
+    VARIANTS,
+    Frame,
+    StepTrajectory,
+    approach_end,
+    end_effector,
+    express,
+    flip,
+    free_turns,
+    gripper_flips,
+    held_poses,
+    matrices,
+    matrix,
+    object_frame,
+    rot6d,
+    to_pose7,
+    transfer,
+)
+
+TRANSFER_LEVELS = ("instance", "category")
+MESH_POINTS = 1024
+FORMAT_VERSION = 1
+
+
+@cache
+def frame_of(category: str, seed: int, verb: str, role: str, variant: str) -> Frame:
+    """A procedural instance's frame, computed once per process."""
+    return object_frame(instance(category, seed).mesh, category, verb, role, variant)
+
+
+def _frame(obj: ProceduralObject | None, verb: str, role: str, variant: str) -> Frame:
+    return Frame.identity() if obj is None else frame_of(obj.category, obj.seed, verb, role, variant)
+
+
+@dataclass
+class TransferResult:
+    success: bool
+    subtask_success: list[bool]
+    residual: float  # the largest IK residual of the replay (m)
+    seconds: float
+    demonstration: Demonstration = field(repr=False)
+
+
+def base_scene(task: str) -> Scene:
+    """The task's base instances (its pose level), the only ones the expert runs on for the data set."""
+    return Scene(task, {role: instance(*splits.choices(task, role, "pose", "train")[0]) for role in splits.roles(task)})
+
+
+def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, seed: int, variant: str = "functional",
+                     form: str = "frame", threshold: float = POUR_THRESHOLD) -> TransferResult:
+    """Transfer every AVO step of `source` (recorded on `source_scene`) onto `target`, placed at random for `seed`,
+    and replay it open loop; the result says whether the task succeeded and keeps the replay's demonstration."""
+    t0 = time.perf_counter()
+    role_of = {source_scene.name(r): r for r in source_scene.objects}
+    # what is replayed is what the expert commanded (the measured poses lag behind it)
+    ee, command = np.asarray(source.ee), np.asarray(source.ee_command)
+    closed = np.asarray(source.gripper_closed, dtype=bool)
+    steps = []
+    for seg in segment(source):
+        sl, verb, a, o = slice(seg.start, seg.end + 1), seg.step.action, seg.step.actor, seg.step.object
+        src_a = None if a == GRIPPER else source_scene.objects[role_of[a]]
+        src_o = source_scene.objects[role_of[o]]
+        moved = None if src_a is None else held_poses(command[sl], ee[sl], source.object_poses(a)[sl])
+        steps.append(express(verb, a, o, command[sl], moved, source.object_poses(o)[sl],
+                             _frame(src_a, verb, "active", variant), _frame(src_o, verb, "passive", variant),
+                             closed[sl]))
+    rng = np.random.default_rng(seed)
+    held, worst = True, 0.0
+    with build_world(target, seed, rng) as world:
+        demo = record_demonstration(world, target.task, source.hz)
+        for st in steps:
+            actor = None if st.actor == GRIPPER else target.objects[role_of[st.actor]]
+            obj = target.objects[role_of[st.object]]
+            o_frame = _frame(obj, st.verb, "passive", variant)
+            o_world = matrix(*world.pose(obj.category)) @ o_frame.matrix
+            a_frame, k0 = _frame(actor, st.verb, "active", variant), approach_end(st)
+            # the freedoms a transfer has: the turn of a symmetric object, the flip of a parallel gripper
+            options = [(t, f) for t in free_turns(st, o_frame.symmetric, form) for f in gripper_flips(st.actor)]
+            plans = [flip(_step_targets(world, st, actor, a_frame, o_world, o_frame, form, t)[k0:], f)
+                     for t, f in options]
+            pick = next((i for i, p in enumerate(plans) if reachable(world, p)), 0)
+            if not world.gripper_closed and st.gripper_closed[k0]:
+                world.command_gripper(True)
+            approach(world, plans[pick][0])
+            # the grasp measured again after the approach: what is held settles in the fingers as it is carried
+            turn, angle = options[pick]
+            targets = flip(_step_targets(world, st, actor, a_frame, o_world, o_frame, form, turn)[k0:], angle)
+            worst = max(worst, follow(world, targets, st.gripper_closed[k0:], source.hz))
+            if st.verb == "grasp" and world.held() != obj.category:
+                held = False
+                break
+        if held:  # the demonstration's last command (a place lets go after its step ends)
+            world.command_gripper(bool(closed[-1]))
+        world.step(240)  # released objects come to rest, the last of the stream lands
+        done = held and succeeded(world, target, threshold)
+    return TransferResult(bool(done), [held, bool(done)], round(worst, 4), round(time.perf_counter() - t0, 2), demo)
+
+
+def _step_targets(world: World, st: StepTrajectory, actor: ProceduralObject | None, a_frame: Frame,
+                  o_world: np.ndarray, o_frame: Frame, form: str, turn: float) -> np.ndarray:
+    """TCP targets that carry a step onto the target object at `o_world`, through the grasp as it is now."""
+    grasp = None if actor is None else grasp_transform(world, actor.category)
+    return end_effector(transfer(st, o_world, o_frame.symmetric, form, turn), st.actor, a_frame, grasp)
+
+
+def episode_arrays(demo: Demonstration, scene: Scene, variant: str, monolithic: bool = False) -> dict[str, np.ndarray]:
+    """A validated demonstration as the data set stores it: per AVO step (or, `monolithic`, the whole task as
+    one step of the gripper in the task's last object's frame) the actor's frame in the object's frame."""
+    by_name = {o.category: o for o in scene.objects.values()}
+    segs = segment(demo)
+    if monolithic:
+        last = segs[-1].step.object
+        cuts = [(TASK_VERBS[demo.task], GRIPPER, last, 0, len(demo) - 1)]
+    else:
+        cuts = [(s.step.action, s.step.actor, s.step.object, s.start, s.end) for s in segs]
+    ee, closed, opening = np.asarray(demo.ee), np.asarray(demo.gripper_closed, bool), np.asarray(demo.gripper)
+    out: dict[str, np.ndarray] = {}
+    for k, (verb, a, o, start, end) in enumerate(cuts):
+        sl = slice(start, end + 1)
+        actor = None if a == GRIPPER else by_name[a]
+        st = express(verb, a, o, ee[sl], None if actor is None else demo.object_poses(a)[sl], demo.object_poses(o)[sl],
+                     _frame(actor, verb, "active", variant), _frame(by_name[o], verb, "passive", variant), closed[sl])
+        meta = {"verb": verb, "actor": a, "object": o,
+                "actor_category": a if actor is None else actor.category, "object_category": by_name[o].category,
+                "actor_mesh_sha256": None if actor is None else mesh_sha256(actor.mesh),
+                "object_mesh_sha256": mesh_sha256(by_name[o].mesh)}
+        out.update({f"step{k}/relative": rot6d(st.relative), f"step{k}/actor_world": to_pose7(st.actor_world),
+                    f"step{k}/object_world": to_pose7(matrices(demo.object_poses(o)[sl])), f"step{k}/ee": ee[sl],
+                    f"step{k}/gripper": opening[sl], f"step{k}/gripper_closed": closed[sl],
+                    f"step{k}/progress": st.progress, f"step{k}/meta": np.asarray(json.dumps(meta))})
+    return out
+
+
+def mesh_arrays(obj: ProceduralObject, uses: list[tuple[str, str]] | list[list[str]], variant: str
+                ) -> dict[str, np.ndarray]:
+    """An object's point cloud (body frame, sampled once) and its frame and functional mask per (verb, role).
+    Geom-only frames have no recognition, so no functional points; raw frames keep the recognised ones."""
+    out: dict[str, np.ndarray] = {}
+    for verb, role in uses:
+        al = align_detailed(obj.mesh, verb, role, obj.category)
+        # the same points for every (verb, role): the surface analysis is seeded and kept per mesh
+        pick = np.random.default_rng(0).choice(len(al.surface.points), MESH_POINTS, replace=False)
+        out["points"] = al.mesh.points_to_input(al.surface.points[pick]).astype(np.float32)
+        out[f"mask/{verb}/{role}"] = al.accepted[pick] if variant != "geom-only" else np.zeros(MESH_POINTS, bool)
+        out[f"frame/{verb}/{role}"] = frame_of(obj.category, obj.seed, verb, role, variant).matrix
+    return out
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> str:
+    """Write atomically (a temporary file renamed into place); returns the file's SHA-256."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        np.savez_compressed(f, **arrays)  # type: ignore[arg-type]
+    os.replace(tmp, path)
+    return file_sha256(path)
+
+
+def file_sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def intact(path: Path, sha: str | None) -> bool:
+    """Whether an episode file is there, is the one indexed and loads."""
+    try:
+        if sha is None or file_sha256(path) != sha:
+            return False
+        with np.load(path, allow_pickle=False) as z:
+            return all(z[k] is not None for k in z.files)
+    except (OSError, ValueError):
+        return False
+
+
+@dataclass(frozen=True)
+class Job:
+    """One episode of the data set: a base demonstration (level `pose`) or a transfer of one."""
+
+    task: str
+    base: int  # which base demonstration
+    level: str
+    copy: int  # which target scene, for a transfer
+
+    @property
+    def key(self) -> str:
+        return f"{self.task}/{self.level}/{self.base:04d}-{self.copy:02d}"
+
+
+@dataclass
+class Settings:
+    tasks: list[str]
+    base_demos: int
+    per_demo: int
+    split: str
+    frames: str
+    monolithic: bool
+    seed: int
+    form: str = "frame"
+
+    def as_dict(self) -> dict[str, Any]:
+        return {**self.__dict__, "format_version": FORMAT_VERSION}
+
+
+def _seed(settings: Settings, job: Job, purpose: int) -> int:
+    words = [settings.seed, TASKS.index(job.task), job.base, ("pose", *TRANSFER_LEVELS).index(job.level), job.copy,
+             purpose]
+    return int(np.random.SeedSequence(words).generate_state(1)[0])
+
+
+def source_demo(settings: Settings, out: Path, task: str, base: int) -> Demonstration | None:
+    """Base demonstration `base` of `task` (the expert on the base instances, pose level, training split), kept
+    in `out/base/` once recorded; None where the expert failed it."""
+    path = out / "base" / f"{task}-{base:04d}.npz"
+    failed = path.with_suffix(".failed")
+    if failed.exists():
+        return None
+    if path.exists():
+        try:
+            return Demonstration.load(path)
+        except (OSError, ValueError, KeyError):
+            pass  # a partial file: record it again (the expert is deterministic for its seed)
+    r = run_episode(task, "pose", _seed(settings, Job(task, base, "pose", 0), 0), split="train", demo=True)
+    if not r.success or r.demonstration is None:
+        failed.parent.mkdir(parents=True, exist_ok=True)
+        failed.touch()
+        return None
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+    r.demonstration.save(tmp)
+    os.replace(tmp, path)
+    return r.demonstration
+
+
+def run_job(settings: Settings, job: Job, out: Path) -> dict[str, Any]:
+    """Do one job and write its episode; returns its index entry."""
+    t0 = time.perf_counter()
+    demo = source_demo(settings, out, job.task, job.base)
+    entry: dict[str, Any] = {"task": job.task, "level": job.level, "base": job.base, "copy": job.copy}
+    if demo is None:
+        return {**entry, "success": False, "reason": "the expert's base demonstration failed", "file": None}
+    if job.level == "pose":
+        scene, result_demo, ok, sub = base_scene(job.task), demo, True, [True, True]
+    else:
+        tseed = _seed(settings, job, 1)
+        scene = sample_scene(job.task, job.level, settings.split, np.random.default_rng(tseed))
+        r = transfer_episode(demo, base_scene(job.task), scene, tseed, settings.frames, settings.form)
+        result_demo, ok, sub = r.demonstration, r.success, r.subtask_success
+        entry["residual"] = r.residual
+    entry.update(success=ok, subtask_success=sub, seconds=round(time.perf_counter() - t0, 2),
+                 instances={role: [o.category, o.seed] for role, o in scene.objects.items()})
+    if not ok:
+        return {**entry, "reason": "the replay failed", "file": None}
+    path = out / "episodes" / f"{job.key}.npz"
+    entry["file"] = str(path.relative_to(out))
+    entry["sha256"] = write_npz(path, episode_arrays(result_demo, scene, settings.frames, settings.monolithic))
+    entry["meshes"] = [[o.category, o.seed, _uses(job.task, o, scene)] for o in scene.objects.values()]
+    return entry
+
+
+def write_meshes(out: Path, entry: dict[str, Any], variant: str) -> None:
+    """Add the point clouds, frames and masks of an episode's objects to `out/meshes/` (one writer: the main
+    process), keeping what other tasks put there."""
+    for category, seed, uses in entry.get("meshes", []):
+        obj = instance(category, seed)
+        path = out / "meshes" / f"{mesh_sha256(obj.mesh)}.npz"
+        have: dict[str, np.ndarray] = {}
+        if path.exists():
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    have = {k: z[k] for k in z.files}
+            except (OSError, ValueError):
+                have = {}
+        missing = [(v, r) for v, r in uses if f"frame/{v}/{r}" not in have]
+        if missing:
+            write_npz(path, {**have, **mesh_arrays(obj, missing, variant)})
+
+
+def _uses(task: str, obj: ProceduralObject, scene: Scene) -> list[list[str]]:
+    """The (verb, role) frames an object takes in a task: grasped and acting, or receiving."""
+    verb = TASK_VERBS[task]
+    first = splits.roles(task)[0]
+    return [["grasp", "passive"], [verb, "active"]] if scene.objects[first] is obj else [[verb, "passive"]]
+
+
+def jobs(settings: Settings) -> list[Job]:
+    out = []
+    for task in settings.tasks:
+        for base in range(settings.base_demos):
+            out.append(Job(task, base, "pose", 0))
+            out += [Job(task, base, lv, c) for lv in TRANSFER_LEVELS for c in range(settings.per_demo)]
+    return out
+
+
+def _worker(args: tuple[Settings, Job, Path]) -> tuple[str, dict[str, Any]]:
+    settings, job, out = args
+    return job.key, run_job(settings, job, out)
+
+
+def generate(settings: Settings, out: Path, workers: int = 2,
+             progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Build (or resume) the data set in `out`; returns the index."""
+    validate(settings)
+    out.mkdir(parents=True, exist_ok=True)
+    index_path = out / "index.json"
+    index: dict[str, Any] = {"settings": settings.as_dict(), "jobs": {}}
+    if index_path.exists():
+        old = json.loads(index_path.read_text())
+        if old.get("settings") != settings.as_dict():
+            raise ValueError(f"{out} holds a data set made with other settings: use another --out")
+        index = old
+    todo = [j for j in jobs(settings) if not _finished(index["jobs"].get(j.key), out)]
+    total, done = len(jobs(settings)), len(jobs(settings)) - len(todo)
+    if progress:
+        progress(done, total)
+    # the base demonstrations first: every transfer reads one
+    for phase in ([j for j in todo if j.level == "pose"], [j for j in todo if j.level != "pose"]):
+        for key, entry in _map(workers, [(settings, j, out) for j in phase]):
+            index["jobs"][key] = entry
+            write_meshes(out, entry, settings.frames)
+            done += 1
+            tmp = index_path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(index, indent=1))
+            os.replace(tmp, index_path)
+            if progress:
+                progress(done, total)
+    return index
+
+
+def _finished(entry: dict[str, Any] | None, out: Path) -> bool:
+    if entry is None:
+        return False
+    if entry.get("file") is None:
+        return True  # done, and failed: nothing to write
+    return intact(out / entry["file"], entry.get("sha256"))
+
+
+def _map(workers: int, args: list[tuple[Settings, Job, Path]]) -> Iterator[tuple[str, dict[str, Any]]]:
+    if workers <= 1 or len(args) <= 1:
+        yield from map(_worker, args)
+        return
+    with get_context("spawn").Pool(workers) as pool:
+        yield from pool.imap_unordered(_worker, args, chunksize=1)
+
+
+def validate(settings: Settings) -> None:
+    unknown = [t for t in settings.tasks if t not in TASKS]
+    if unknown or not settings.tasks:
+        raise ValueError(f"unknown task '{','.join(unknown)}': choose from {', '.join(TASKS)}")
+    if settings.frames not in VARIANTS:
+        raise ValueError(f"unknown frames '{settings.frames}': choose one of {', '.join(VARIANTS)}")
+    if settings.split not in splits.SPLITS:
+        raise ValueError(f"unknown split '{settings.split}': choose train or test")
+    if settings.base_demos < 1 or settings.per_demo < 0:
+        raise ValueError("--base-demos must be at least 1 and --per-demo at least 0")
+
+
+def summary(index: dict[str, Any]) -> dict[str, Any]:
+    """Episodes and transfer success per task and level."""
+    table: dict[str, Any] = {}
+    for e in index["jobs"].values():
+        row = table.setdefault(f"{e['task']}/{e['level']}", {"jobs": 0, "validated": 0})
+        row["jobs"] += 1
+        row["validated"] += bool(e["success"])
+    for row in table.values():
+        row["success_rate"] = round(row["validated"] / row["jobs"], 3)
+    return {"episodes": sum(r["validated"] for r in table.values()), "jobs": len(index["jobs"]), "levels": table}

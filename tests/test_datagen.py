@@ -1,0 +1,100 @@
+"""The augmented data set: transfer validated by replay in the sim, the files it writes, resuming, and redoing
+what is corrupt."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from funcanon.datagen import Settings, base_scene, episode_arrays, generate, summary, transfer_episode
+from funcanon.sim.tasks import run_episode, sample_scene
+
+
+@pytest.fixture(scope="module")
+def put_in_demo():  # type: ignore[no-untyped-def]
+    r = run_episode("put_in", "pose", 1, split="train", demo=True)
+    assert r.success and r.demonstration is not None
+    return r.demonstration
+
+
+def test_functional_transfer_replays_onto_another_instance(put_in_demo) -> None:  # type: ignore[no-untyped-def]
+    scene = sample_scene("put_in", "instance", "train", np.random.default_rng(100))
+    assert scene.objects["object"].seed != 26  # not the base instance
+    r = transfer_episode(put_in_demo, base_scene("put_in"), scene, 100, "functional")
+    assert r.success and r.subtask_success == [True, True] and r.residual < 0.01
+    assert len(r.demonstration) > 20 and set(r.demonstration.scene) == {"can", "bowl"}
+
+
+def test_a_failed_replay_is_reported_as_failed(put_in_demo) -> None:  # type: ignore[no-untyped-def]
+    # a cookie is 8 mm thin: a can's grasp, carried over by the frames, closes above it
+    scene = sample_scene("put_in", "category", "train", np.random.default_rng(100))
+    r = transfer_episode(put_in_demo, base_scene("put_in"), scene, 100, "functional")
+    assert scene.objects["object"].category == "cookie"
+    assert not r.success and r.subtask_success == [False, False]
+
+
+def test_monolithic_keeps_the_task_as_one_step(put_in_demo) -> None:  # type: ignore[no-untyped-def]
+    scene = base_scene("put_in")
+    steps = episode_arrays(put_in_demo, scene, "functional")
+    mono = episode_arrays(put_in_demo, scene, "functional", monolithic=True)
+    assert [json.loads(str(steps[f"step{k}/meta"]))["verb"] for k in (0, 1)] == ["grasp", "place"]
+    assert not any(k.startswith("step1/") for k in mono)
+    meta = json.loads(str(mono["step0/meta"]))
+    assert meta["verb"] == "place" and meta["actor"] == "robot gripper" and meta["object"] == "bowl"
+    assert mono["step0/relative"].shape == (len(put_in_demo), 9)
+    assert np.allclose(mono["step0/progress"][[0, -1]], [0.0, 1.0])
+
+
+def test_generate_writes_resumes_and_redoes_a_corrupt_episode(tmp_path: Path) -> None:
+    settings = Settings(["put_in"], base_demos=1, per_demo=1, split="train", frames="functional", monolithic=False,
+                        seed=0)
+    index = generate(settings, tmp_path, workers=1)
+    assert len(index["jobs"]) == 3 and summary(index)["episodes"] >= 2
+    done = {k: e for k, e in index["jobs"].items() if e["file"]}
+    files = {k: tmp_path / e["file"] for k, e in done.items()}
+    for path in files.values():
+        with np.load(path) as z:
+            assert z["step0/relative"].shape[1] == 9 and z["step1/ee"].shape[1] == 7
+            assert json.loads(str(z["step1/meta"]))["verb"] == "place"
+    meshes = list((tmp_path / "meshes").glob("*.npz"))
+    assert len(meshes) >= 2
+    with np.load(meshes[0]) as z:
+        assert z["points"].shape == (1024, 3) and any(k.startswith("frame/") for k in z.files)
+        mask = next(z[k] for k in z.files if k.startswith("mask/"))
+        assert 0 < mask.sum() < len(mask)
+    # nothing to do on a second run; a truncated episode is found and done again
+    stamps = {k: p.stat().st_mtime_ns for k, p in files.items()}
+    assert generate(settings, tmp_path, workers=1) == index
+    broken = "put_in/pose/0000-00"
+    files[broken].write_bytes(files[broken].read_bytes()[:100])
+    again = generate(settings, tmp_path, workers=1)
+    assert again["jobs"][broken]["sha256"] == index["jobs"][broken]["sha256"]  # deterministic: the same file
+    with np.load(files[broken]) as z:
+        assert "step0/relative" in z.files
+    for k, p in files.items():
+        if k != broken:
+            assert p.stat().st_mtime_ns == stamps[k]
+
+
+def test_other_settings_in_the_same_directory_are_refused(tmp_path: Path) -> None:
+    (tmp_path / "index.json").write_text(json.dumps({"settings": {"tasks": ["pour"]}, "jobs": {}}))
+    with pytest.raises(ValueError, match="other settings"):
+        generate(Settings(["put_in"], 1, 0, "train", "functional", False, 0), tmp_path, workers=1)
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--tasks", "juggle"], "unknown task"), (["--frames", "magic"], "unknown frames"),
+    (["--split", "dev"], "unknown split"),
+])
+def test_cli_refuses_bad_input_in_one_line(tmp_path: Path, args: list[str], needle: str) -> None:
+    cli = Path(sys.executable).with_name("funcanon")
+    p = subprocess.run([str(cli), "datagen", "--out", str(tmp_path / "d"), *args], capture_output=True, text=True,
+                       timeout=120, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
