@@ -18,13 +18,14 @@ import tempfile
 import time
 from multiprocessing import get_context
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from funcanon.datagen import Job, Settings, base_scene, source_demo, transfer_episode  # noqa: E402
+from funcanon.datagen import Settings, base_scene, source_demo, transfer_episode  # noqa: E402
 from funcanon.sim.tasks import TASKS, sample_scene  # noqa: E402
 
 LEVELS = ("pose", "instance", "category")
@@ -84,7 +85,7 @@ def datagen_speed(base_demos: int, per_demo: int) -> dict[str, object]:
             "levels": out["levels"]}
 
 
-def markdown(result: dict[str, object]) -> str:
+def markdown(result: dict[str, Any]) -> str:
     lines = [f"# Transfer benchmark ({result['date']})", "",
              "Open-loop replay success of transferred expert demonstrations (base instances -> training-split "
              "scenes), per task, level and frame variant. Targets with functional frames: >= 80 % at instance "

@@ -134,6 +134,19 @@ def align(
         typer.echo(f"preview: {preview}")
 
 
+def _check_episode(task: str, level: str, record: Path | None) -> None:
+    """Exit 2 with one line on an unknown task or level, or a video name that is not a GIF."""
+    from funcanon.sim import splits
+    from funcanon.sim.tasks import TASKS
+
+    if task not in TASKS:
+        fail(f"unknown task '{task}': choose one of {', '.join(TASKS)}")
+    if level not in splits.LEVELS:
+        fail(f"unknown level '{level}': choose one of {', '.join(splits.LEVELS)}")
+    if record is not None and record.suffix.lower() != ".gif":
+        fail(f"episodes are recorded as animated GIF: use a .gif path, not '{record.name}'")
+
+
 @sim_app.command("expert")
 def sim_expert(
     task: Annotated[str, typer.Option(help="put_in, pour or water")],
@@ -151,16 +164,11 @@ def sim_expert(
     from rich.progress import Progress
 
     from funcanon.sim import splits
-    from funcanon.sim.tasks import TASKS, run_episode, subtask_rates
+    from funcanon.sim.tasks import run_episode, subtask_rates
 
-    if task not in TASKS:
-        fail(f"unknown task '{task}': choose one of {', '.join(TASKS)}")
-    if level not in splits.LEVELS:
-        fail(f"unknown level '{level}': choose one of {', '.join(splits.LEVELS)}")
+    _check_episode(task, level, record)
     if split not in splits.SPLITS:
         fail(f"unknown split '{split}': choose train or test")
-    if record is not None and record.suffix.lower() != ".gif":
-        fail(f"episodes are recorded as animated GIF: use a .gif path, not '{record.name}'")
     t0 = time.perf_counter()
     results = []
     with Progress(transient=True, console=Console(stderr=True)) as bar:
@@ -231,6 +239,100 @@ def datagen(
     typer.echo(f"{result['episodes']} validated episodes of {result['jobs']} in {out} ({result['seconds']} s)")
     for key, row in result["levels"].items():
         typer.echo(f"  {key:18s} {row['validated']:4d} / {row['jobs']:4d}  ({row['success_rate']:.0%})")
+
+
+DEFAULT_CKPT = Path(__file__).resolve().parent / "policy" / "default" / "model.pt"
+
+
+@app.command()
+def train(
+    data: Annotated[Path, typer.Option(help="a `funcanon datagen` directory")],
+    out: Annotated[Path, typer.Option(help="checkpoint directory (an interrupted run continues there)")],
+    steps: Annotated[int, typer.Option(min=1, help="optimiser steps")] = 4000,
+    seed: Annotated[int, typer.Option(help="seed of the run")] = 0,
+    device: Annotated[str | None, typer.Option(help="cpu or cuda (default: cuda when present)")] = None,
+) -> None:
+    """Train FuncDiffuser on a data set: progress bar with the loss, resumable checkpoints, a loss-curve PNG."""
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from funcanon.policy.dataset import DataError
+    from funcanon.policy.train import train as run
+
+    if device not in (None, "cpu", "cuda"):
+        fail(f"unknown device '{device}': choose cpu or cuda")
+    columns = (TextColumn("train"), BarColumn(), TextColumn("{task.completed}/{task.total} loss {task.fields[loss]}"),
+               TimeRemainingColumn())
+    with Progress(*columns, console=Console(stderr=True)) as bar:
+        job = bar.add_task("train", total=steps, loss="-")
+
+        def progress(step: int, total: int, loss: float) -> None:
+            bar.update(job, completed=step, loss=f"{loss:.4f}")
+
+        try:
+            path = run(data, out, steps, seed, device=device, progress=progress)
+        except DataError as e:
+            fail(str(e))
+    typer.echo(f"policy: {path}  (loss curve: {out / 'loss.png'})")
+
+
+@app.command("eval")
+def evaluate(
+    task: Annotated[str, typer.Option(help="put_in, pour or water")],
+    level: Annotated[str, typer.Option(help="pose, instance or category")] = "pose",
+    episodes: Annotated[int, typer.Option(min=1, help="episodes per seed")] = 25,
+    seeds: Annotated[int, typer.Option(min=1, help="how many seeds (each runs `episodes` episodes)")] = 3,
+    ckpt: Annotated[Path | None, typer.Option(help="policy checkpoint (model.pt); default: the project's")] = None,
+    tracker: Annotated[str, typer.Option(help="ground_truth or depth")] = "ground_truth",
+    noise_mm: Annotated[float, typer.Option(min=0, help="tracker position noise (mm, ground_truth)")] = 0.0,
+    noise_deg: Annotated[float, typer.Option(min=0, help="tracker rotation noise (deg, ground_truth)")] = 0.0,
+    frames: Annotated[str, typer.Option(help="the frames the policy was trained in")] = "functional",
+    record: Annotated[Path | None, typer.Option(help="write the first episode as an animated GIF")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Run the policy closed loop in the sim and report its success (mean and std over seeds)."""
+    from rich.console import Console
+    from rich.progress import Progress
+
+    from funcanon.sim.tasks import subtask_rates
+    from funcanon.transfer import VARIANTS
+
+    _check_episode(task, level, record)
+    if tracker not in ("ground_truth", "depth"):
+        fail(f"unknown tracker '{tracker}': choose ground_truth or depth")
+    if frames not in VARIANTS:
+        fail(f"unknown frames '{frames}': choose one of {', '.join(VARIANTS)}")
+    from funcanon.policy.executor import run_policy_episode
+    from funcanon.policy.train import CheckpointError, load_policy
+
+    try:
+        model = load_policy(ckpt or DEFAULT_CKPT)
+    except CheckpointError as e:
+        fail(str(e) if ckpt else f"{e}: train one with `funcanon train` or pass --ckpt")
+    rates, results = [], []
+    with Progress(transient=True, console=Console(stderr=True)) as bar:
+        job = bar.add_task(f"{task}/{level}", total=episodes * seeds)
+        for s in range(seeds):
+            batch = []
+            for k in range(episodes):
+                r = run_policy_episode(model, task, level, 1000 * s + k, "test", tracker, noise_mm / 1000, noise_deg,
+                                       frames, record if (s, k) == (0, 0) else None)
+                batch.append(r)
+                bar.advance(job)
+            rates.append(sum(r.success for r in batch) / episodes)
+            results += batch
+    mean, std = float(np.mean(rates)), float(np.std(rates))
+    sub = subtask_rates([r.subtask_success for r in results])
+    failures = sorted({r.failure for r in results if r.failure})
+    if as_json:
+        typer.echo(json.dumps({"task": task, "level": level, "episodes": episodes * seeds,
+                               "success_rate_mean": round(mean, 4), "success_rate_std": round(std, 4),
+                               "subtask_success_rate": sub, "failures": failures}))
+        return
+    typer.echo(f"{task} at {level} level: success {mean:.0%} ± {std:.0%} over {seeds} seeds of {episodes}; "
+               f"Sub1-SR {sub[0]:.0%}, Sub2-SR {sub[1]:.0%}")
+    for f in failures:
+        typer.echo(f"  failure: {f}")
 
 
 @app.command()

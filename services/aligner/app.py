@@ -1,6 +1,7 @@
 """Aligner service: POST /align, POST /align/pair, GET /align/{key}/preview.png, POST /transfer. Transport and
-caching only; the work is funcanon.align and funcanon.transfer. Results are cached in Redis under the mesh's SHA-256, the parameters and the
-algorithm version; uploaded meshes are kept under their SHA-256, so later requests can name them by key."""
+caching only; the work is funcanon.align and funcanon.transfer. Results are cached in Redis under the mesh's
+SHA-256, the parameters and the algorithm version; uploaded meshes are kept under their SHA-256, so later
+requests can name them by key."""
 
 from __future__ import annotations
 

@@ -178,12 +178,12 @@ def test_transfer_carries_a_grasp_to_another_mug(url: str) -> None:
             post_align(url, mesh_file(seed=2)).json()["mesh_sha256"])
     down = Rotation.from_euler("x", np.pi).as_quat().tolist()
     src = _handle(1)
-    poses = [{"position": (src + [0, 0, 0.1 - 0.02 * k]).tolist(), "quat_xyzw": down} for k in range(6)]
+    poses = [{"position": (src + np.array([0, 0, 0.1 - 0.02 * k])).tolist(), "quat_xyzw": down} for k in range(6)]
     r = httpx.post(url + "/transfer", json=_transfer_body(keys, poses), timeout=60)
     assert r.status_code == 200, r.text
     out = r.json()
     assert len(out["actor_poses"]) == 6 and len(out["relative_poses"]) == 6
-    target = Rotation.from_quat([0.0, 0.0, 0.8414710, 0.5403023]).apply(_handle(2)) + [0.3, -0.1, 0.0]
+    target = Rotation.from_quat([0.0, 0.0, 0.8414710, 0.5403023]).apply(_handle(2)) + np.array([0.3, -0.1, 0.0])
     end = np.array(out["actor_poses"][-1]["position"])
     assert np.linalg.norm(end - target) < 0.015  # onto the other mug's handle, wherever it stands
     # raw frames only follow the mesh's own frame, and the translation form only the functional points

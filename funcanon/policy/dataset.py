@@ -1,0 +1,145 @@
+"""Training samples from a `funcanon datagen` directory: per AVO step and frame, the observed relative poses, both
+point clouds in their own frames with the functional mask, the verb, and the next `horizon` relative poses with
+the gripper and progress channels."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from funcanon.policy.config import PolicyConfig
+from funcanon.policy.model import Observation
+from funcanon.schemas import GRIPPER
+from funcanon.text_embedding import embed
+
+
+class DataError(ValueError):
+    """The data directory cannot be trained on; the message says why."""
+
+
+def _box(lo: tuple[float, float, float], hi: tuple[float, float, float], n: int) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    return rng.uniform(lo, hi, size=(n, 3))
+
+
+# the Panda's hand in its TCP frame (z is the approach direction): two fingers (the functional part) and the palm
+GRIPPER_CLOUD = np.vstack([
+    np.c_[_box((-0.01, 0.035, -0.045), (0.01, 0.045, 0.0), 96), np.ones(96)],
+    np.c_[_box((-0.01, -0.045, -0.045), (0.01, -0.035, 0.0), 96), np.ones(96)],
+    np.c_[_box((-0.03, -0.1, -0.1), (0.03, 0.1, -0.045), 256), np.zeros(256)],
+]).astype(np.float32)
+
+
+def cloud_in_frame(points: np.ndarray, frame: np.ndarray, mask: np.ndarray, n: int) -> np.ndarray:
+    """(n, 4): points (body frame) in the functional frame, with the mask; a fixed subsample."""
+    local = (np.linalg.inv(frame) @ np.c_[points, np.ones(len(points))].T).T[:, :3]
+    pick = np.random.default_rng(0).permutation(len(points))[:n]
+    return np.c_[local[pick], mask[pick]].astype(np.float32)
+
+
+@cache
+def verb_embedding(verb: str) -> np.ndarray:
+    return embed([verb])[0]
+
+
+@dataclass
+class Step:
+    verb: str
+    relative: np.ndarray  # (T, 9)
+    channels: np.ndarray  # (T, 2): gripper closed, progress
+    actor_cloud: np.ndarray  # (n, 4)
+    object_cloud: np.ndarray  # (n, 4)
+
+
+def load_steps(data: Path, n_points: int) -> list[Step]:
+    """Every AVO step of every validated episode of a data set."""
+    index_path = data / "index.json"
+    if not index_path.exists():
+        raise DataError(f"{data} is not a data set: no index.json (make one with `funcanon datagen`)")
+    index = json.loads(index_path.read_text())
+    meshes: dict[str, dict[str, np.ndarray]] = {}
+
+    def mesh(sha: str) -> dict[str, np.ndarray]:
+        if sha not in meshes:
+            path = data / "meshes" / f"{sha}.npz"
+            if not path.exists():
+                raise DataError(f"the data set lacks the point cloud of mesh {sha}")
+            with np.load(path) as z:
+                meshes[sha] = {k: z[k] for k in z.files}
+        return meshes[sha]
+
+    def cloud(sha: str | None, verb: str, role: str) -> np.ndarray:
+        if sha is None:
+            return GRIPPER_CLOUD[np.random.default_rng(0).permutation(len(GRIPPER_CLOUD))[:n_points]]
+        m = mesh(sha)
+        if f"frame/{verb}/{role}" not in m:
+            raise DataError(f"the data set lacks the {verb}/{role} frame of mesh {sha}: make it again")
+        return cloud_in_frame(m["points"], m[f"frame/{verb}/{role}"], m[f"mask/{verb}/{role}"], n_points)
+
+    steps = []
+    for entry in index["jobs"].values():
+        if not entry.get("file"):
+            continue
+        with np.load(data / entry["file"]) as z:
+            k = 0
+            while f"step{k}/meta" in z.files:
+                meta = json.loads(str(z[f"step{k}/meta"]))
+                verb = meta["verb"]
+                actor = None if meta["actor"] == GRIPPER else meta["actor_mesh_sha256"]
+                channels = np.c_[z[f"step{k}/gripper_closed"].astype(np.float32), z[f"step{k}/progress"]]
+                steps.append(Step(verb, z[f"step{k}/relative"].astype(np.float32), channels.astype(np.float32),
+                                  cloud(actor, verb, "active"), cloud(meta["object_mesh_sha256"], verb, "passive")))
+                k += 1
+    if not steps:
+        raise DataError(f"{data} holds no validated episode to train on")
+    return steps
+
+
+class PolicyDataset(torch.utils.data.Dataset):
+    """(step, frame) windows; observed poses are padded back with the first frame, actions forward with the last."""
+
+    def __init__(self, steps: list[Step], config: PolicyConfig, augment: bool = True, seed: int = 0) -> None:
+        self.steps, self.config, self.augment = steps, config, augment
+        self.items = [(i, t) for i, s in enumerate(steps) for t in range(len(s.relative))]
+        self.rng = np.random.default_rng(seed)
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def window(self, i: int, t: int) -> tuple[np.ndarray, np.ndarray]:
+        s, c = self.steps[i], self.config
+        n = len(s.relative)
+        obs_idx = np.clip(np.arange(t - c.obs_horizon + 1, t + 1), 0, n - 1)
+        act_idx = np.clip(np.arange(t + 1, t + 1 + c.horizon), 0, n - 1)
+        return s.relative[obs_idx].copy(), np.c_[s.relative[act_idx], s.channels[act_idx]]
+
+    def __getitem__(self, k: int) -> dict[str, np.ndarray]:
+        i, t = self.items[k]
+        poses, actions = self.window(i, t)
+        if self.augment:
+            poses = perturb(poses, self.rng, self.config.pose_noise_m, self.config.pose_noise_deg)
+        s = self.steps[i]
+        return {"poses": poses.astype(np.float32), "actions": actions.astype(np.float32),
+                "actor_points": s.actor_cloud, "object_points": s.object_cloud,
+                "verb": verb_embedding(s.verb).astype(np.float32)}
+
+
+def perturb(poses: np.ndarray, rng: np.random.Generator, noise_m: float, noise_deg: float) -> np.ndarray:
+    """Small pose noise (SPOT's augmentation): Gaussian on the position, a random small turn of the rotation."""
+    out = poses.copy()
+    out[:, :3] += rng.normal(0.0, noise_m, size=(len(poses), 3))
+    turn = Rotation.from_rotvec(rng.normal(0.0, np.radians(noise_deg) / np.sqrt(3), size=3))
+    rot = np.stack([poses[:, 3:6], poses[:, 6:9], np.cross(poses[:, 3:6], poses[:, 6:9])], axis=-1)
+    turned = turn.as_matrix()[None] @ rot
+    out[:, 3:6], out[:, 6:9] = turned[:, :, 0], turned[:, :, 1]
+    return out
+
+
+def as_observation(batch: dict[str, torch.Tensor]) -> Observation:
+    return Observation(batch["poses"], batch["actor_points"], batch["object_points"], batch["verb"])

@@ -1,0 +1,204 @@
+"""Closed-loop execution of a plan with the policy (action in the loop): for each AVO step, the frames of actor and
+object, tracked poses, a chunk from the policy, its first poses carried out through the grasp measured when it
+closed, observe again; the progress channel ends a step, and every step has a time limit and a failure reason."""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from funcanon.decompose import decompose
+from funcanon.objects.families import ProceduralObject
+from funcanon.policy.dataset import GRIPPER_CLOUD, cloud_in_frame, verb_embedding
+from funcanon.policy.model import FuncDiffuser, Observation
+from funcanon.schemas import GRIPPER
+from funcanon.sim.camera import Camera, Recorder
+from funcanon.sim.replay import follow, grasp_transform
+from funcanon.sim.tasks import Scene, build_world, sample_scene, succeeded
+from funcanon.sim.tracking import DepthTracker, GroundTruthTracker, PoseTracker
+from funcanon.sim.world import World
+from funcanon.transfer import Frame, matrix, object_frame, rot6d
+
+INSTRUCTIONS = {"put_in": "put the {object} in the {receptacle}",
+                "pour": "pour water from the {actor} into the {target}",
+                "water": "water the {target} with the {actor}"}
+RELEASE_AFTER = ("place", "insert", "stack")  # verbs that end by letting go
+TRACKERS = ("ground_truth", "depth")
+
+
+@dataclass
+class ExecutionResult:
+    task: str
+    level: str
+    seed: int
+    success: bool
+    subtask_success: list[bool]
+    failure: str | None
+    seconds: float
+    instances: dict[str, tuple[str, int]]
+    steps: list[dict[str, object]] = field(default_factory=list)
+
+
+@dataclass
+class Perception:
+    """The frames and clouds of one object for one (verb, role), aligned once per episode."""
+
+    frame: Frame
+    cloud: np.ndarray  # (n, 4) in the frame, with the functional mask
+
+
+def perceive(obj: ProceduralObject, verb: str, role: str, variant: str, n_points: int) -> Perception:
+    """Align an object (the aligner, on the fly) and sample its cloud in the frame: what the policy was given in
+    training, computed the same way."""
+    from funcanon.align import align_detailed
+
+    frame = object_frame(obj.mesh, obj.category, verb, role, variant)
+    al = align_detailed(obj.mesh, verb, role, obj.category)
+    pick = np.random.default_rng(0).choice(len(al.surface.points), min(1024, len(al.surface.points)), replace=False)
+    points = al.mesh.points_to_input(al.surface.points[pick])
+    mask = al.accepted[pick] if variant != "geom-only" else np.zeros(len(pick), bool)
+    return Perception(frame, cloud_in_frame(points, frame.matrix, mask, n_points))
+
+
+class Trackers:
+    """One tracker per object: ground truth (with noise) or depth images from a fixed camera."""
+
+    def __init__(self, world: World, names: list[str], kind: str, noise_m: float, noise_deg: float, seed: int,
+                 meshes: dict[str, object]) -> None:
+        if kind not in TRACKERS:
+            raise ValueError(f"unknown tracker '{kind}': choose ground_truth or depth")
+        self.world, self.kind = world, kind
+        self.camera = Camera(eye=(0.55, -0.55, 0.65), target=(0.02, 0.0, 0.05))
+        self.trackers: dict[str, PoseTracker] = {}
+        for k, name in enumerate(names):
+            if kind == "ground_truth":
+                t: PoseTracker = GroundTruthTracker(world, name, noise_m, noise_deg, seed=seed + k)
+                t.register(None, None, None, None)  # type: ignore[arg-type]
+            else:
+                t = DepthTracker(meshes[name], self.camera.pose)  # type: ignore[arg-type]
+                rgb, depth, seg = self.camera.rgbd(world)
+                t.register(self.camera.K, rgb, depth, seg == world.bodies[name].uid)
+            self.trackers[name] = t
+
+    def pose(self, name: str) -> np.ndarray:
+        if self.kind == "ground_truth":
+            return self.trackers[name].track(None, None)  # type: ignore[arg-type]
+        rgb, depth, _ = self.camera.rgbd(self.world)
+        return self.trackers[name].track(rgb, depth)
+
+
+class PolicyRunner:
+    """The policy with its inputs prepared: clouds as tensors, the verb embedded, a seeded sampler."""
+
+    def __init__(self, model: FuncDiffuser, seed: int = 0) -> None:
+        self.model = model
+        self.device = next(model.parameters()).device
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+
+    def chunk(self, poses: np.ndarray, actor_cloud: np.ndarray, object_cloud: np.ndarray, verb: str) -> np.ndarray:
+        """(horizon, 11): the next relative poses (position + rot6d), gripper closed, progress."""
+        t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=self.device)[None]  # noqa: E731
+        obs = Observation(t(poses), t(actor_cloud), t(object_cloud), t(verb_embedding(verb)))
+        out: np.ndarray = self.model.sample(obs, generator=self.generator)[0].cpu().numpy()
+        return out
+
+
+def from_rot6d(v: np.ndarray) -> np.ndarray:
+    """(T, 4, 4) from (T, 9) position + rot6d, the columns made orthonormal (Gram-Schmidt)."""
+    v = np.atleast_2d(v)
+    a, b = v[:, 3:6], v[:, 6:9]
+    x = a / np.linalg.norm(a, axis=1, keepdims=True)
+    b = b - (x * b).sum(1, keepdims=True) * x
+    y = b / np.linalg.norm(b, axis=1, keepdims=True)
+    m = np.tile(np.eye(4), (len(v), 1, 1))
+    m[:, :3, 0], m[:, :3, 1], m[:, :3, 2], m[:, :3, 3] = x, y, np.cross(x, y), v[:, :3]
+    return m
+
+
+def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed: int = 0, split: str = "test",
+                       tracker: str = "ground_truth", noise_m: float = 0.0, noise_deg: float = 0.0,
+                       variant: str = "functional", record: str | Path | None = None,
+                       replace: dict[str, ProceduralObject] | None = None, step_limit_s: float = 15.0
+                       ) -> ExecutionResult:
+    """One episode of `task` driven by the policy in closed loop. `replace` puts a user's objects in place of
+    the scene's (by role); `variant` picks the frames the policy was trained in."""
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    scene = sample_scene(task, level, split, rng)
+    if replace:
+        scene = Scene(task, {**scene.objects, **replace})
+    instances = {r: (o.category, o.seed) for r, o in scene.objects.items()}
+    plan = decompose(INSTRUCTIONS[task].format(**{r: o.category for r, o in scene.objects.items()}),
+                     scene_objects=[o.category for o in scene.objects.values()])
+    by_name = {o.category: o for o in scene.objects.values()}
+    subtasks: list[bool] = []
+    failure: str | None = None
+    log: list[dict[str, object]] = []
+    cfg = model.config
+    runner = PolicyRunner(model, seed)
+    with build_world(scene, seed, rng) as world:
+        recorder = Recorder().attach(world) if record is not None else None
+        trackers = Trackers(world, list(by_name), tracker, noise_m, noise_deg, seed,
+                            {n: o.mesh for n, o in by_name.items()})
+        grasp: np.ndarray | None = None
+        for step in plan.steps:
+            actor = None if step.actor == GRIPPER else by_name[step.actor]
+            obj = by_name[step.object]
+            a_perc = None if actor is None else perceive(actor, step.action, "active", variant, cfg.n_points)
+            o_perc = perceive(obj, step.action, "passive", variant, cfg.n_points)
+            a_cloud = GRIPPER_CLOUD[np.random.default_rng(0).permutation(len(GRIPPER_CLOUD))[:cfg.n_points]] \
+                if a_perc is None else a_perc.cloud
+            history: deque[np.ndarray] = deque(maxlen=cfg.obs_horizon)
+            start, done, chunks = world.steps, False, 0
+            while not done and (world.steps - start) * world.time_step < step_limit_s:
+                o_world = trackers.pose(obj.category) @ o_perc.frame.matrix
+                if actor is None:
+                    a_world = matrix(*world.ee_pose())
+                else:
+                    a_world = trackers.pose(actor.category) @ a_perc.frame.matrix  # type: ignore[union-attr]
+                history.append(rot6d((np.linalg.inv(o_world) @ a_world)[None])[0])
+                while len(history) < cfg.obs_horizon:
+                    history.appendleft(history[0])
+                chunk = runner.chunk(np.stack(history), a_cloud, o_perc.cloud, step.action)[:cfg.n_action_steps]
+                chunks += 1
+                relative = from_rot6d(chunk[:, :9])
+                targets = o_world @ relative
+                if actor is not None:
+                    targets = targets @ np.linalg.inv(a_perc.frame.matrix) @ grasp  # type: ignore[union-attr]
+                ends = np.nonzero(chunk[:, 10] > 0.9)[0]
+                k = int(ends[0]) + 1 if len(ends) else len(chunk)
+                follow(world, targets[:k], chunk[:k, 9] > 0.5)
+                done = bool(len(ends))
+            entry: dict[str, object] = {"step": step.step, "action": step.action, "actor": step.actor,
+                                        "object": step.object, "chunks": chunks,
+                                        "seconds": round((world.steps - start) * world.time_step, 2)}
+            if not done:
+                failure = f"step {step.step} ({step.action}) ran past its {step_limit_s:.0f} s limit"
+            if step.action == "grasp":
+                world.step(30)
+                if world.held() != obj.category:
+                    failure = failure or f"step {step.step}: the grasp of the {obj.category} did not hold"
+                grasp = grasp_transform(world, obj.category) if world.held() == obj.category else None
+            if step.action in RELEASE_AFTER:
+                world.command_gripper(False)
+            world.step(240 if step is plan.steps[-1] else 0)
+            ok = failure is None and (step.action != "grasp" or grasp is not None)
+            if step is plan.steps[-1]:
+                ok = ok and succeeded(world, scene)
+                if failure is None and not ok:
+                    failure = "the task's success check failed"
+            subtasks.append(ok)
+            log.append({**entry, "ok": ok})
+            if failure is not None:
+                break
+        if recorder is not None and record is not None:
+            recorder.save(record)
+    subtasks += [False] * (2 - len(subtasks))
+    return ExecutionResult(task, level, seed, bool(all(subtasks) and failure is None), subtasks[:2], failure,
+                           round(time.perf_counter() - t0, 2), instances, log)
+

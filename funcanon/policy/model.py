@@ -1,0 +1,105 @@
+"""FuncDiffuser: the encoders, the conditional UNet and the DDIM noise schedule (diffusers), with the per-dimension
+normaliser that travels in the checkpoint."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from diffusers import DDIMScheduler
+from torch import nn
+
+from funcanon.policy.config import ACTION_DIM, POSE_DIM, PolicyConfig
+from funcanon.policy.encoders import PointCloudEncoder, pose_mlp
+from funcanon.policy.unet import ConditionalUnet1D
+
+VERB_EMBEDDING = 384  # MiniLM
+
+
+class Normalizer(nn.Module):
+    """Maps each dimension's [min, max] over the training data to [-1, 1]; constant dimensions pass unscaled."""
+
+    low: torch.Tensor
+    high: torch.Tensor
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.register_buffer("low", torch.zeros(dim))
+        self.register_buffer("high", torch.ones(dim))
+
+    def fit(self, x: torch.Tensor) -> Normalizer:
+        flat = x.reshape(-1, x.shape[-1])
+        low, high = flat.min(0).values, flat.max(0).values
+        flat_range = (high - low) < 1e-6
+        self.low.copy_(torch.where(flat_range, low - 1.0, low))
+        self.high.copy_(torch.where(flat_range, low + 1.0, high))
+        return self
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.low) / (self.high - self.low) * 2.0 - 1.0
+
+    def inverse(self, x: torch.Tensor) -> torch.Tensor:
+        return (x + 1.0) / 2.0 * (self.high - self.low) + self.low
+
+
+@dataclass
+class Observation:
+    """A batch of policy states: relative poses (B, obs_horizon, 9), both clouds (B, N, 4: x, y, z, mask) and the
+    verb embedding (B, 384)."""
+
+    poses: torch.Tensor
+    actor_points: torch.Tensor
+    object_points: torch.Tensor
+    verb: torch.Tensor
+
+
+def _encode_unique(encoder: nn.Module, points: torch.Tensor) -> torch.Tensor:
+    """Encode each distinct cloud of a batch once: a batch holds few meshes, each many times."""
+    unique, inverse = torch.unique(points.flatten(1), dim=0, return_inverse=True)
+    features: torch.Tensor = encoder(unique.view(len(unique), *points.shape[1:]))
+    return features[inverse]
+
+
+class FuncDiffuser(nn.Module):
+    def __init__(self, config: PolicyConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.pose_encoder = pose_mlp(config.obs_horizon * POSE_DIM, config.pose_features)
+        self.actor_encoder = PointCloudEncoder(config.cloud_features)
+        self.object_encoder = PointCloudEncoder(config.cloud_features)
+        self.verb_encoder = nn.Linear(VERB_EMBEDDING, config.verb_features)
+        cond = config.pose_features + 2 * config.cloud_features + config.verb_features
+        self.unet = ConditionalUnet1D(ACTION_DIM, cond, config.down_dims, config.kernel_size,
+                                      config.diffusion_step_features)
+        self.pose_normalizer = Normalizer(POSE_DIM)
+        self.action_normalizer = Normalizer(ACTION_DIM)
+        self.scheduler = DDIMScheduler(num_train_timesteps=config.train_timesteps, beta_schedule="squaredcos_cap_v2",
+                                       prediction_type=config.prediction_type, clip_sample=True)
+
+    def condition(self, obs: Observation) -> torch.Tensor:
+        poses = self.pose_normalizer(obs.poses).flatten(1)
+        return torch.cat([self.pose_encoder(poses), _encode_unique(self.actor_encoder, obs.actor_points),
+                          _encode_unique(self.object_encoder, obs.object_points), self.verb_encoder(obs.verb)], dim=-1)
+
+    def loss(self, obs: Observation, actions: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """The denoising loss (MSE) on a batch of action chunks (B, horizon, 11)."""
+        target = self.action_normalizer(actions)
+        noise = torch.randn(target.shape, generator=generator, device=target.device)
+        steps = torch.randint(0, self.config.train_timesteps, (len(target),), generator=generator,
+                              device=target.device)
+        noisy = self.scheduler.add_noise(target, noise, steps)  # type: ignore[attr-defined]
+        pred = self.unet(noisy, steps, self.condition(obs))
+        goal = target if self.config.prediction_type == "sample" else noise
+        return nn.functional.mse_loss(pred, goal)
+
+    @torch.inference_mode()
+    def sample(self, obs: Observation, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Action chunks (B, horizon, 11) by DDIM in `inference_steps` steps."""
+        cond = self.condition(obs)
+        scheduler = DDIMScheduler.from_config(self.scheduler.config)  # type: ignore[attr-defined]
+        scheduler.set_timesteps(self.config.inference_steps)
+        x = torch.randn((len(cond), self.config.horizon, ACTION_DIM), generator=generator, device=cond.device)
+        for t in scheduler.timesteps:
+            out = self.unet(x, t.expand(len(x)).to(cond.device), cond)
+            x = scheduler.step(out, t, x, generator=generator).prev_sample
+        return self.action_normalizer.inverse(x)

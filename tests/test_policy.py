@@ -1,0 +1,153 @@
+"""FuncDiffuser's parts on small inputs: set abstraction, the UNet, the normaliser, sampling, learning, and
+checkpoints (resume, determinism, refusals)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from funcanon.policy.config import ACTION_DIM, PolicyConfig
+from funcanon.policy.dataset import PolicyDataset, Step, perturb
+from funcanon.policy.encoders import PointCloudEncoder, ball_query, farthest_point_sample
+from funcanon.policy.executor import from_rot6d
+from funcanon.policy.model import FuncDiffuser, Normalizer, Observation
+from funcanon.policy.train import CheckpointError, load_policy
+from funcanon.policy.unet import ConditionalUnet1D
+from funcanon.transfer import matrix, rot6d
+
+SMALL = PolicyConfig(n_points=64, down_dims=(32, 64), cloud_features=32, pose_features=32, verb_features=16,
+                     batch_size=16)
+
+
+def _obs(b: int, n: int = 64) -> Observation:
+    g = torch.Generator().manual_seed(0)
+    return Observation(torch.randn(b, 2, 9, generator=g), torch.randn(b, n, 4, generator=g) * 0.05,
+                       torch.randn(b, n, 4, generator=g) * 0.05, torch.randn(b, 384, generator=g))
+
+
+def test_farthest_point_sampling_spreads_and_ball_query_stays_in_the_ball() -> None:
+    xyz = torch.tensor([[[0.0, 0, 0], [0.001, 0, 0], [1.0, 0, 0], [0.0, 1.0, 0], [0.002, 0, 0]]])
+    idx = farthest_point_sample(xyz, 3)
+    assert sorted(idx[0].tolist()) == [0, 2, 3]  # the three corners, not the cluster
+    nbrs = ball_query(xyz, xyz[:, :1], radius=0.01, k=4)
+    assert set(nbrs[0, 0].tolist()) == {0, 1, 4}  # the far points are replaced by the nearest one
+
+
+def test_encoder_sees_where_the_functional_points_are() -> None:
+    enc = PointCloudEncoder(32)
+    pts = torch.rand(1, 128, 4) * 0.1
+    pts[..., 3] = 0.0
+    marked = pts.clone()
+    marked[0, :20, 3] = 1.0
+    assert enc(pts).shape == (1, 32)
+    assert not torch.allclose(enc(pts), enc(marked))
+
+
+def test_unet_keeps_the_shape_and_listens_to_the_condition() -> None:
+    unet = ConditionalUnet1D(ACTION_DIM, 24, (32, 64, 96), kernel=5, step_features=16)
+    x = torch.randn(3, 16, ACTION_DIM)
+    steps = torch.tensor([0, 5, 9])
+    a = unet(x, steps, torch.zeros(3, 24))
+    assert a.shape == x.shape
+    assert not torch.allclose(a, unet(x, steps, torch.ones(3, 24)))
+
+
+def test_normalizer_round_trip_and_constant_dimensions() -> None:
+    x = torch.tensor([[0.0, 5.0], [2.0, 5.0], [1.0, 5.0]])
+    n = Normalizer(2).fit(x)
+    y = n(x)
+    assert torch.allclose(y[:, 0], torch.tensor([-1.0, 1.0, 0.0])) and torch.allclose(y[:, 1], torch.zeros(3))
+    assert torch.allclose(n.inverse(y), x)
+
+
+def test_sampling_gives_chunks_and_training_lowers_the_loss() -> None:
+    torch.manual_seed(0)
+    model = FuncDiffuser(SMALL)
+    obs = _obs(16)
+    target = torch.linspace(-1, 1, 16)[None, :, None].repeat(16, 1, ACTION_DIM)
+    model.action_normalizer.fit(target)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(60):
+        loss = model.loss(obs, target)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert np.mean(losses[-10:]) < 0.5 * np.mean(losses[:10])
+    model.eval()
+    chunk = model.sample(Observation(obs.poses[:2], obs.actor_points[:2], obs.object_points[:2], obs.verb[:2]))
+    assert chunk.shape == (2, SMALL.horizon, ACTION_DIM) and torch.isfinite(chunk).all()
+
+
+def test_rot6d_round_trip() -> None:
+    from scipy.spatial.transform import Rotation
+
+    m = matrix(np.array([0.1, -0.2, 0.3]), Rotation.from_euler("xyz", [0.3, -1.0, 2.0]).as_quat())
+    assert np.allclose(from_rot6d(rot6d(m[None]))[0], m)
+
+
+def test_dataset_windows_pad_at_both_ends_and_noise_stays_small() -> None:
+    n = 5
+    rel = rot6d(np.stack([matrix(np.array([0.1 * k, 0, 0]), np.array([0, 0, 0, 1.0])) for k in range(n)]))
+    step = Step("pour", rel.astype(np.float32), np.c_[np.ones(n), np.linspace(0, 1, n)].astype(np.float32),
+                np.zeros((64, 4), np.float32), np.zeros((64, 4), np.float32))
+    ds = PolicyDataset([step], SMALL, augment=False)
+    poses, actions = ds.window(0, 0)
+    assert np.allclose(poses[:, 0], [0.0, 0.0])  # the first frame, twice
+    assert np.allclose(actions[:4, 0], [0.1, 0.2, 0.3, 0.4]) and np.allclose(actions[4:, 0], 0.4)
+    assert actions.shape == (SMALL.horizon, ACTION_DIM)
+    noisy = perturb(poses, np.random.default_rng(0), 0.001, 5.0)
+    assert np.abs(noisy[:, :3] - poses[:, :3]).max() < 0.01
+    cols = noisy[:, 3:6]
+    assert np.allclose(np.linalg.norm(cols, axis=1), 1.0) and not np.allclose(cols, poses[:, 3:6])
+
+
+def test_checkpoints_refuse_what_they_cannot_load(tmp_path: Path) -> None:
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_policy(tmp_path / "missing.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a policy checkpoint"):
+        load_policy(junk)
+    other = tmp_path / "other.pt"
+    torch.save({"format": "something-else"}, other)
+    with pytest.raises(CheckpointError, match="funcanon-policy-1"):
+        load_policy(other)
+    wrong = tmp_path / "wrong.pt"
+    torch.save({"format": "funcanon-policy-1", "config": SMALL.to_dict(),
+                "state_dict": FuncDiffuser(PolicyConfig()).state_dict()}, wrong)
+    with pytest.raises(CheckpointError, match="does not fit"):
+        load_policy(wrong)
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from funcanon.datagen import Settings, generate
+
+    out = tmp_path_factory.mktemp("data")
+    generate(Settings(["put_in"], base_demos=1, per_demo=0, split="train", frames="functional", monolithic=False,
+                      seed=0), out, workers=1)
+    return out
+
+
+def test_training_is_deterministic_and_resumes_to_the_same_weights(tiny_data: Path, tmp_path: Path) -> None:
+    from funcanon.policy.train import train
+
+    straight = train(tiny_data, tmp_path / "a", steps=6, seed=3, config=SMALL, checkpoint_every=3)
+
+    def interrupt(step: int, total: int, loss: float) -> None:
+        if step == 4:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny_data, tmp_path / "b", steps=6, seed=3, config=SMALL, checkpoint_every=3, progress=interrupt)
+    resumed = train(tiny_data, tmp_path / "b", steps=6, seed=3, config=SMALL, checkpoint_every=3)
+    a, b = torch.load(straight)["state_dict"], torch.load(resumed)["state_dict"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert (tmp_path / "a" / "loss.png").stat().st_size > 1000
+    model = load_policy(straight)
+    assert model.config.down_dims == SMALL.down_dims
