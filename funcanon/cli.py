@@ -335,6 +335,32 @@ def evaluate(
         typer.echo(f"  failure: {f}")
 
 
+bench_app = typer.Typer(help="Benchmarks that need the whole pipeline.", no_args_is_help=True)
+app.add_typer(bench_app, name="bench")
+
+
+@bench_app.command("tables")
+def bench_tables(
+    out: Annotated[Path, typer.Option(help="where the tables go")] = Path("bench/results"),
+    work: Annotated[Path, typer.Option(help="data sets and checkpoints (made where missing)")] = Path("bench/work"),
+    quick: Annotated[bool, typer.Option(help="small data sets, short training, 3 episodes per cell")] = False,
+    workers: Annotated[int, typer.Option(min=1, help="processes")] = 2,
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Table I, Table II and the robustness rows, as Markdown, JSON and a bar chart."""
+    import subprocess
+
+    from funcanon.bench.tables import build, markdown, write
+
+    def log(message: str) -> None:
+        typer.echo(message, err=True)
+
+    result = build(work, quick, workers, log)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    write(result, out, "funcanon bench tables" + (" --quick" if quick else ""), commit or "unknown")
+    typer.echo(json.dumps(result) if as_json else markdown(result))
+
+
 @app.command()
 def demo(out: Annotated[Path, typer.Option(help="where the demo writes its pictures")] = Path("out/demo")) -> None:
     """Run the main job end to end in one process: decompose instructions, align the objects of a plan through
@@ -388,6 +414,25 @@ def demo(out: Annotated[Path, typer.Option(help="where the demo writes its pictu
         episode = run_episode(task, "pose", seed=3, record=out / f"{task}_expert.gif")
         console.print(f"{task}, pose level, seed 3: sub-tasks {episode.subtask_success}, {episode.sim_steps} "
                       f"physics steps, {episode.seconds:.1f} s; video: {out / f'{task}_expert.gif'}")
+
+    console.rule("[bold]4. The whole pipeline: instruction -> plan -> frames -> FuncDiffuser, closed loop -> sim")
+    from funcanon.policy.executor import INSTRUCTIONS, run_policy_episode
+    from funcanon.policy.train import CheckpointError, load_policy
+
+    try:
+        model = load_policy(DEFAULT_CKPT)
+    except CheckpointError as e:
+        console.print(f"[red]{e}[/red]: make one with `funcanon datagen` and `funcanon train` (see the README)")
+        return
+    console.print(f"instruction: {INSTRUCTIONS['pour'].format(actor='mug', target='bowl')}; policy: {DEFAULT_CKPT}")
+    for seed in (3, 4):
+        video = out / f"pour_policy_{seed}.gif"
+        r = run_policy_episode(model, "pour", "pose", seed=seed, record=video)
+        for st in r.steps:
+            console.print(f"  {st['step']}. {st['action']}({st['actor']}, {st['object']}): {st['chunks']} chunks, "
+                          f"{st['seconds']} s simulated, {'ok' if st['ok'] else 'failed'}")
+        console.print(f"pour, seed {seed}: {'success' if r.success else 'failure: ' + str(r.failure)}; "
+                      f"{r.seconds:.1f} s; video: {video}")
 
 
 def main() -> None:

@@ -13,10 +13,11 @@ import numpy as np
 import torch
 
 from funcanon.decompose import decompose
+from funcanon.decompose.segment import TASK_VERBS
 from funcanon.objects.families import ProceduralObject
 from funcanon.policy.dataset import GRIPPER_CLOUD, cloud_in_frame, verb_embedding
 from funcanon.policy.model import FuncDiffuser, Observation
-from funcanon.schemas import GRIPPER
+from funcanon.schemas import GRIPPER, AVOStep
 from funcanon.sim.camera import Camera, Recorder
 from funcanon.sim.replay import follow, grasp_transform
 from funcanon.sim.tasks import Scene, build_world, sample_scene, succeeded
@@ -123,10 +124,11 @@ def from_rot6d(v: np.ndarray) -> np.ndarray:
 def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed: int = 0, split: str = "test",
                        tracker: str = "ground_truth", noise_m: float = 0.0, noise_deg: float = 0.0,
                        variant: str = "functional", record: str | Path | None = None,
-                       replace: dict[str, ProceduralObject] | None = None, step_limit_s: float = 15.0
-                       ) -> ExecutionResult:
+                       replace: dict[str, ProceduralObject] | None = None, step_limit_s: float = 15.0,
+                       monolithic: bool = False) -> ExecutionResult:
     """One episode of `task` driven by the policy in closed loop. `replace` puts a user's objects in place of
-    the scene's (by role); `variant` picks the frames the policy was trained in."""
+    the scene's (by role); `variant` picks the frames the policy was trained in; `monolithic` runs the task as
+    one step (for a policy trained on `funcanon datagen --monolithic`)."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     scene = sample_scene(task, level, split, rng)
@@ -135,6 +137,9 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
     instances = {r: (o.category, o.seed) for r, o in scene.objects.items()}
     plan = decompose(INSTRUCTIONS[task].format(**{r: o.category for r, o in scene.objects.items()}),
                      scene_objects=[o.category for o in scene.objects.values()])
+    steps = plan.steps
+    if monolithic:  # the whole task as one trajectory of the gripper in the last object's frame (an ablation)
+        steps = [AVOStep(step=1, action=TASK_VERBS[task], actor=GRIPPER, object=steps[-1].object)]  # type: ignore[arg-type]
     by_name = {o.category: o for o in scene.objects.values()}
     subtasks: list[bool] = []
     failure: str | None = None
@@ -146,7 +151,8 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
         trackers = Trackers(world, list(by_name), tracker, noise_m, noise_deg, seed,
                             {n: o.mesh for n, o in by_name.items()})
         grasp: np.ndarray | None = None
-        for step in plan.steps:
+        held_ever = False
+        for step in steps:
             actor = None if step.actor == GRIPPER else by_name[step.actor]
             obj = by_name[step.object]
             a_perc = None if actor is None else perceive(actor, step.action, "active", variant, cfg.n_points)
@@ -173,22 +179,24 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
                 ends = np.nonzero(chunk[:, 10] > 0.9)[0]
                 k = int(ends[0]) + 1 if len(ends) else len(chunk)
                 follow(world, targets[:k], chunk[:k, 9] > 0.5)
+                held_ever = held_ever or world.held() is not None
                 done = bool(len(ends))
             entry: dict[str, object] = {"step": step.step, "action": step.action, "actor": step.actor,
                                         "object": step.object, "chunks": chunks,
                                         "seconds": round((world.steps - start) * world.time_step, 2)}
             if not done:
                 failure = f"step {step.step} ({step.action}) ran past its {step_limit_s:.0f} s limit"
-            if step.action == "grasp":
-                world.step(30)
+            if step.action == "grasp":  # a grasp ends closed, as a place ends open
+                world.command_gripper(True)
+                world.step(90)
                 if world.held() != obj.category:
                     failure = failure or f"step {step.step}: the grasp of the {obj.category} did not hold"
                 grasp = grasp_transform(world, obj.category) if world.held() == obj.category else None
             if step.action in RELEASE_AFTER:
                 world.command_gripper(False)
-            world.step(240 if step is plan.steps[-1] else 0)
+            world.step(240 if step is steps[-1] else 0)
             ok = failure is None and (step.action != "grasp" or grasp is not None)
-            if step is plan.steps[-1]:
+            if step is steps[-1]:
                 ok = ok and succeeded(world, scene)
                 if failure is None and not ok:
                     failure = "the task's success check failed"
@@ -198,6 +206,8 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
                 break
         if recorder is not None and record is not None:
             recorder.save(record)
+    if monolithic:
+        subtasks = [held_ever, *subtasks]
     subtasks += [False] * (2 - len(subtasks))
     return ExecutionResult(task, level, seed, bool(all(subtasks) and failure is None), subtasks[:2], failure,
                            round(time.perf_counter() - t0, 2), instances, log)

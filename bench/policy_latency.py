@@ -1,0 +1,86 @@
+"""Inference cost of the policy (issue 6): 10-step DDIM sampling of one action chunk, in process, batch sizes
+1 to 128; p50 at batch 1 (target <= 15 ms on this CPU) and the throughput curve.
+
+Run: .venv/bin/python bench/policy_latency.py [--ckpt PATH] ; writes bench/results/policy_latency.{json,png}
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from funcanon.policy.config import PolicyConfig  # noqa: E402
+from funcanon.policy.model import FuncDiffuser, Observation  # noqa: E402
+from funcanon.policy.train import load_policy  # noqa: E402
+
+BATCHES = (1, 2, 4, 8, 16, 32, 64, 128)
+
+
+def observation(batch: int, config: PolicyConfig, clouds: int = 2) -> Observation:
+    """A batch of `clouds` distinct meshes (a batch from many clients holds few meshes, each many times)."""
+    g = torch.Generator().manual_seed(0)
+    cloud = torch.randn(clouds, config.n_points, 4, generator=g) * 0.05
+    pick = torch.arange(batch) % clouds
+    return Observation(torch.randn(batch, config.obs_horizon, 9, generator=g), cloud[pick], cloud[(pick + 1) % clouds],
+                       torch.randn(batch, 384, generator=g))
+
+
+def measure(model: FuncDiffuser, batch: int, repeats: int) -> dict[str, float]:
+    obs = observation(batch, model.config)
+    model.sample(obs)  # warm-up
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        model.sample(obs)
+        times.append(time.perf_counter() - t0)
+    p50 = float(np.median(times))
+    return {"batch": batch, "p50_ms": round(1000 * p50, 2), "p90_ms": round(1000 * float(np.percentile(times, 90)), 2),
+            "chunks_per_s": round(batch / p50, 1)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--ckpt", type=Path, default=ROOT / "funcanon" / "policy" / "default" / "model.pt")
+    ap.add_argument("--repeats", type=int, default=30)
+    args = ap.parse_args()
+    model = load_policy(args.ckpt) if args.ckpt.exists() else FuncDiffuser(PolicyConfig()).eval()
+    rows = [measure(model, b, args.repeats if b <= 16 else max(5, args.repeats // 4)) for b in BATCHES]
+    result = {"bench": "policy_latency", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+              "checkpoint": str(args.ckpt) if args.ckpt.exists() else "random init (same shapes)",
+              "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
+              "inference_steps": model.config.inference_steps, "target_p50_ms_batch1": 15, "rows": rows}
+    out = ROOT / "bench" / "results"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "policy_latency.json").write_text(json.dumps(result, indent=1) + "\n")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.5), dpi=100)
+    a.plot([r["batch"] for r in rows], [r["p50_ms"] for r in rows], "o-")
+    a.set_xscale("log", base=2)
+    a.set_xlabel("batch")
+    a.set_ylabel("p50 latency (ms)")
+    b.plot([r["batch"] for r in rows], [r["chunks_per_s"] for r in rows], "o-")
+    b.set_xscale("log", base=2)
+    b.set_xlabel("batch")
+    b.set_ylabel("chunks / s")
+    fig.suptitle("FuncDiffuser, 10-step DDIM, CPU")
+    fig.tight_layout()
+    fig.savefig(out / "policy_latency.png")
+    print(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
