@@ -425,7 +425,7 @@ def demo(out: Annotated[Path, typer.Option(help="where the demo writes its pictu
         console.print(f"[red]{e}[/red]: make one with `funcanon datagen` and `funcanon train` (see the README)")
         return
     console.print(f"instruction: {INSTRUCTIONS['pour'].format(actor='mug', target='bowl')}; policy: {DEFAULT_CKPT}")
-    for seed in (3, 4):
+    for seed in (5, 3):  # one the default policy solves and one it fails; the README gives its success rates
         video = out / f"pour_policy_{seed}.gif"
         r = run_policy_episode(model, "pour", "pose", seed=seed, record=video)
         for st in r.steps:

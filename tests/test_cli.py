@@ -47,6 +47,7 @@ def test_demo_runs() -> None:
     p = run("demo")
     assert p.returncode == 0, p.stderr
     assert "grasp(robot gripper, teapot)" in p.stdout
+    assert "FuncDiffuser, closed loop" in p.stdout and "pour, seed 5:" in p.stdout  # the policy ran in the sim
 
 
 def test_objects_list_and_make(tmp_path: Path) -> None:

@@ -151,3 +151,18 @@ def test_training_is_deterministic_and_resumes_to_the_same_weights(tiny_data: Pa
     assert (tmp_path / "a" / "loss.png").stat().st_size > 1000
     model = load_policy(straight)
     assert model.config.down_dims == SMALL.down_dims
+
+
+def test_tables_render_as_markdown_and_a_chart(tmp_path: Path) -> None:
+    from funcanon.bench.tables import LEVELS, METHODS, markdown, write
+    from funcanon.sim.tasks import TASKS
+
+    cell = {"episodes": 3, "success_rate_mean": 0.5, "success_rate_std": 0.1, "subtask_success_rate": [1.0, 0.5]}
+    result = {"quick": True, "date": "today", "table1": {f"{m}/{t}/{lv}": cell for m in METHODS for t in TASKS
+                                                         for lv in LEVELS},
+              "table2": {m: cell for m in METHODS},
+              "robustness": {f"{t}/{k}": cell for t in TASKS for k in ("clean", "noise_5mm_3deg", "depth")}}
+    md = markdown(result)
+    assert "| funcanon | 50% ± 10% |" in md and "| monolithic | 100% | 50% | 50% |" in md
+    write(result, tmp_path, "funcanon bench tables --quick", "abc123")
+    assert (tmp_path / "tables.png").stat().st_size > 1000 and "abc123" in (tmp_path / "tables.md").read_text()

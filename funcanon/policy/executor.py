@@ -176,11 +176,11 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
                 targets = o_world @ relative
                 if actor is not None:
                     targets = targets @ np.linalg.inv(a_perc.frame.matrix) @ grasp  # type: ignore[union-attr]
-                ends = np.nonzero(chunk[:, 10] > 0.9)[0]
-                k = int(ends[0]) + 1 if len(ends) else len(chunk)
-                follow(world, targets[:k], chunk[:k, 9] > 0.5)
+                # the whole part of the chunk, then the step ends if its last pose is past 0.9 of the step: the
+                # progress channel runs ahead of the poses, so ending at the first pose past 0.9 stops short
+                follow(world, targets, chunk[:, 9] > 0.5)
                 held_ever = held_ever or world.held() is not None
-                done = bool(len(ends))
+                done = bool(chunk[-1, 10] > 0.9)
             entry: dict[str, object] = {"step": step.step, "action": step.action, "actor": step.actor,
                                         "object": step.object, "chunks": chunks,
                                         "seconds": round((world.steps - start) * world.time_step, 2)}
