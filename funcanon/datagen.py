@@ -28,7 +28,6 @@ from typing import Any
 
 import numpy as np
 
-from funcanon.align import align_detailed
 from funcanon.decompose.segment import TASK_VERBS, segment
 from funcanon.demo import Demonstration
 from funcanon.objects.families import ProceduralObject
@@ -54,6 +53,7 @@ from funcanon.transfer import (
     matrix,
     object_frame,
     rot6d,
+    surface_cloud,
     to_pose7,
     transfer,
 )
@@ -117,15 +117,13 @@ def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, 
             a_frame, k0 = _frame(actor, st.verb, "active", variant), approach_end(st)
             # the freedoms a transfer has: the turn of a symmetric object, the flip of a parallel gripper
             options = [(t, f) for t in free_turns(st, o_frame.symmetric, form) for f in gripper_flips(st.actor)]
-            plans = [flip(_step_targets(world, st, actor, a_frame, o_world, o_frame, form, t)[k0:], f)
-                     for t, f in options]
-            pick = next((i for i, p in enumerate(plans) if reachable(world, p)), 0)
+            args = (world, st, actor, a_frame, o_world, o_frame, form)
+            pick = next((o for o in options if reachable(world, _step_targets(*args, *o)[k0:])), options[0])
             if not world.gripper_closed and st.gripper_closed[k0]:
                 world.command_gripper(True)
-            approach(world, plans[pick][0])
+            approach(world, _step_targets(*args, *pick)[k0])
             # the grasp measured again after the approach: what is held settles in the fingers as it is carried
-            turn, angle = options[pick]
-            targets = flip(_step_targets(world, st, actor, a_frame, o_world, o_frame, form, turn)[k0:], angle)
+            targets = _step_targets(*args, *pick)[k0:]
             worst = max(worst, follow(world, targets, st.gripper_closed[k0:], source.hz))
             if st.verb == "grasp" and world.held() != obj.category:
                 held = False
@@ -138,10 +136,11 @@ def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, 
 
 
 def _step_targets(world: World, st: StepTrajectory, actor: ProceduralObject | None, a_frame: Frame,
-                  o_world: np.ndarray, o_frame: Frame, form: str, turn: float) -> np.ndarray:
-    """TCP targets that carry a step onto the target object at `o_world`, through the grasp as it is now."""
+                  o_world: np.ndarray, o_frame: Frame, form: str, turn: float, angle: float) -> np.ndarray:
+    """TCP targets that carry a step onto the target object at `o_world`, through the grasp as it is now,
+    turned by `turn` about a symmetric object and flipped by `angle` about the gripper's approach axis."""
     grasp = None if actor is None else grasp_transform(world, actor.category)
-    return end_effector(transfer(st, o_world, o_frame.symmetric, form, turn), st.actor, a_frame, grasp)
+    return flip(end_effector(transfer(st, o_world, o_frame.symmetric, form, turn), st.actor, a_frame, grasp), angle)
 
 
 def episode_arrays(demo: Demonstration, scene: Scene, variant: str, monolithic: bool = False) -> dict[str, np.ndarray]:
@@ -174,15 +173,12 @@ def episode_arrays(demo: Demonstration, scene: Scene, variant: str, monolithic: 
 
 def mesh_arrays(obj: ProceduralObject, uses: list[tuple[str, str]] | list[list[str]], variant: str
                 ) -> dict[str, np.ndarray]:
-    """An object's point cloud (body frame, sampled once) and its frame and functional mask per (verb, role).
-    Geom-only frames have no recognition, so no functional points; raw frames keep the recognised ones."""
+    """An object's point cloud (body frame, sampled once) and its frame and functional mask per (verb, role)."""
     out: dict[str, np.ndarray] = {}
     for verb, role in uses:
-        al = align_detailed(obj.mesh, verb, role, obj.category)
-        # the same points for every (verb, role): the surface analysis is seeded and kept per mesh
-        pick = np.random.default_rng(0).choice(len(al.surface.points), MESH_POINTS, replace=False)
-        out["points"] = al.mesh.points_to_input(al.surface.points[pick]).astype(np.float32)
-        out[f"mask/{verb}/{role}"] = al.accepted[pick] if variant != "geom-only" else np.zeros(MESH_POINTS, bool)
+        points, mask = surface_cloud(obj.mesh, obj.category, verb, role, variant, MESH_POINTS)
+        out["points"] = points.astype(np.float32)
+        out[f"mask/{verb}/{role}"] = mask
         out[f"frame/{verb}/{role}"] = frame_of(obj.category, obj.seed, verb, role, variant).matrix
     return out
 

@@ -21,7 +21,7 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from funcanon.align import align
+from funcanon.align import align, align_detailed
 from funcanon.objects.mesh_io import NormalizedMesh
 from funcanon.schemas import GRIPPER
 
@@ -51,6 +51,17 @@ def object_frame(mesh: trimesh.Trimesh | NormalizedMesh, category: str | None, v
         return Frame.identity()
     f = align(mesh, verb, role, category, mode="functional" if variant == "functional" else "geom-only")
     return Frame(matrix(np.asarray(f.frame.position), np.asarray(f.frame.quat_xyzw)), bool(f.symmetric))
+
+
+def surface_cloud(mesh: trimesh.Trimesh | NormalizedMesh, category: str | None, verb: str, role: str,
+                  variant: str, n: int = 1024) -> tuple[np.ndarray, np.ndarray]:
+    """`n` points of the aligner's surface sample (the input's coordinates; the same points for every (verb,
+    role): the analysis is seeded and kept per mesh) and which of them serve (verb, role). Geom-only frames have
+    no recognition, so no functional points; raw frames keep the recognised ones."""
+    al = align_detailed(mesh, verb, role, category)
+    pick = np.random.default_rng(0).choice(len(al.surface.points), min(n, len(al.surface.points)), replace=False)
+    mask = al.accepted[pick] if variant != "geom-only" else np.zeros(len(pick), bool)
+    return al.mesh.points_to_input(al.surface.points[pick]), mask
 
 
 def matrix(position: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:

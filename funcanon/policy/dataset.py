@@ -36,6 +36,11 @@ GRIPPER_CLOUD = np.vstack([
 ]).astype(np.float32)
 
 
+def gripper_cloud(n: int) -> np.ndarray:
+    """(n, 4): a fixed subsample of the hand's cloud, in the TCP frame."""
+    return GRIPPER_CLOUD[np.random.default_rng(0).permutation(len(GRIPPER_CLOUD))[:n]]
+
+
 def cloud_in_frame(points: np.ndarray, frame: np.ndarray, mask: np.ndarray, n: int) -> np.ndarray:
     """(n, 4): points (body frame) in the functional frame, with the mask; a fixed subsample."""
     local = (np.linalg.inv(frame) @ np.c_[points, np.ones(len(points))].T).T[:, :3]
@@ -76,7 +81,7 @@ def load_steps(data: Path, n_points: int) -> list[Step]:
 
     def cloud(sha: str | None, verb: str, role: str) -> np.ndarray:
         if sha is None:
-            return GRIPPER_CLOUD[np.random.default_rng(0).permutation(len(GRIPPER_CLOUD))[:n_points]]
+            return gripper_cloud(n_points)
         m = mesh(sha)
         if f"frame/{verb}/{role}" not in m:
             raise DataError(f"the data set lacks the {verb}/{role} frame of mesh {sha}: make it again")

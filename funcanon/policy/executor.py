@@ -15,7 +15,7 @@ import torch
 from funcanon.decompose import decompose
 from funcanon.decompose.segment import TASK_VERBS
 from funcanon.objects.families import ProceduralObject
-from funcanon.policy.dataset import GRIPPER_CLOUD, cloud_in_frame, verb_embedding
+from funcanon.policy.dataset import cloud_in_frame, gripper_cloud, verb_embedding
 from funcanon.policy.model import FuncDiffuser, Observation
 from funcanon.schemas import GRIPPER, AVOStep
 from funcanon.sim.camera import Camera, Recorder
@@ -23,7 +23,7 @@ from funcanon.sim.replay import follow, grasp_transform
 from funcanon.sim.tasks import Scene, build_world, sample_scene, succeeded
 from funcanon.sim.tracking import DepthTracker, GroundTruthTracker, PoseTracker
 from funcanon.sim.world import World
-from funcanon.transfer import Frame, matrix, object_frame, rot6d
+from funcanon.transfer import Frame, matrix, object_frame, rot6d, surface_cloud
 
 INSTRUCTIONS = {"put_in": "put the {object} in the {receptacle}",
                 "pour": "pour water from the {actor} into the {target}",
@@ -56,13 +56,8 @@ class Perception:
 def perceive(obj: ProceduralObject, verb: str, role: str, variant: str, n_points: int) -> Perception:
     """Align an object (the aligner, on the fly) and sample its cloud in the frame: what the policy was given in
     training, computed the same way."""
-    from funcanon.align import align_detailed
-
     frame = object_frame(obj.mesh, obj.category, verb, role, variant)
-    al = align_detailed(obj.mesh, verb, role, obj.category)
-    pick = np.random.default_rng(0).choice(len(al.surface.points), min(1024, len(al.surface.points)), replace=False)
-    points = al.mesh.points_to_input(al.surface.points[pick])
-    mask = al.accepted[pick] if variant != "geom-only" else np.zeros(len(pick), bool)
+    points, mask = surface_cloud(obj.mesh, obj.category, verb, role, variant)
     return Perception(frame, cloud_in_frame(points, frame.matrix, mask, n_points))
 
 
@@ -157,8 +152,7 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
             obj = by_name[step.object]
             a_perc = None if actor is None else perceive(actor, step.action, "active", variant, cfg.n_points)
             o_perc = perceive(obj, step.action, "passive", variant, cfg.n_points)
-            a_cloud = GRIPPER_CLOUD[np.random.default_rng(0).permutation(len(GRIPPER_CLOUD))[:cfg.n_points]] \
-                if a_perc is None else a_perc.cloud
+            a_cloud = gripper_cloud(cfg.n_points) if a_perc is None else a_perc.cloud
             history: deque[np.ndarray] = deque(maxlen=cfg.obs_horizon)
             start, done, chunks = world.steps, False, 0
             while not done and (world.steps - start) * world.time_step < step_limit_s:

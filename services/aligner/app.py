@@ -14,7 +14,7 @@ import numpy as np
 from fastapi import FastAPI, File, Form, HTTPException, UploadFile
 from fastapi.responses import Response
 from prometheus_client import Counter
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from funcanon.align import ALGORITHM_VERSION, AlignError, align_detailed
 from funcanon.align.frame import alignment_yaw
@@ -57,25 +57,12 @@ class TransferRequest(BaseModel):
     frames: str = "functional"
     form: str = "frame"
 
-    @field_validator("verb")
+    @field_validator("verb", "frames", "form")
     @classmethod
-    def _verb(cls, v: str) -> str:
-        if v not in VERBS:
-            raise ValueError(f"unknown verb '{v}': choose one of {', '.join(VERBS)}")
-        return v
-
-    @field_validator("frames")
-    @classmethod
-    def _frames(cls, v: str) -> str:
-        if v not in VARIANTS:
-            raise ValueError(f"unknown frames '{v}': choose one of {', '.join(VARIANTS)}")
-        return v
-
-    @field_validator("form")
-    @classmethod
-    def _form(cls, v: str) -> str:
-        if v not in FORMS:
-            raise ValueError(f"unknown form '{v}': choose one of {', '.join(FORMS)}")
+    def _one_of(cls, v: str, info: ValidationInfo) -> str:
+        choices = {"verb": VERBS, "frames": VARIANTS, "form": FORMS}[str(info.field_name)]
+        if v not in choices:
+            raise ValueError(f"unknown {info.field_name} '{v}': choose one of {', '.join(choices)}")
         return v
 
 
