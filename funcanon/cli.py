@@ -147,6 +147,35 @@ def _check_episode(task: str, level: str, record: Path | None) -> None:
         fail(f"episodes are recorded as animated GIF: use a .gif path, not '{record.name}'")
 
 
+def _user_objects(task: str, level: str, given: dict[str, tuple[Path | None, str | None]]) -> dict[str, Any]:
+    """A user's meshes for the task's roles (--actor-mesh is A, --object-mesh B), loaded for the sim; exit 2 with
+    one line on a mesh that cannot be loaded, a missing or unknown category, or two objects of one category."""
+    from funcanon.objects import MeshError
+    from funcanon.sim import splits
+    from funcanon.sim.tasks import ROLES
+    from funcanon.sim.user_objects import user_object
+
+    objects = {}
+    for (which, (mesh, category)), role in zip(given.items(), ROLES[task], strict=True):
+        if mesh is None:
+            if category is not None:
+                fail(f"--{which}-category needs --{which}-mesh")
+            continue
+        if category is None:
+            fail(f"--{which}-mesh needs --{which}-category (what the object is, e.g. kettle)")
+        try:
+            objects[role] = user_object(mesh, category)
+        except (MeshError, ValueError) as e:
+            fail(f"--{which}-mesh {mesh}: {e}")
+    if len({o.category for o in objects.values()}) < len(objects):
+        fail("--actor-mesh and --object-mesh need different categories")
+    for role in set(ROLES[task]) - set(objects):
+        clash = {c for c, _ in splits.choices(task, role, level, "test")} & {o.category for o in objects.values()}
+        if clash:
+            fail(f"the scene's {role} can be a {clash.pop()} at {level} level: give your object another category")
+    return objects
+
+
 @sim_app.command("expert")
 def sim_expert(
     task: Annotated[str, typer.Option(help="put_in, pour or water")],
@@ -288,9 +317,14 @@ def evaluate(
     noise_deg: Annotated[float, typer.Option(min=0, help="tracker rotation noise (deg, ground_truth)")] = 0.0,
     frames: Annotated[str, typer.Option(help="the frames the policy was trained in")] = "functional",
     record: Annotated[Path | None, typer.Option(help="write the first episode as an animated GIF")] = None,
+    actor_mesh: Annotated[Path | None, typer.Option(help="your mesh (metres, z up) for the task's A")] = None,
+    actor_category: Annotated[str | None, typer.Option(help="the category of --actor-mesh")] = None,
+    object_mesh: Annotated[Path | None, typer.Option(help="your mesh (metres, z up) for the task's B")] = None,
+    object_category: Annotated[str | None, typer.Option(help="the category of --object-mesh")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
-    """Run the policy closed loop in the sim and report its success (mean and std over seeds)."""
+    """Run the policy closed loop in the sim and report its success (mean and std over seeds). A is what acts in
+    the task's last step (put_in: the object; pour, water: the vessel poured from), B what it acts on."""
     from rich.console import Console
     from rich.progress import Progress
 
@@ -305,6 +339,8 @@ def evaluate(
     from funcanon.policy.executor import run_policy_episode
     from funcanon.policy.train import CheckpointError, load_policy
 
+    given = {"actor": (actor_mesh, actor_category), "object": (object_mesh, object_category)}
+    replace = _user_objects(task, level, given)
     try:
         model = load_policy(ckpt or DEFAULT_CKPT)
     except CheckpointError as e:
@@ -316,7 +352,7 @@ def evaluate(
             batch = []
             for k in range(episodes):
                 r = run_policy_episode(model, task, level, 1000 * s + k, "test", tracker, noise_mm / 1000, noise_deg,
-                                       frames, record if (s, k) == (0, 0) else None)
+                                       frames, record if (s, k) == (0, 0) else None, replace)
                 batch.append(r)
                 bar.advance(job)
             rates.append(sum(r.success for r in batch) / episodes)

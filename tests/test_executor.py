@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -52,3 +53,37 @@ def test_eval_refuses_bad_input_in_one_line(args: list[str], needle: str) -> Non
                        timeout=120)
     assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
+
+
+@pytest.fixture(scope="module")
+def users_kettle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from funcanon.objects import make_object
+
+    path = tmp_path_factory.mktemp("user") / "my_kettle.obj"
+    make_object("kettle", 3).mesh.export(path)  # a bare mesh: no part labels travel with it
+    return path
+
+
+def test_eval_runs_with_a_users_kettle(users_kettle: Path) -> None:
+    p = subprocess.run([CLI, "eval", "--task", "pour", "--episodes", "1", "--seeds", "1", "--actor-mesh",
+                        str(users_kettle), "--actor-category", "kettle", "--json"], capture_output=True, text=True,
+                       timeout=300)
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    assert out["episodes"] == 1 and len(out["subtask_success_rate"]) == 2
+    assert 0.0 <= out["success_rate_mean"] <= 1.0
+
+
+@pytest.mark.parametrize(("extra", "needle"), [
+    (["--actor-mesh", "/nonexistent/kettle.obj", "--actor-category", "kettle"], "no such file"),
+    (["--actor-mesh", "KETTLE"], "needs --actor-category"),
+    (["--actor-category", "kettle"], "needs --actor-mesh"),
+    (["--actor-mesh", "KETTLE", "--actor-category", "spaceship"], "unknown category"),
+    (["--object-mesh", "KETTLE", "--object-category", "kettle", "--actor-mesh", "KETTLE", "--actor-category",
+      "kettle"], "different categories"),
+])
+def test_eval_refuses_bad_user_meshes(users_kettle: Path, extra: list[str], needle: str) -> None:
+    args = [str(users_kettle) if a == "KETTLE" else a for a in extra]
+    p = subprocess.run([CLI, "eval", "--task", "pour", "--episodes", "1", "--seeds", "1", *args],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and needle in p.stderr and len(p.stderr.strip().splitlines()) == 1

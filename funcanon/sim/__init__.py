@@ -6,23 +6,28 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 
-def _import_pybullet_quietly() -> None:
-    """PyBullet's C code prints its build time on import, which would break a CLI's one-line errors."""
+@contextmanager
+def quiet_fd(stream: object) -> Iterator[None]:
+    """Send what C code writes to a stream's file descriptor (stdout or stderr) to /dev/null for a while:
+    PyBullet prints its build time on import and V-HACD its progress, which would break a CLI's output."""
     try:
-        fd = sys.stderr.fileno()
+        fd = stream.fileno()  # type: ignore[attr-defined]
     except (AttributeError, OSError, ValueError):
-        import pybullet
+        yield
         return
     saved = os.dup(fd)
     try:
         with open(os.devnull, "w") as null:
             os.dup2(null.fileno(), fd)
-            import pybullet  # noqa: F401
+            yield
     finally:
         os.dup2(saved, fd)
         os.close(saved)
 
 
-_import_pybullet_quietly()
+with quiet_fd(sys.stderr):
+    import pybullet  # noqa: F401

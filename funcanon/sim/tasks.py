@@ -29,6 +29,7 @@ from funcanon.sim.recording import record_demonstration
 from funcanon.sim.world import World
 
 TASKS = ("put_in", "pour", "water")
+ROLES = {"put_in": ("object", "receptacle"), "pour": ("actor", "target"), "water": ("actor", "target")}  # (A, B)
 WORKSPACE_X = (-0.15, 0.2)
 WORKSPACE_Y = (-0.3, 0.3)
 PARTICLES = 20
@@ -57,6 +58,11 @@ class Scene:
     task: str
     objects: dict[str, ProceduralObject]
 
+    def __post_init__(self) -> None:
+        names = [o.category for o in self.objects.values()]
+        if len(set(names)) != len(names):
+            raise ValueError(f"the {self.task} scene needs objects of different categories, got {names}")
+
     def name(self, role: str) -> str:
         return self.objects[role].category
 
@@ -73,9 +79,6 @@ def sample_scene(task: str, level: str, split: str, rng: np.random.Generator) ->
     for role in splits.roles(task):
         options = splits.choices(task, role, level, split)
         objects[role] = instance(*options[int(rng.integers(len(options)))])
-    names = [o.category for o in objects.values()]
-    if len(set(names)) != len(names):
-        raise ValueError(f"the {task} scene needs objects of different categories, got {names}")
     return Scene(task, objects)
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -19,6 +20,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from funcanon.objects.families import ProceduralObject
 from funcanon.objects.mesh_io import NormalizedMesh
+from funcanon.sim import quiet_fd
 
 TIME_STEP = 1.0 / 240.0
 SOLVER_ITERATIONS = 15  # contact solver iterations: PyBullet's default 50 costs 1.7x the time, no better here
@@ -52,6 +54,19 @@ def _write_parts_obj(parts: list[trimesh.Trimesh], path: str) -> None:
         offset += len(part.vertices)
     with open(path, "w") as f:
         f.write("\n".join(lines) + "\n")
+
+
+def convex_pieces(mesh: trimesh.Trimesh, resolution: int = 100_000) -> list[trimesh.Trimesh]:
+    """PyBullet's V-HACD convex decomposition of a mesh, for a collision shape (its hull if V-HACD gives none).
+    V-HACD writes each piece as an object of one OBJ file; the pieces are its connected components."""
+    with tempfile.TemporaryDirectory(prefix="funcanon-vhacd-") as tmp:
+        src, out = os.path.join(tmp, "in.obj"), os.path.join(tmp, "out.obj")
+        mesh.export(src)
+        with quiet_fd(sys.stdout):
+            pb.vhacd(src, out, os.path.join(tmp, "vhacd.log"), resolution=resolution)
+        loaded = trimesh.load(out, force="mesh", process=False) if os.path.exists(out) else None
+    pieces = loaded.split(only_watertight=False) if isinstance(loaded, trimesh.Trimesh) and len(loaded.faces) else []
+    return [p.convex_hull for p in pieces if len(p.vertices) >= 4] or [mesh.convex_hull]
 
 
 class Kinematics:
@@ -161,7 +176,7 @@ class World:
             hulls = obj.part.convex_meshes()
             category: str | None = obj.category
         else:
-            hulls = self._vhacd(mesh)
+            hulls = convex_pieces(mesh)
             category = None
         # one compound collision shape: every convex part an object of one OBJ file, as V-HACD writes them
         collision_file = os.path.join(self._tmp, f"{name}-collision.obj")
@@ -179,16 +194,6 @@ class World:
         body = Body(uid, name, category, mesh)
         self.bodies[name] = body
         return body
-
-    def _vhacd(self, mesh: trimesh.Trimesh) -> list[trimesh.Trimesh]:
-        src = os.path.join(self._tmp, "in.obj")
-        out = os.path.join(self._tmp, "out.obj")
-        mesh.export(src)
-        pb.vhacd(src, out, os.path.join(self._tmp, "vhacd.log"), physicsClientId=self.client)
-        parts = trimesh.load(out, force="scene", process=False)
-        geoms = [g for g in parts.geometry.values() if isinstance(g, trimesh.Trimesh) and len(g.faces)] \
-            if isinstance(parts, trimesh.Scene) else []
-        return [g.convex_hull for g in geoms] or [mesh.convex_hull]
 
     def pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """World position and quaternion (x, y, z, w) of an object's frame."""
