@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 from collections.abc import Iterator
@@ -14,11 +13,7 @@ import uvicorn
 from fastapi import FastAPI
 from hypothesis import HealthCheck, given, settings
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from services.common.processes import free_port
 
 
 @contextmanager
@@ -62,3 +57,4 @@ def assert_no_server_errors(url: str, mode: schemathesis.GenerationMode, max_exa
             assert response.status_code < 500, (case.path, case.body, response.status_code, response.text[:300])
 
         check()
+

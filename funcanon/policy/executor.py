@@ -15,15 +15,16 @@ import torch
 from funcanon.decompose import decompose
 from funcanon.decompose.segment import TASK_VERBS
 from funcanon.objects.families import ProceduralObject
-from funcanon.policy.dataset import cloud_in_frame, gripper_cloud, verb_embedding
+from funcanon.policy.dataset import gripper_cloud, verb_embedding
 from funcanon.policy.model import FuncDiffuser, Observation
+from funcanon.policy.perception import perceive
 from funcanon.schemas import GRIPPER, AVOStep
 from funcanon.sim.camera import Camera, Recorder
 from funcanon.sim.replay import follow, grasp_transform
 from funcanon.sim.tasks import Scene, build_world, sample_scene, succeeded
 from funcanon.sim.tracking import DepthTracker, GroundTruthTracker, PoseTracker
 from funcanon.sim.world import World
-from funcanon.transfer import Frame, matrix, object_frame, rot6d, surface_cloud
+from funcanon.transfer import matrix, rot6d
 
 INSTRUCTIONS = {"put_in": "put the {object} in the {receptacle}",
                 "pour": "pour water from the {actor} into the {target}",
@@ -43,22 +44,6 @@ class ExecutionResult:
     seconds: float
     instances: dict[str, tuple[str, int]]
     steps: list[dict[str, object]] = field(default_factory=list)
-
-
-@dataclass
-class Perception:
-    """The frames and clouds of one object for one (verb, role), aligned once per episode."""
-
-    frame: Frame
-    cloud: np.ndarray  # (n, 4) in the frame, with the functional mask
-
-
-def perceive(obj: ProceduralObject, verb: str, role: str, variant: str, n_points: int) -> Perception:
-    """Align an object (the aligner, on the fly) and sample its cloud in the frame: what the policy was given in
-    training, computed the same way."""
-    frame = object_frame(obj.mesh, obj.category, verb, role, variant)
-    points, mask = surface_cloud(obj.mesh, obj.category, verb, role, variant)
-    return Perception(frame, cloud_in_frame(points, frame.matrix, mask, n_points))
 
 
 class Trackers:
@@ -150,8 +135,9 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
         for step in steps:
             actor = None if step.actor == GRIPPER else by_name[step.actor]
             obj = by_name[step.object]
-            a_perc = None if actor is None else perceive(actor, step.action, "active", variant, cfg.n_points)
-            o_perc = perceive(obj, step.action, "passive", variant, cfg.n_points)
+            a_perc = None if actor is None else perceive(actor.mesh, actor.category, step.action, "active",
+                                                            variant, cfg.n_points)
+            o_perc = perceive(obj.mesh, obj.category, step.action, "passive", variant, cfg.n_points)
             a_cloud = gripper_cloud(cfg.n_points) if a_perc is None else a_perc.cloud
             history: deque[np.ndarray] = deque(maxlen=cfg.obs_horizon)
             start, done, chunks = world.steps, False, 0

@@ -93,12 +93,15 @@ class FuncDiffuser(nn.Module):
         return nn.functional.mse_loss(pred, goal)
 
     @torch.inference_mode()
-    def sample(self, obs: Observation, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Action chunks (B, horizon, 11) by DDIM in `inference_steps` steps."""
+    def sample(self, obs: Observation, generator: torch.Generator | None = None,
+               noise: torch.Tensor | None = None) -> torch.Tensor:
+        """Action chunks (B, horizon, 11) by DDIM in `inference_steps` steps, from `noise` (B, horizon, 11) or
+        noise drawn from `generator`. DDIM is deterministic from its start, so given noise fixes the answer."""
         cond = self.condition(obs)
         scheduler = DDIMScheduler.from_config(self.scheduler.config)  # type: ignore[attr-defined]
         scheduler.set_timesteps(self.config.inference_steps)
-        x = torch.randn((len(cond), self.config.horizon, ACTION_DIM), generator=generator, device=cond.device)
+        x = noise.to(cond.device) if noise is not None else \
+            torch.randn((len(cond), self.config.horizon, ACTION_DIM), generator=generator, device=cond.device)
         for t in scheduler.timesteps:
             out = self.unet(x, t.expand(len(x)).to(cond.device), cond)
             x = scheduler.step(out, t, x, generator=generator).prev_sample

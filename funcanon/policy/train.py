@@ -93,10 +93,7 @@ def train(data: Path, out: Path, steps: int = 4000, seed: int = 0, config: Polic
                    "schedule": schedule.state_dict(), "ema": ema.state_dict(), "step": step + 1, "losses": losses},
                   ckpt)
     ema.copy_to(model.parameters())
-    path = out / "model.pt"
-    _save({"format": FORMAT, "config": config.to_dict(), "state_dict": {k: v.cpu() for k, v in
-                                                                           model.state_dict().items()},
-           "run": run}, path)
+    path = save_policy(model, out / "model.pt", run)
     plot_losses(losses, out / "loss.png")
     (out / "train.json").write_text(json.dumps({**run, "final_loss": float(np.mean(losses[-100:])),
                                                 "seconds_this_run": round(time.perf_counter() - t0, 1),
@@ -125,6 +122,13 @@ def plot_losses(losses: list[float], path: Path) -> None:
 
 class CheckpointError(ValueError):
     """A checkpoint that is missing or not one this code can load; the message says which."""
+
+
+def save_policy(model: FuncDiffuser, path: Path, run: dict[str, Any] | None = None) -> Path:
+    """`model.pt`: the weights, the config and how they were made; what `load_policy` and the services load."""
+    _save({"format": FORMAT, "config": model.config.to_dict(),
+           "state_dict": {k: v.cpu() for k, v in model.state_dict().items()}, "run": run or {}}, path)
+    return path
 
 
 def load_policy(path: Path, device: str = "cpu") -> FuncDiffuser:

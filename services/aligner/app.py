@@ -27,6 +27,7 @@ from services.aligner.settings import AlignerSettings
 from services.common.app import create_service_app
 from services.common.cache import ByteStore
 from services.common.limits import BodySizeLimit
+from services.common.meshes import MeshStore
 
 JSON = "application/json"
 Action = Annotated[str, Form(description="grasp, place, insert, pour, water, stack, lift, push")]
@@ -82,6 +83,7 @@ def result_key(mesh_sha: str, params: dict[str, Any]) -> str:
 def create_app(settings: AlignerSettings | None = None, store: ByteStore | None = None) -> FastAPI:
     settings = settings or AlignerSettings()
     store = store or ByteStore(settings.redis_url)
+    meshes = MeshStore(store, settings.cache_ttl_s, settings.max_faces)
     app = create_service_app("aligner", settings, readiness={"redis": store.ping}, optional=frozenset({"redis"}))
     app.add_middleware(BodySizeLimit, max_bytes=int(settings.max_upload_mb * 1e6))
     cache_events = Counter("funcanon_align_cache_total", "alignment cache lookups", ["result"],
@@ -97,11 +99,10 @@ def create_app(settings: AlignerSettings | None = None, store: ByteStore | None 
             sha = hashlib.sha256(data).hexdigest()
             return data, fmt, sha
         if key:
-            stored = store.get(f"mesh:{key}")
-            fmt_b = store.get(f"mesh:{key}:format")
-            if stored is None or fmt_b is None:
+            stored = meshes.raw(key)
+            if stored is None:
                 raise HTTPException(404, f"no mesh stored under key {key}: upload it as `file` first")
-            return stored, fmt_b.decode(), key
+            return stored[0], stored[1], key
         raise HTTPException(422, "give the mesh as a `file` upload or a `mesh_key`")
 
     def compute(data: bytes, fmt: str, sha: str, params: dict[str, Any]) -> bytes:
@@ -121,8 +122,7 @@ def create_app(settings: AlignerSettings | None = None, store: ByteStore | None 
         body = a.frame.model_dump()
         body.update(key=key, preview_url=f"/align/{key}/preview.png")
         out = json.dumps(body).encode()
-        store.set(f"mesh:{sha}", data, settings.cache_ttl_s)
-        store.set(f"mesh:{sha}:format", fmt.encode(), settings.cache_ttl_s)
+        meshes.put(sha, data, fmt)
         store.set(f"align:{key}", out, settings.cache_ttl_s)
         return out
 

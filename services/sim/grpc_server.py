@@ -9,16 +9,13 @@ from typing import TypeVar
 
 import grpc
 import numpy as np
-from grpc_health.v1 import health, health_pb2, health_pb2_grpc
-from grpc_reflection.v1alpha import reflection
 
 from funcanon.sim.session import Session, SessionPool
+from services.common.grpc_setup import KEEPALIVE, SERVING, add_health_and_reflection
 from services.gen.funcanon.v1 import sim_pb2, sim_pb2_grpc
 from services.sim.errors import EXPECTED, status_of
 
 T = TypeVar("T")
-KEEPALIVE = [("grpc.keepalive_time_ms", 20_000), ("grpc.keepalive_timeout_ms", 10_000),
-             ("grpc.keepalive_permit_without_calls", 1), ("grpc.http2.min_ping_interval_without_data_ms", 10_000)]
 
 
 def observation(session: Session) -> sim_pb2.Observation:
@@ -100,12 +97,10 @@ def serve(pool: SessionPool, host: str, port: int, workers: int = 8) -> tuple[gr
     """Start the gRPC server; returns it and the bound port (port 0 picks a free one)."""
     server = grpc.server(futures.ThreadPoolExecutor(max_workers=workers), options=KEEPALIVE)
     sim_pb2_grpc.add_SimServiceServicer_to_server(SimServicer(pool), server)
-    health_servicer = health.HealthServicer()
-    health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
     name = sim_pb2.DESCRIPTOR.services_by_name["SimService"].full_name
-    reflection.enable_server_reflection([name, reflection.SERVICE_NAME, health.SERVICE_NAME], server)
+    health_servicer = add_health_and_reflection(server, [name])
     bound = server.add_insecure_port(f"{host}:{port}")
     server.start()
     for service in ("", name):
-        health_servicer.set(service, health_pb2.HealthCheckResponse.SERVING)
+        health_servicer.set(service, SERVING)
     return server, bound

@@ -1,0 +1,21 @@
+"""The Redis names the policy's front-ends and workers share."""
+
+from __future__ import annotations
+
+import redis
+
+STREAM = "funcanon:policy:requests"  # QueuedRequest entries
+GROUP = "policy-workers"  # the workers' consumer group
+DEAD = "funcanon:policy:dead"  # dead-letter stream: entries no worker could answer
+REPLIES = "funcanon:policy:replies:"  # + a front-end's id: its WorkerReply entries
+BATCH_SIZES = "funcanon:policy:batch_sizes"  # hash: batch size -> forward passes
+REPLY_MAXLEN = 10_000  # approximate cap of a reply or dead-letter stream
+
+
+def ensure_group(client: redis.Redis) -> None:
+    """The stream and its consumer group, from the start of the stream (nothing queued before is skipped)."""
+    try:
+        client.xgroup_create(STREAM, GROUP, id="0", mkstream=True)
+    except redis.ResponseError as e:
+        if "BUSYGROUP" not in str(e):
+            raise
