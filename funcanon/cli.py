@@ -397,6 +397,49 @@ def bench_tables(
     typer.echo(json.dumps(result) if as_json else markdown(result))
 
 
+@bench_app.command("serve")
+def bench_serve(
+    clients: Annotated[str, typer.Option(help="client counts, comma-separated")] = "1,8,32,64",
+    duration: Annotated[float, typer.Option(min=1, help="seconds per client count")] = 20.0,
+    workers: Annotated[int, typer.Option(min=1, help="policy worker processes")] = 2,
+    kill: Annotated[bool, typer.Option(help="also run with one of two workers killed half-way")] = True,
+    ckpt: Annotated[Path | None, typer.Option(help="policy checkpoint; default: the project's")] = None,
+    out: Annotated[Path, typer.Option(help="where serve.json and serve.md go")] = Path("bench/results"),
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """The policy service under load: throughput, latency and batch sizes per client count, batched and with
+    max_batch=1. Starts a private Redis unless FUNCANON_REDIS_URL is set, the front-end and the workers."""
+    import os
+    import subprocess
+    import tempfile
+
+    try:
+        counts = sorted({int(c) for c in clients.split(",") if c.strip()})
+    except ValueError:
+        fail(f"--clients takes whole numbers separated by commas, not '{clients}'")
+    if not counts or min(counts) < 1:
+        fail("--clients needs at least one count of 1 or more")
+    if ckpt is not None and not ckpt.is_file():
+        fail(f"no checkpoint at {ckpt}")
+    from services.policy.loadtest import markdown, run, summary
+
+    def log(message: str) -> None:
+        typer.echo(message, err=True)
+
+    with tempfile.TemporaryDirectory(prefix="funcanon-serve-") as work:
+        result = run(counts, duration, Path(work), ckpt or DEFAULT_CKPT, workers,
+                     os.environ.get("FUNCANON_REDIS_URL"), kill, log)
+    result["summary"] = summary(result)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    command = f"funcanon bench serve --clients {clients} --duration {duration:g} --workers {workers}"
+    result.update(command=command, commit=commit or "unknown", cpu_count=os.cpu_count())
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "serve.json").write_text(json.dumps(result, indent=1) + "\n")
+    (out / "serve.md").write_text(f"# Policy serving (`{command}`, commit {result['commit']})\n\n"
+                                  f"{markdown(result)}\n\nSummary: {json.dumps(result['summary'])}\n")
+    typer.echo(json.dumps(result) if as_json else markdown(result))
+
+
 @app.command()
 def demo(out: Annotated[Path, typer.Option(help="where the demo writes its pictures")] = Path("out/demo")) -> None:
     """Run the main job end to end in one process: decompose instructions, align the objects of a plan through

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import FastAPI, HTTPException
+from prometheus_client import Gauge
 from pydantic import BaseModel, Field
 
 from services.common.app import ReadinessCheck, create_service_app
@@ -32,6 +33,11 @@ class PredictBody(BaseModel):
 def create_app(settings: PolicySettings, dispatcher: Dispatcher,
                readiness: dict[str, ReadinessCheck] | None = None) -> FastAPI:
     app = create_service_app("policy", settings, readiness=readiness)
+    registry = app.state.metrics.registry
+    Gauge("funcanon_policy_duplicate_replies", "worker replies dropped as duplicates (after a redelivery)",
+          registry=registry).set_function(lambda: float(getattr(dispatcher, "duplicates", 0)))
+    Gauge("funcanon_policy_pending_calls", "calls waiting for a chunk", registry=registry).set_function(
+        lambda: float(len(getattr(dispatcher, "pending", ()))))
 
     @app.post("/policy/predict", responses={200: {}, 404: {}, 422: {}, 503: {}, 504: {}})
     async def predict(body: PredictBody) -> dict[str, Any]:
