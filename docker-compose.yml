@@ -65,6 +65,52 @@ services:
       timeout: 3s
       retries: 5
 
+  policy:
+    <<: *service
+    build:
+      context: .
+      dockerfile: services/policy/Dockerfile
+      args: { BASE_IMAGE: "funcanon-base:latest" }
+    image: funcanon-policy:latest
+    command: ["python", "-m", "services.policy"]
+    environment:
+      <<: *env
+      FUNCANON_PORT: "8003"
+      FUNCANON_GRPC_PORT: "50051"
+      FUNCANON_QUEUE: redis
+    ports: ["8003:8003", "50051:50051"]
+    depends_on:
+      redis: { condition: service_healthy }
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8003/healthz', timeout=2)"]
+      interval: 10s
+      timeout: 3s
+      retries: 5
+
+  # batch workers on the Redis Stream: `docker compose up --scale policy-worker=N`
+  policy-worker:
+    <<: *service
+    build:
+      context: .
+      dockerfile: services/policy/Dockerfile
+      args: { BASE_IMAGE: "funcanon-base:latest" }
+    image: funcanon-policy:latest
+    command: ["python", "-m", "services.policy.worker"]
+    environment:
+      <<: *env
+      FUNCANON_MAX_BATCH: ${FUNCANON_MAX_BATCH:-64}
+      FUNCANON_MAX_WAIT_MS: ${FUNCANON_MAX_WAIT_MS:-2}
+      FUNCANON_TORCH_THREADS: ${FUNCANON_TORCH_THREADS:-1}
+      FUNCANON_HEARTBEAT_FILE: /tmp/funcanon-policy-worker.alive
+    depends_on:
+      redis: { condition: service_healthy }
+    healthcheck:
+      test: ["CMD", "python", "-c", "import os, sys, time; sys.exit(time.time() - os.path.getmtime('/tmp/funcanon-policy-worker.alive') > 10)"]
+      interval: 10s
+      timeout: 3s
+      retries: 5
+      start_period: 60s
+
   sim:
     <<: *service
     build:

@@ -512,6 +512,39 @@ def demo(out: Annotated[Path, typer.Option(help="where the demo writes its pictu
                           f"{st['seconds']} s simulated, {'ok' if st['ok'] else 'failed'}")
         console.print(f"pour, seed {seed}: {'success' if r.success else 'failure: ' + str(r.failure)}; "
                       f"{r.seconds:.1f} s; video: {video}")
+    _demo_serving(console, model, out)
+
+
+def _demo_serving(console: Any, model: Any, out: Path) -> None:
+    """Demo step 5: concurrent callers answered in batches by the in-process batcher the services build on."""
+    import asyncio
+    import time
+
+    from funcanon.objects import load_mesh, make_object
+    from funcanon.policy.batching import LocalBatcher
+    from funcanon.policy.inference import BatchedPolicy, ChunkRequest, CloudCache, MeshRegistry
+
+    console.rule("[bold]5. Serving: many callers, one batched forward pass (the in-process batcher)")
+    path = out / "bowl.obj"
+    make_object("bowl", 0).mesh.export(path)
+    registry = MeshRegistry()
+    key = registry.add(load_mesh(path))
+    policy = BatchedPolicy(model, CloudCache(registry, "functional", model.config.n_points))
+    pose = np.tile([0.0, 0.0, 0.25, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0], (model.config.obs_horizon, 1))
+
+    async def callers(n: int) -> float:
+        async with LocalBatcher(policy) as batcher:
+            t0 = time.perf_counter()
+            await asyncio.gather(*[batcher.predict(ChunkRequest(pose, "grasp", key, seed=k), 60) for k in range(n)])
+            return time.perf_counter() - t0
+
+    asyncio.run(callers(1))  # aligns the bowl once
+    policy.batch_sizes.clear()
+    one, many = asyncio.run(callers(1)), asyncio.run(callers(32))
+    sizes = ", ".join(f"{n} x {size}" for size, n in sorted(policy.batch_sizes.items()) if size > 1)
+    console.print(f"one request alone: {one * 1000:.0f} ms; 32 concurrent requests: {many * 1000:.0f} ms in all, "
+                  f"in forward passes of {sizes} requests. The policy service does the same across processes "
+                  f"over a Redis Stream (`python -m services.policy`, README: Policy serving).")
 
 
 def main() -> None:

@@ -42,7 +42,10 @@ def test_every_command_names_an_importable_app() -> None:
             assert getattr(importlib.import_module(module), attr) is not None
         else:  # `python -m package`: the package has a __main__
             assert cmd[:2] == ["python", "-m"], f"{name}: expected uvicorn or python -m"
-            assert importlib.util.find_spec(cmd[2] + ".__main__") is not None, f"{name}: no {cmd[2]}.__main__"
+            spec = importlib.util.find_spec(cmd[2])
+            assert spec is not None, f"{name}: no module {cmd[2]}"
+            if spec.submodule_search_locations:  # a package runs its __main__
+                assert importlib.util.find_spec(cmd[2] + ".__main__") is not None, f"{name}: no {cmd[2]}.__main__"
         dockerfile = ROOT / svc["build"]["dockerfile"]
         text = dockerfile.read_text()
         assert "FROM ${BASE_IMAGE}" in text, f"{dockerfile} must build on the shared base image"

@@ -126,3 +126,17 @@ def test_a_mesh_is_registered_under_its_sha256(tmp_path: Path) -> None:
 
     with pytest.raises(ValueError, match="SHA-256"):
         MeshRegistry().add(normalize(make_object("cup", 0).mesh, "", "cup"))
+
+
+def test_a_frozen_unet_samples_the_same_chunks() -> None:
+    torch.manual_seed(1)
+    model = FuncDiffuser(SMALL).eval()
+    obs_args = (torch.randn(3, 2, 9), torch.randn(3, 64, 4) * 0.05, torch.randn(3, 64, 4) * 0.05, torch.randn(3, 384))
+    from funcanon.policy.model import Observation
+
+    noise = torch.randn(3, SMALL.horizon, 11)
+    eager = model.sample(Observation(*obs_args), noise=noise)
+    keys = set(model.state_dict())
+    model.freeze_for_inference()
+    assert model._frozen_unet is not None and set(model.state_dict()) == keys
+    assert torch.allclose(model.sample(Observation(*obs_args), noise=noise), eager, atol=1e-4)

@@ -55,7 +55,7 @@ class Stack:
 
         def serving() -> bool:
             try:
-                return health.Check(health_pb2.HealthCheckRequest(), timeout=1).status == 1  # type: ignore[no-any-return]
+                return health.Check(health_pb2.HealthCheckRequest(), timeout=1).status == 1
             except grpc.RpcError:
                 return False
 

@@ -153,6 +153,8 @@ class Worker:
                 ensure_group(self.client)
                 while not stop.is_set():
                     self.step()
+                    if self.s.heartbeat_file is not None:
+                        self.s.heartbeat_file.touch()
                     backoff = 0.05
             except (redis.ConnectionError, redis.TimeoutError) as e:
                 log.warning("redis unavailable, retrying", extra={"error": str(e), "backoff_s": backoff})
@@ -166,6 +168,8 @@ class Worker:
 def build_policy(s: PolicySettings, store: ByteStore) -> BatchedPolicy:
     torch.set_num_threads(s.torch_threads)
     model = load_policy(s.ckpt)
+    if s.freeze:
+        model.freeze_for_inference()
     meshes = MeshStore(store, s.cache_ttl_s)
     return BatchedPolicy(model, CloudCache(meshes, s.frames, model.config.n_points, store))
 
