@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from funcanon.cli import DEFAULT_CKPT
-from funcanon.policy.executor import from_rot6d, run_policy_episode
+from funcanon.policy.executor import run_policy_episode
 from funcanon.policy.train import load_policy
+from funcanon.robot.control import from_rot6d
 
 CLI = str(Path(sys.executable).with_name("funcanon"))
 

@@ -12,10 +12,10 @@ import torch
 from funcanon.policy.config import ACTION_DIM, PolicyConfig
 from funcanon.policy.dataset import PolicyDataset, Step, perturb
 from funcanon.policy.encoders import PointCloudEncoder, ball_query, farthest_point_sample
-from funcanon.policy.executor import from_rot6d
 from funcanon.policy.model import FuncDiffuser, Normalizer, Observation
 from funcanon.policy.train import CheckpointError, load_policy
 from funcanon.policy.unet import ConditionalUnet1D
+from funcanon.robot.control import from_rot6d
 from funcanon.transfer import matrix, rot6d
 
 SMALL = PolicyConfig(n_points=64, down_dims=(32, 64), cloud_features=32, pose_features=32, verb_features=16,

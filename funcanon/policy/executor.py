@@ -18,13 +18,14 @@ from funcanon.objects.families import ProceduralObject
 from funcanon.policy.dataset import gripper_cloud, verb_embedding
 from funcanon.policy.model import FuncDiffuser, Observation
 from funcanon.policy.perception import perceive
+from funcanon.robot.control import chunk_targets, relative_pose
 from funcanon.schemas import GRIPPER, AVOStep
 from funcanon.sim.camera import Camera, Recorder
 from funcanon.sim.replay import follow, grasp_transform
 from funcanon.sim.tasks import Scene, build_world, sample_scene, succeeded
 from funcanon.sim.tracking import DepthTracker, GroundTruthTracker, PoseTracker
 from funcanon.sim.world import World
-from funcanon.transfer import matrix, rot6d
+from funcanon.transfer import matrix
 
 INSTRUCTIONS = {"put_in": "put the {object} in the {receptacle}",
                 "pour": "pour water from the {actor} into the {target}",
@@ -89,18 +90,6 @@ class PolicyRunner:
         return out
 
 
-def from_rot6d(v: np.ndarray) -> np.ndarray:
-    """(T, 4, 4) from (T, 9) position + rot6d, the columns made orthonormal (Gram-Schmidt)."""
-    v = np.atleast_2d(v)
-    a, b = v[:, 3:6], v[:, 6:9]
-    x = a / np.linalg.norm(a, axis=1, keepdims=True)
-    b = b - (x * b).sum(1, keepdims=True) * x
-    y = b / np.linalg.norm(b, axis=1, keepdims=True)
-    m = np.tile(np.eye(4), (len(v), 1, 1))
-    m[:, :3, 0], m[:, :3, 1], m[:, :3, 2], m[:, :3, 3] = x, y, np.cross(x, y), v[:, :3]
-    return m
-
-
 def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed: int = 0, split: str = "test",
                        tracker: str = "ground_truth", noise_m: float = 0.0, noise_deg: float = 0.0,
                        variant: str = "functional", record: str | Path | None = None,
@@ -147,15 +136,12 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
                     a_world = matrix(*world.ee_pose())
                 else:
                     a_world = trackers.pose(actor.category) @ a_perc.frame.matrix  # type: ignore[union-attr]
-                history.append(rot6d((np.linalg.inv(o_world) @ a_world)[None])[0])
+                history.append(relative_pose(o_world, a_world))
                 while len(history) < cfg.obs_horizon:
                     history.appendleft(history[0])
                 chunk = runner.chunk(np.stack(history), a_cloud, o_perc.cloud, step.action)[:cfg.n_action_steps]
                 chunks += 1
-                relative = from_rot6d(chunk[:, :9])
-                targets = o_world @ relative
-                if actor is not None:
-                    targets = targets @ np.linalg.inv(a_perc.frame.matrix) @ grasp  # type: ignore[union-attr]
+                targets = chunk_targets(o_world, chunk[:, :9], None if a_perc is None else a_perc.frame.matrix, grasp)
                 # the whole part of the chunk, then the step ends if its last pose is past 0.9 of the step: the
                 # progress channel runs ahead of the poses, so ending at the first pose past 0.9 stops short
                 follow(world, targets, chunk[:, 9] > 0.5)

@@ -4,10 +4,12 @@ the gRPC and HTTP front-ends in `services/sim` only translate."""
 
 from __future__ import annotations
 
+import hashlib
 import io
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +31,7 @@ class ObjectState:
     position: list[float]
     quaternion: list[float]  # x, y, z, w
     mesh_sha256: str
+    mesh_key: str  # SHA-256 of the object's mesh as an OBJ file (Session.mesh_files): what services name it by
 
 
 @dataclass
@@ -60,16 +63,28 @@ class Session:
     touched: float = field(default_factory=time.monotonic)
     grasped: bool = False  # sub-task 1: the first role's object has been held
     lock: threading.Lock = field(default_factory=threading.Lock)
+    _files: dict[str, tuple[str, bytes]] | None = None
+
+    def mesh_files(self) -> dict[str, tuple[str, bytes]]:
+        """Each object's mesh as an OBJ file in its body frame, with the file's SHA-256 (made once)."""
+        if self._files is None:
+            self._files = {}
+            for obj in self.scene.objects.values():
+                text = obj.mesh.export(file_type="obj")
+                data = text.encode() if isinstance(text, str) else bytes(text)
+                self._files[obj.category] = (hashlib.sha256(data).hexdigest(), data)
+        return self._files
 
     def observe(self) -> SimObservation:
         """The state a client sees: end-effector pose, gripper, what is held, every object's pose."""
         w = self.world
         pos, quat = w.ee_pose()
         objects = []
+        files = self.mesh_files()
         for role, obj in self.scene.objects.items():
             p, q = w.pose(obj.category)
             objects.append(ObjectState(obj.category, obj.category, role, p.tolist(), q.tolist(),
-                                       mesh_sha256(obj.mesh)))
+                                       mesh_sha256(obj.mesh), files[obj.category][0]))
         return SimObservation(self.id, w.steps, w.steps * w.time_step, pos.tolist(), quat.tolist(),
                               w.gripper_opening(), w.held() or "", objects)
 
@@ -106,8 +121,10 @@ class Session:
 class SessionPool:
     """Live sessions by id, at most `max_sessions`; those idle for `idle_timeout_s` are closed by `reap`."""
 
-    def __init__(self, max_sessions: int = 8, idle_timeout_s: float = 300.0) -> None:
+    def __init__(self, max_sessions: int = 8, idle_timeout_s: float = 300.0,
+                 on_create: Callable[[Session], None] | None = None) -> None:
         self.max_sessions, self.idle_timeout_s = max_sessions, idle_timeout_s
+        self.on_create = on_create  # e.g. the service publishing the scene's mesh files
         self._sessions: dict[str, Session] = {}
         self._lock = threading.Lock()
 
@@ -125,6 +142,8 @@ class SessionPool:
         rng = np.random.default_rng(seed)
         scene = sample_scene(task, level, split, rng)
         session = Session(uuid.uuid4().hex, task, level, seed, scene, build_world(scene, seed, rng))
+        if self.on_create is not None:
+            self.on_create(session)
         with self._lock:
             self._sessions[session.id] = session
         return session

@@ -4,13 +4,16 @@
 import uvicorn
 
 from funcanon.sim.session import SessionPool
-from services.sim.app import create_app
+from services.common.cache import ByteStore
+from services.common.meshes import MeshStore
+from services.sim.app import create_app, publish_meshes
 from services.sim.grpc_server import serve
 from services.sim.settings import SimSettings
 
 if __name__ == "__main__":
     s = SimSettings()
-    pool = SessionPool(s.max_sessions, s.idle_timeout_s)
+    meshes = MeshStore(ByteStore(s.redis_url))
+    pool = SessionPool(s.max_sessions, s.idle_timeout_s, on_create=lambda session: publish_meshes(session, meshes))
     reaper = pool.start_reaper()
     server, _ = serve(pool, s.host, s.grpc_port, s.grpc_workers)
     try:

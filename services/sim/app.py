@@ -12,6 +12,7 @@ from pydantic import BaseModel, Field
 
 from funcanon.sim.session import MAX_STEPS_PER_CALL, Session, SessionPool, SimObservation
 from services.common.app import create_service_app
+from services.common.meshes import MeshStore
 from services.sim.errors import EXPECTED, status_of
 from services.sim.settings import SimSettings
 
@@ -34,6 +35,12 @@ class GripperRequest(BaseModel):
 
 class StepRequest(BaseModel):
     steps: int = Field(default=24, ge=1, le=MAX_STEPS_PER_CALL)
+
+
+def publish_meshes(session: Session, meshes: MeshStore) -> None:
+    """Store a new session's mesh files under their keys, so the aligner and the policy service find them."""
+    for key, data in session.mesh_files().values():
+        meshes.put(key, data, "obj")
 
 
 def create_app(settings: SimSettings | None = None, pool: SessionPool | None = None) -> FastAPI:

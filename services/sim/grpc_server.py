@@ -25,7 +25,8 @@ def observation(session: Session) -> sim_pb2.Observation:
         ee=sim_pb2.Pose(position=o.ee_position, quaternion=o.ee_quaternion), gripper_opening=o.gripper_opening,
         held=o.held, objects=[sim_pb2.ObjectState(name=x.name, category=x.category, role=x.role,
                                                   pose=sim_pb2.Pose(position=x.position, quaternion=x.quaternion),
-                                                  mesh_sha256=x.mesh_sha256) for x in o.objects])
+                                                  mesh_sha256=x.mesh_sha256, mesh_key=x.mesh_key)
+                                 for x in o.objects])
 
 
 class SimServicer(sim_pb2_grpc.SimServiceServicer):

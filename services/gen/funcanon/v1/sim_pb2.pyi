@@ -27,18 +27,20 @@ class ResetRequest(_message.Message):
     def __init__(self, task: _Optional[str] = ..., level: _Optional[str] = ..., seed: _Optional[int] = ..., split: _Optional[str] = ...) -> None: ...
 
 class ObjectState(_message.Message):
-    __slots__ = ("name", "category", "role", "pose", "mesh_sha256")
+    __slots__ = ("name", "category", "role", "pose", "mesh_sha256", "mesh_key")
     NAME_FIELD_NUMBER: _ClassVar[int]
     CATEGORY_FIELD_NUMBER: _ClassVar[int]
     ROLE_FIELD_NUMBER: _ClassVar[int]
     POSE_FIELD_NUMBER: _ClassVar[int]
     MESH_SHA256_FIELD_NUMBER: _ClassVar[int]
+    MESH_KEY_FIELD_NUMBER: _ClassVar[int]
     name: str
     category: str
     role: str
     pose: Pose
     mesh_sha256: str
-    def __init__(self, name: _Optional[str] = ..., category: _Optional[str] = ..., role: _Optional[str] = ..., pose: _Optional[_Union[Pose, _Mapping]] = ..., mesh_sha256: _Optional[str] = ...) -> None: ...
+    mesh_key: str
+    def __init__(self, name: _Optional[str] = ..., category: _Optional[str] = ..., role: _Optional[str] = ..., pose: _Optional[_Union[Pose, _Mapping]] = ..., mesh_sha256: _Optional[str] = ..., mesh_key: _Optional[str] = ...) -> None: ...
 
 class Observation(_message.Message):
     __slots__ = ("session_id", "step", "sim_time", "ee", "gripper_opening", "held", "objects")

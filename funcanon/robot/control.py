@@ -1,0 +1,216 @@
+"""From action chunks to end-effector commands, and the paced loop that sends them to a driver.
+
+The chunk math is the executor's: a chunk's poses are the actor's functional frame in the object's, so the TCP
+target is O_world · pose · A_frame⁻¹ · grasp (the grasp transform measured when the grasp closed). The loop runs
+at `rate_hz`, sends every command through the safety layer, holds the last pose when nothing new is queued,
+and, when nothing fresh came for `watchdog_ms`, holds and closes the stream: it never goes silent."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from funcanon.robot.safety import SafetyLayer
+from funcanon.transfer import rot6d
+
+
+class Driver(Protocol):
+    """A robot the loop commands: the sim over its service, or a real arm."""
+
+    def pose(self) -> tuple[np.ndarray, np.ndarray]: ...
+    def command(self, position: np.ndarray, quat: np.ndarray) -> None: ...
+    def gripper(self, closed: bool) -> None: ...
+    def tick(self) -> None: ...  # one control cycle passes (a sim steps its physics; a real arm needs nothing)
+
+
+def from_rot6d(v: np.ndarray) -> np.ndarray:
+    """(T, 4, 4) from (T, 9) position + rot6d, the columns made orthonormal (Gram-Schmidt)."""
+    v = np.atleast_2d(v)
+    a, b = v[:, 3:6], v[:, 6:9]
+    x = a / np.linalg.norm(a, axis=1, keepdims=True)
+    b = b - (x * b).sum(1, keepdims=True) * x
+    y = b / np.linalg.norm(b, axis=1, keepdims=True)
+    m = np.tile(np.eye(4), (len(v), 1, 1))
+    m[:, :3, 0], m[:, :3, 1], m[:, :3, 2], m[:, :3, 3] = x, y, np.cross(x, y), v[:, :3]
+    return m
+
+
+def relative_pose(object_world: np.ndarray, actor_world: np.ndarray) -> np.ndarray:
+    """(9,): the actor's functional frame in the object's, position + rot6d: what the policy observes."""
+    return np.asarray(rot6d((np.linalg.inv(object_world) @ actor_world)[None])[0])
+
+
+def chunk_targets(object_world: np.ndarray, poses: np.ndarray, actor_frame: np.ndarray | None = None,
+                  grasp: np.ndarray | None = None) -> np.ndarray:
+    """(T, 4, 4) TCP targets for a chunk's relative poses (T, 9). With an actor object (`actor_frame`, its
+    functional frame in its body frame) the TCP follows through the grasp transform."""
+    targets = object_world @ from_rot6d(poses)
+    if actor_frame is not None:
+        if grasp is None:
+            raise ValueError("an actor object needs the grasp transform measured when the grasp closed")
+        targets = targets @ np.linalg.inv(actor_frame) @ grasp
+    return np.asarray(targets)
+
+
+@dataclass(frozen=True)
+class Command:
+    position: np.ndarray
+    quat: np.ndarray
+    closed: bool
+
+
+def interpolate(start: np.ndarray, targets: np.ndarray, closed: Iterable[bool], substeps: int) -> list[Command]:
+    """Commands between consecutive targets (4x4, from `start`), `substeps` per target: linear in position,
+    slerp in rotation; the gripper command of each target is held over the span that leads to it."""
+    frames = np.concatenate([start[None], targets])
+    quats = Rotation.from_matrix(frames[:, :3, :3])
+    out = []
+    for k, c in enumerate(closed, start=1):
+        slerp = Slerp([0.0, 1.0], quats[[k - 1, k]])
+        for u in np.arange(1, substeps + 1) / substeps:
+            p = (1 - u) * frames[k - 1, :3, 3] + u * frames[k, :3, 3]
+            out.append(Command(p, slerp(u).as_quat(), bool(c)))
+    return out
+
+
+class StreamClosed(RuntimeError):
+    """The loop closed its command stream (watchdog, e-stop, stop); the message says why."""
+
+
+@dataclass
+class LoopStats:
+    cycles: int = 0
+    commands_from_stream: int = 0
+    holds: int = 0
+    refused: int = 0
+    late_ms: list[float] = field(default_factory=list)  # each cycle's start after its scheduled time
+    watchdog_hold_ms: float | None = None  # from the watchdog's deadline to the hold command sent
+    estop_ms: float | None = None  # from the e-stop to the hold command sent
+    started: float = 0.0
+    stopped: float = 0.0
+
+    @property
+    def command_rate_hz(self) -> float:
+        return self.cycles / max(self.stopped - self.started, 1e-9)
+
+
+class ControlLoop:
+    """A paced thread that owns the driver's command channel. `push` replaces what is queued; the loop sends one
+    command per cycle, holding the last pose when the queue is empty."""
+
+    def __init__(self, driver: Driver, safety: SafetyLayer, rate_hz: float = 100.0, watchdog_ms: float = 200.0
+                 ) -> None:
+        self.driver, self.safety = driver, safety
+        self.period, self.watchdog_s = 1.0 / rate_hz, watchdog_ms / 1000
+        self.queue: deque[Command] = deque()
+        self.lock = threading.Lock()
+        self.stats = LoopStats()
+        self.closed_reason: str | None = None
+        self._stop = threading.Event()
+        self._estop_at: float | None = None
+        self._thread: threading.Thread | None = None
+        self._hold: Command | None = None
+        self._gripper: bool | None = None
+        self._fresh = time.monotonic()
+
+    def start(self) -> ControlLoop:
+        p, q = self.driver.pose()
+        self.safety.reset(p, q)
+        self._hold = Command(np.asarray(p, float), np.asarray(q, float), False)
+        self._fresh = time.monotonic()
+        self._thread = threading.Thread(target=self._run, name="control-loop", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5)
+
+    @property
+    def idle(self) -> bool:
+        with self.lock:
+            return not self.queue
+
+    def push(self, commands: list[Command]) -> None:
+        """Queue `commands` in place of what is left; StreamClosed once the loop closed the stream."""
+        with self.lock:
+            if self.closed_reason is not None:
+                raise StreamClosed(self.closed_reason)
+            self.queue.clear()
+            self.queue.extend(commands)
+            self._fresh = time.monotonic()
+
+    def keep_alive(self) -> None:
+        """A fresh word from the command source without new commands (the policy answered; nothing to change)."""
+        with self.lock:
+            if self.closed_reason is not None:
+                raise StreamClosed(self.closed_reason)
+            self._fresh = time.monotonic()
+
+    def estop(self) -> None:
+        """Engage the e-stop: the next cycle holds the pose, and every later command is refused until reset."""
+        self.safety.engage_estop()
+        with self.lock:
+            self._estop_at = time.monotonic()
+            self.queue.clear()
+            self.closed_reason = "e-stop engaged"
+
+    def _close(self, reason: str) -> None:
+        self.queue.clear()
+        if self.closed_reason is None:
+            self.closed_reason = reason
+
+    def _next(self, now: float) -> tuple[Command | None, bool]:
+        """The command for this cycle and whether it is a hold."""
+        with self.lock:
+            if self._estop_at is not None:
+                self.stats.estop_ms = (now - self._estop_at) * 1000
+                self._estop_at = None
+                return None, True
+            if self.queue:
+                self._fresh = now  # a queued command is as fresh as the stream that sent it
+                return self.queue.popleft(), False
+            if self.closed_reason is None and now - self._fresh > self.watchdog_s:
+                self.stats.watchdog_hold_ms = (now - self._fresh - self.watchdog_s) * 1000
+                self._close(f"watchdog: no fresh command for {self.watchdog_s * 1000:.0f} ms, holding the pose")
+            return None, True
+
+    def _run(self) -> None:
+        self.stats.started = next_t = time.monotonic()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            self.stats.late_ms.append(max(0.0, (now - next_t) * 1000))
+            cmd, hold = self._next(now)
+            if cmd is not None:
+                verdict = self.safety.check(cmd.position, cmd.quat)
+                if verdict.ok:
+                    self._hold = Command(verdict.position, verdict.quat, cmd.closed)  # type: ignore[arg-type]
+                    self.stats.commands_from_stream += 1
+                else:
+                    self.stats.refused += 1
+                    hold = True
+            if hold:
+                self.stats.holds += 1
+            sent = self._hold
+            assert sent is not None
+            if not hold and sent.closed != self._gripper:
+                self.driver.gripper(sent.closed)
+                self._gripper = sent.closed
+            self.driver.command(sent.position, sent.quat)
+            self.driver.tick()
+            self.stats.cycles += 1
+            next_t += self.period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_t = time.monotonic()  # behind: start the schedule again rather than burst
+        self.stats.stopped = time.monotonic()

@@ -1,0 +1,94 @@
+"""The control loop on a driver that records what it was sent: pacing, holding, the watchdog and the e-stop."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from funcanon.robot.control import Command, ControlLoop, StreamClosed, chunk_targets, interpolate, relative_pose
+from funcanon.robot.safety import SafetyLayer
+from funcanon.transfer import matrix
+
+DOWN = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+class Recorder:
+    """A driver that keeps every command with its time."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[float, np.ndarray]] = []
+        self.grippers: list[bool] = []
+        self.lock = threading.Lock()
+
+    def pose(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([0.0, 0.0, 0.3]), DOWN
+
+    def command(self, position: np.ndarray, quat: np.ndarray) -> None:
+        with self.lock:
+            self.sent.append((time.monotonic(), np.array(position)))
+
+    def gripper(self, closed: bool) -> None:
+        self.grippers.append(closed)
+
+    def tick(self) -> None:
+        pass
+
+
+def test_chunk_targets_invert_the_relative_pose() -> None:
+    o = matrix(np.array([0.1, -0.2, 0.0]), np.array([0.0, 0.0, 0.38268343, 0.92387953]))
+    a = matrix(np.array([0.15, -0.1, 0.2]), DOWN)
+    target = chunk_targets(o, relative_pose(o, a)[None])[0]
+    assert np.allclose(target, a, atol=1e-9)
+    actor_frame, grasp = matrix(np.array([0.0, 0.05, 0.1]), np.array([0, 0, 0, 1.0])), np.eye(4)
+    with pytest.raises(ValueError, match="grasp"):
+        chunk_targets(o, relative_pose(o, a)[None], actor_frame)
+    held = chunk_targets(o, relative_pose(o, a)[None], actor_frame, grasp)[0]
+    assert np.allclose(held, a @ np.linalg.inv(actor_frame), atol=1e-9)
+
+
+def test_interpolate_spans_each_target() -> None:
+    targets = np.stack([matrix(np.array([0.1 * k, 0.0, 0.3]), DOWN) for k in (1, 2)])
+    cmds = interpolate(matrix(np.array([0.0, 0.0, 0.3]), DOWN), targets, [False, True], 4)
+    assert len(cmds) == 8 and np.allclose(cmds[3].position, [0.1, 0.0, 0.3]) and cmds[-1].closed
+    assert np.allclose(cmds[1].position, [0.05, 0.0, 0.3])
+
+
+def test_the_loop_paces_sends_the_stream_then_holds_and_the_watchdog_closes_it() -> None:
+    driver = Recorder()
+    loop = ControlLoop(driver, SafetyLayer(), rate_hz=100, watchdog_ms=200).start()
+    try:
+        loop.push([Command(np.array([0.0, 0.001 * k, 0.3]), DOWN, False) for k in range(1, 31)])
+        time.sleep(0.8)  # 30 commands (0.3 s), then holds, and at 0.5 s the watchdog
+        assert loop.closed_reason is not None and loop.closed_reason.startswith("watchdog")
+        with pytest.raises(StreamClosed, match="watchdog"):
+            loop.push([Command(np.array([0.0, 0.0, 0.3]), DOWN, False)])
+    finally:
+        loop.stop()
+    times = np.array([t for t, _ in driver.sent])
+    assert loop.stats.commands_from_stream == 30 and loop.stats.holds > 20
+    assert 0.007 < np.median(np.diff(times)) < 0.013  # 100 Hz
+    assert np.allclose(driver.sent[-1][1], [0.0, 0.03, 0.3])  # holding the last pose, never silent
+    assert loop.stats.watchdog_hold_ms is not None and loop.stats.watchdog_hold_ms <= 10 + 5
+
+
+def test_the_estop_holds_within_a_cycle_and_refuses_what_follows() -> None:
+    driver = Recorder()
+    loop = ControlLoop(driver, SafetyLayer(), rate_hz=100).start()
+    try:
+        loop.push([Command(np.array([0.0, 0.001 * k, 0.3]), DOWN, False) for k in range(1, 200)])
+        time.sleep(0.2)
+        loop.estop()
+        stopped_at = driver.sent[-1][1].copy()
+        time.sleep(0.1)
+        with pytest.raises(StreamClosed, match="e-stop"):
+            loop.push([Command(np.array([0.0, 0.1, 0.3]), DOWN, False)])
+    finally:
+        loop.stop()
+    assert loop.stats.estop_ms is not None and loop.stats.estop_ms <= 10 + 5
+    after = [p for _, p in driver.sent[-5:]]
+    assert all(np.allclose(p, after[0]) for p in after)  # holding
+    assert np.linalg.norm(after[0] - stopped_at) <= 0.002  # at most one more cycle of motion
+    assert loop.safety.estopped
