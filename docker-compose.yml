@@ -127,8 +127,40 @@ services:
       FUNCANON_MAX_SESSIONS: ${FUNCANON_SIM_MAX_SESSIONS:-8}
       FUNCANON_IDLE_TIMEOUT_S: ${FUNCANON_SIM_IDLE_TIMEOUT_S:-300}
     ports: ["8004:8004", "50052:50052"]
+    depends_on:
+      redis: { condition: service_healthy }
     healthcheck:
       test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8004/healthz', timeout=2)"]
+      interval: 10s
+      timeout: 3s
+      retries: 5
+
+  gateway:
+    <<: *service
+    build:
+      context: .
+      dockerfile: services/gateway/Dockerfile
+      args: { BASE_IMAGE: "funcanon-base:latest" }
+    image: funcanon-gateway:latest
+    command: ["python", "-m", "services.gateway"]
+    environment:
+      <<: *env
+      FUNCANON_PORT: "8005"
+      FUNCANON_DECOMPOSER_URL: http://decomposer:8001
+      FUNCANON_ALIGNER_URL: http://aligner:8002
+      FUNCANON_POLICY_TARGET: policy:50051
+      FUNCANON_SIM_TARGET: sim:50052
+      FUNCANON_RATE_HZ: ${FUNCANON_RATE_HZ:-100}
+      FUNCANON_WATCHDOG_MS: ${FUNCANON_WATCHDOG_MS:-200}
+    ports: ["8005:8005"]
+    depends_on:
+      decomposer: { condition: service_healthy }
+      aligner: { condition: service_healthy }
+      policy: { condition: service_healthy }
+      policy-worker: { condition: service_healthy }
+      sim: { condition: service_healthy }
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8005/healthz', timeout=2)"]
       interval: 10s
       timeout: 3s
       retries: 5

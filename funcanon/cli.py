@@ -440,6 +440,52 @@ def bench_serve(
     typer.echo(json.dumps(result) if as_json else markdown(result))
 
 
+stack_app = typer.Typer(help="The compose file's services as local processes (no Docker needed).",
+                        no_args_is_help=True)
+app.add_typer(stack_app, name="stack")
+
+
+@stack_app.command("up")
+def stack_up(
+    scale: Annotated[list[str] | None, typer.Option(help="SERVICE=N replicas, e.g. policy-worker=2")] = None,
+    port_offset: Annotated[int, typer.Option(min=0, max=10000, help="added to every port of the file")] = 0,
+) -> None:
+    """Start every service of docker-compose.yml in dependency order, each once its dependencies are healthy."""
+    from services.stack import StackError, load, up
+
+    replicas: dict[str, int] = {}
+    for item in scale or []:
+        name, _, n = item.partition("=")
+        if not n.isdigit() or int(n) < 1:
+            fail(f"--scale takes SERVICE=N with N >= 1, not '{item}'")
+        replicas[name] = int(n)
+    try:
+        services = load(port_offset=port_offset, scale=replicas)
+        unknown = set(replicas) - {s.name for s in services}
+        if unknown:
+            fail(f"--scale names no service of the compose file: {', '.join(sorted(unknown))}")
+        up(services, log=lambda m: typer.echo(m, err=True))
+    except StackError as e:
+        fail(str(e))
+    typer.echo(json.dumps({"up": [s.name for s in services]}))
+
+
+@stack_app.command("down")
+def stack_down() -> None:
+    """Stop what `funcanon stack up` started."""
+    from services.stack import down
+
+    typer.echo(json.dumps({"stopped": down(log=lambda m: typer.echo(m, err=True))}))
+
+
+@stack_app.command("status")
+def stack_status() -> None:
+    """Which services of the stack run, with their pids."""
+    from services.stack import status
+
+    typer.echo(json.dumps(status()))
+
+
 @app.command()
 def demo(out: Annotated[Path, typer.Option(help="where the demo writes its pictures")] = Path("out/demo")) -> None:
     """Run the main job end to end in one process: decompose instructions, align the objects of a plan through

@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from funcanon.robot.safety import SafetyLayer
-from funcanon.transfer import rot6d
+from funcanon.transfer import matrix, rot6d
 
 
 class Driver(Protocol):
@@ -119,6 +119,7 @@ class ControlLoop:
         self._hold: Command | None = None
         self._gripper: bool | None = None
         self._fresh = time.monotonic()
+        self._streaming = False  # the watchdog watches a stream between its first push and end_stream
 
     def start(self) -> ControlLoop:
         p, q = self.driver.pose()
@@ -134,10 +135,14 @@ class ControlLoop:
         if self._thread is not None:
             self._thread.join(timeout=5)
 
-    @property
-    def idle(self) -> bool:
-        with self.lock:
-            return not self.queue
+    def last_command_closed(self) -> bool:
+        """The gripper command last sent."""
+        return bool(self._gripper)
+
+    def last_sent(self) -> np.ndarray:
+        """The pose last sent to the driver (4x4): where new commands start from."""
+        assert self._hold is not None, "start the loop first"
+        return matrix(self._hold.position, self._hold.quat)
 
     def push(self, commands: list[Command]) -> None:
         """Queue `commands` in place of what is left; StreamClosed once the loop closed the stream."""
@@ -147,6 +152,13 @@ class ControlLoop:
             self.queue.clear()
             self.queue.extend(commands)
             self._fresh = time.monotonic()
+            self._streaming = True
+
+    def end_stream(self) -> None:
+        """The command source is done for now: the loop holds the last pose with no watchdog until the next
+        push (between the steps of a plan, while frames are computed)."""
+        with self.lock:
+            self._streaming = False
 
     def keep_alive(self) -> None:
         """A fresh word from the command source without new commands (the policy answered; nothing to change)."""
@@ -178,7 +190,7 @@ class ControlLoop:
             if self.queue:
                 self._fresh = now  # a queued command is as fresh as the stream that sent it
                 return self.queue.popleft(), False
-            if self.closed_reason is None and now - self._fresh > self.watchdog_s:
+            if self._streaming and self.closed_reason is None and now - self._fresh > self.watchdog_s:
                 self.stats.watchdog_hold_ms = (now - self._fresh - self.watchdog_s) * 1000
                 self._close(f"watchdog: no fresh command for {self.watchdog_s * 1000:.0f} ms, holding the pose")
             return None, True

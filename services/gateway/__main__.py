@@ -1,0 +1,10 @@
+"""`python -m services.gateway`: the gateway's HTTP API (FUNCANON_PORT, default 8005)."""
+
+import uvicorn
+
+from services.gateway.app import create_app
+from services.gateway.settings import GatewaySettings
+
+if __name__ == "__main__":
+    s = GatewaySettings()
+    uvicorn.run(create_app(s), host=s.host, port=s.port, log_config=None)

@@ -1,0 +1,128 @@
+"""Gateway service: POST /tasks runs an instruction on a robot (the sim) over the other services; GET /tasks/{id}
+and its server-sent event stream follow it; POST /tasks/{id}/cancel, POST /estop and POST /estop/reset stop it.
+Transport only: the task is services.gateway.runner, the control loop and safety layer funcanon.robot."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+from collections.abc import AsyncIterator
+from typing import Any, Literal
+
+from fastapi import FastAPI, HTTPException
+from fastapi.responses import StreamingResponse
+from prometheus_client import Gauge
+from pydantic import BaseModel, Field
+
+from services.common.app import create_service_app
+from services.gateway.runner import TERMINAL, Runner, Task
+from services.gateway.settings import GatewaySettings
+
+
+class SceneObject(BaseModel):
+    name: str = Field(min_length=1, max_length=80)
+    category: str = Field(min_length=1, max_length=80)
+    mesh_key: str = Field(pattern=r"^[0-9a-f]{64}$", description="the aligner's key of the object's mesh")
+
+
+class SimOptions(BaseModel):
+    task: Literal["put_in", "pour", "water"] | None = Field(None, description="default: from the plan's last verb")
+    level: Literal["pose", "instance", "category"] = "pose"
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+
+
+class TaskRequest(BaseModel):
+    instruction: str = Field(min_length=1, max_length=2000)
+    scene: list[SceneObject] | None = Field(None, description="the objects in front of a real robot; the sim driver "
+                                                              "brings its own scene")
+    driver: Literal["sim", "franka"] = "sim"
+    sim: SimOptions = SimOptions(task=None, level="pose", seed=0)
+
+
+def create_app(settings: GatewaySettings | None = None) -> FastAPI:
+    settings = settings or GatewaySettings()
+    app = create_service_app("gateway", settings)
+    tasks: dict[str, Task] = {}
+    runners: dict[str, Runner] = {}
+    estopped = threading.Event()
+    registry = app.state.metrics.registry
+    Gauge("funcanon_gateway_estop_engaged", "1 while the e-stop is latched", registry=registry).set_function(
+        lambda: float(estopped.is_set()))
+    refusals = Gauge("funcanon_gateway_refused_commands", "commands the safety layer refused or slowed, by reason",
+                     ["reason"], registry=registry)
+
+    def running() -> list[Task]:
+        return [t for t in tasks.values() if t.status not in TERMINAL]
+
+    def get(task_id: str) -> Task:
+        if task_id not in tasks:
+            raise HTTPException(404, f"no task {task_id}")
+        return tasks[task_id]
+
+    @app.post("/tasks", status_code=202, responses={409: {}, 422: {}})
+    def create(req: TaskRequest) -> dict[str, Any]:
+        """Start a task; answers its id at once (follow it with GET /tasks/{id})."""
+        if req.driver == "franka":
+            raise HTTPException(422, "the franka driver is not built yet: use the sim driver")
+        if estopped.is_set():
+            raise HTTPException(409, "the e-stop is engaged: POST /estop/reset first")
+        if len(running()) >= settings.max_tasks:
+            raise HTTPException(409, f"a task is already running on the robot ({running()[0].id})")
+        task = Task(req.instruction, req.driver, req.sim.model_dump())
+        tasks[task.id] = task
+        runner = runners[task.id] = Runner(task, settings, estopped)
+        runner.start()
+        return {"id": task.id, "status": task.status, "url": f"/tasks/{task.id}"}
+
+    @app.get("/tasks/{task_id}", responses={404: {}})
+    def status(task_id: str) -> dict[str, Any]:
+        """Status, current step, plan, events and failure reason."""
+        task = get(task_id)
+        loop = runners[task_id].loop
+        if loop is not None:
+            for reason, n in loop.safety.counts.items():
+                refusals.labels(reason).set(n)
+        return task.public()
+
+    @app.get("/tasks/{task_id}/events", responses={404: {}})
+    async def events(task_id: str) -> StreamingResponse:
+        """The task's events as server-sent events, until it ends."""
+        task = get(task_id)
+
+        async def stream() -> AsyncIterator[str]:
+            sent = 0
+            while True:
+                for e in task.events[sent:]:
+                    yield f"event: {e['event']}\ndata: {json.dumps(e)}\n\n"
+                sent = len(task.events)
+                if task.status in TERMINAL and sent == len(task.events):
+                    return
+                await asyncio.sleep(0.05)
+
+        return StreamingResponse(stream(), media_type="text/event-stream")
+
+    @app.post("/tasks/{task_id}/cancel", responses={404: {}})
+    def cancel(task_id: str) -> dict[str, Any]:
+        task = get(task_id)
+        task.cancel.set()
+        return {"id": task.id, "status": task.status}
+
+    @app.post("/estop")
+    def estop() -> dict[str, Any]:
+        """Stop all motion within one control cycle; latched until POST /estop/reset."""
+        estopped.set()
+        for r in runners.values():
+            if r.loop is not None and r.task.status not in TERMINAL:
+                r.loop.estop()
+        return {"estop": True}
+
+    @app.post("/estop/reset")
+    def estop_reset() -> dict[str, Any]:
+        estopped.clear()
+        return {"estop": False}
+
+    return app
+
+
+app = create_app()

@@ -1,0 +1,255 @@
+"""One task on the gateway: the decomposer's plan, the aligner's frames for each step, action chunks streamed from
+the policy service, and the paced control loop that drives the robot under the safety layer. Every way it ends
+(success, a failed check, a service error, cancel, e-stop) leaves the task in a terminal state with a reason."""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+import uuid
+from collections import deque
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import grpc
+import httpx
+import numpy as np
+
+from funcanon.robot.control import ControlLoop, StreamClosed, chunk_targets, interpolate, relative_pose
+from funcanon.robot.safety import Limits, SafetyLayer
+from funcanon.schemas import GRIPPER
+from funcanon.transfer import matrix
+from services.common.grpc_setup import KEEPALIVE
+from services.gateway.drivers import SimDriver
+from services.gateway.settings import GatewaySettings
+from services.gen.funcanon.v1 import policy_pb2, policy_pb2_grpc, sim_pb2
+
+log = logging.getLogger("funcanon.gateway")
+TASK_OF_VERB = {"pour": "pour", "water": "water", "place": "put_in", "insert": "put_in"}  # the sim task a plan needs
+TERMINAL = ("succeeded", "failed", "cancelled")
+POLICY_HZ = 10.0  # the rate of a chunk's poses
+OBS_HORIZON = 2
+
+
+class TaskFailed(RuntimeError):
+    """A step could not go on; the message is the task's failure reason."""
+
+
+@dataclass
+class Task:
+    instruction: str
+    driver: str
+    sim: dict[str, Any]
+    id: str = field(default_factory=lambda: uuid.uuid4().hex[:16])
+    status: str = "queued"
+    step: int | None = None
+    failure: str | None = None
+    plan: list[dict[str, Any]] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    subtask_success: list[bool] = field(default_factory=list)
+    created: float = field(default_factory=time.time)
+    cancel: threading.Event = field(default_factory=threading.Event)
+    changed: threading.Condition = field(default_factory=threading.Condition)
+
+    def event(self, kind: str, **data: Any) -> None:
+        with self.changed:
+            self.events.append({"seq": len(self.events), "t": round(time.time(), 3), "event": kind, **data})
+            self.changed.notify_all()
+
+    def public(self) -> dict[str, Any]:
+        return {"id": self.id, "instruction": self.instruction, "driver": self.driver, "status": self.status,
+                "step": self.step, "failure": self.failure, "plan": self.plan,
+                "subtask_success": self.subtask_success, "events": self.events}
+
+
+def _pose(p: sim_pb2.Pose) -> np.ndarray:
+    return matrix(np.array(p.position), np.array(p.quaternion))
+
+
+class Runner:
+    """Runs one task in its own thread. `loop` is the task's control loop while it runs (the e-stop reaches it)."""
+
+    def __init__(self, task: Task, settings: GatewaySettings, estopped: threading.Event) -> None:
+        self.task, self.s, self.estopped = task, settings, estopped
+        self.loop: ControlLoop | None = None
+        self.http = httpx.Client(timeout=60)
+        self.policy_channel = grpc.insecure_channel(settings.policy_target, options=KEEPALIVE)
+        self.policy = policy_pb2_grpc.PolicyServiceStub(self.policy_channel)
+
+    def start(self) -> threading.Thread:
+        thread = threading.Thread(target=self.run, name=f"task-{self.task.id}", daemon=True)
+        thread.start()
+        return thread
+
+    def _set(self, status: str, failure: str | None = None) -> None:
+        self.task.status, self.task.failure = status, failure
+        self.task.event("status", status=status, failure=failure)
+
+    def run(self) -> None:
+        driver: SimDriver | None = None
+        try:
+            self._set("running")
+            plan = self._decompose(None)
+            task_name = self.task.sim.get("task") or TASK_OF_VERB.get(plan[-1]["action"])
+            if task_name is None:
+                raise TaskFailed(f"the sim has no task for the verb '{plan[-1]['action']}'")
+            driver = SimDriver(self.s.sim_target, task_name, self.task.sim.get("level", "pose"),
+                               int(self.task.sim.get("seed", 0)), self.s.rate_hz)
+            scene = {o.name: o for o in driver.first.objects}
+            self.task.plan = plan = self._decompose([o.category for o in scene.values()])
+            self.task.event("plan", steps=plan, scene={n: o.category for n, o in scene.items()})
+            self.loop = ControlLoop(driver, SafetyLayer(self._limits()), self.s.rate_hz, self.s.watchdog_ms)
+            self.loop.start()
+            grasp: np.ndarray | None = None
+            for step in plan:
+                self.task.step = step["step"]
+                self.task.event("step", **step)
+                grasp = self._step(step, driver, scene, grasp)
+            self._hold_gripper(self.loop.last_command_closed(), 1.0)  # let the liquid or the object settle
+            self.task.subtask_success = driver.success()
+            ok = bool(self.task.subtask_success and self.task.subtask_success[-1])
+            self._set("succeeded" if ok else "failed", None if ok else "the task's success check failed in the sim")
+        except (TaskFailed, StreamClosed) as e:
+            self._set("cancelled" if self.task.cancel.is_set() else "failed", str(e))
+        except grpc.RpcError as e:
+            self._set("failed", f"a service call failed: {e.code().name}: {e.details()}")
+        except httpx.HTTPError as e:
+            self._set("failed", f"a service call failed: {type(e).__name__}: {e}")
+        except Exception as e:  # never leave a task "running"
+            log.exception("task crashed", extra={"task": self.task.id})
+            self._set("failed", f"internal error: {type(e).__name__}: {e}")
+        finally:
+            if self.loop is not None:
+                self.loop.stop()
+                self.task.event("loop", commands=self.loop.stats.cycles, refused=self.loop.stats.refused,
+                                command_rate_hz=round(self.loop.stats.command_rate_hz, 1))
+            if driver is not None:
+                driver.close()
+            self.policy_channel.close()
+            self.http.close()
+
+    def _limits(self) -> Limits:
+        s = self.s
+        return Limits(s.workspace_min, s.workspace_max, s.max_velocity, s.max_acceleration,
+                      s.max_rotational_velocity, s.max_rotational_acceleration)
+
+    def _decompose(self, scene: list[str] | None) -> list[dict[str, Any]]:
+        r = self.http.post(f"{self.s.decomposer_url}/decompose",
+                           json={"instruction": self.task.instruction, "scene_objects": scene})
+        if r.status_code != 200:
+            raise TaskFailed(f"the decomposer refused the instruction: {r.json().get('detail', r.text)}")
+        return list(r.json()["steps"])
+
+    def _frame(self, obj: sim_pb2.ObjectState, verb: str, role: str) -> np.ndarray:
+        r = self.http.post(f"{self.s.aligner_url}/align", data={"mesh_key": obj.mesh_key, "action": verb,
+                                                                 "role": role, "category": obj.category})
+        if r.status_code != 200:
+            raise TaskFailed(f"the aligner could not align the {obj.category}: {r.json().get('detail', r.text)}")
+        f = r.json()["frame"]
+        return matrix(np.array(f["position"]), np.array(f["quat_xyzw"]))
+
+    def _check(self) -> None:
+        if self.task.cancel.is_set():
+            raise TaskFailed("cancelled")
+        if self.estopped.is_set():
+            raise TaskFailed("e-stop engaged")
+
+    def _wait_idle(self, until_left_s: float = 0.0) -> None:
+        """Until the loop has at most `until_left_s` of commands queued."""
+        assert self.loop is not None
+        while len(self.loop.queue) > until_left_s * self.s.rate_hz:
+            self._check()
+            if self.loop.closed_reason is not None:
+                raise StreamClosed(self.loop.closed_reason)
+            time.sleep(0.002)
+
+    def _hold_gripper(self, closed: bool, seconds: float) -> None:
+        assert self.loop is not None
+        last = self.loop.last_sent()
+        self.loop.push(interpolate(last, np.repeat(last[None], max(1, int(seconds * POLICY_HZ)), axis=0),
+                                   [closed] * max(1, int(seconds * POLICY_HZ)), int(self.s.rate_hz / POLICY_HZ)))
+        self._wait_idle()
+        self.loop.end_stream()
+
+    def _step(self, step: dict[str, Any], driver: SimDriver, scene: dict[str, sim_pb2.ObjectState],
+              grasp: np.ndarray | None) -> np.ndarray | None:
+        """One plan step closed loop; returns the grasp transform (measured when a grasp closes)."""
+        assert self.loop is not None
+        verb, actor_name, obj_name = step["action"], step["actor"], step["object"]
+        if obj_name not in scene or (actor_name != GRIPPER and actor_name not in scene):
+            raise TaskFailed(f"step {step['step']}: the plan names an object the scene does not have")
+        obj = scene[obj_name]
+        actor = None if actor_name == GRIPPER else scene[actor_name]
+        o_frame = self._frame(obj, verb, "passive")
+        a_frame = None if actor is None else self._frame(actor, verb, "active")
+        if actor is not None and grasp is None:
+            raise TaskFailed(f"step {step['step']}: the {actor.category} is not held")
+        requests: queue.Queue[policy_pb2.PolicyObservation | None] = queue.Queue()
+        chunks: queue.Queue[policy_pb2.ActionChunk | Exception] = queue.Queue()
+
+        def outgoing() -> Iterator[policy_pb2.PolicyObservation]:
+            while (item := requests.get()) is not None:
+                yield item
+
+        def read(stream: Any) -> None:
+            try:
+                for c in stream:
+                    chunks.put(c)
+            except grpc.RpcError as e:
+                chunks.put(e)
+
+        stream = self.policy.StreamActions(outgoing(), timeout=self.s.step_limit_s + 30)
+        threading.Thread(target=read, args=(stream,), daemon=True).start()
+        history: deque[np.ndarray] = deque(maxlen=OBS_HORIZON)
+        t0, k, done = time.monotonic(), 0, False
+        try:
+            while not done:
+                self._check()
+                if time.monotonic() - t0 > self.s.step_limit_s:
+                    raise TaskFailed(f"step {step['step']} ({verb}) ran past its {self.s.step_limit_s:.0f} s limit")
+                state = driver.observe()
+                objects = {o.name: o for o in state.objects}
+                o_world = _pose(objects[obj_name].pose) @ o_frame
+                a_world = _pose(state.ee) if actor is None else _pose(objects[actor_name].pose) @ a_frame
+                history.append(relative_pose(o_world, a_world))
+                while len(history) < OBS_HORIZON:
+                    history.appendleft(history[0])
+                asked = time.monotonic()
+                requests.put(policy_pb2.PolicyObservation(
+                    relative_pose=np.concatenate(history).tolist(), verb=verb, object_mesh_key=obj.mesh_key,
+                    actor_mesh_key="" if actor is None else actor.mesh_key, object_category=obj.category,
+                    actor_category="" if actor is None else actor.category, timestamp=time.time(), step_index=k,
+                    seed=k))
+                try:
+                    chunk = chunks.get(timeout=self.s.chunk_timeout_s)
+                except queue.Empty:
+                    raise TaskFailed(f"the policy sent no chunk within {self.s.chunk_timeout_s:.0f} s") from None
+                if isinstance(chunk, Exception):
+                    raise chunk
+                self.loop.keep_alive()
+                poses = np.asarray(chunk.poses).reshape(-1, 9)[:8]
+                closed, progress = np.asarray(chunk.gripper)[:8] > 0.5, np.asarray(chunk.progress)[:8]
+                targets = chunk_targets(o_world, poses, a_frame, grasp)
+                skip = min(len(targets) - 1, int((time.monotonic() - asked) * POLICY_HZ))  # latency: it moved on
+                self.loop.push(interpolate(self.loop.last_sent(), targets[skip:], closed[skip:],
+                                           int(self.s.rate_hz / POLICY_HZ)))
+                done = bool(progress[-1] > 0.9)
+                self._wait_idle(0.0 if done else self.s.lead_s)
+                k += 1
+        finally:
+            requests.put(None)
+        self.loop.end_stream()
+        self.task.event("step_done", step=step["step"], chunks=k, seconds=round(time.monotonic() - t0, 2))
+        if verb == "grasp":  # a grasp ends closed, as a place ends open
+            self._hold_gripper(True, 0.4)
+            state = driver.observe()
+            if state.held != obj_name:
+                raise TaskFailed(f"step {step['step']}: the grasp of the {obj.category} did not hold")
+            held = {o.name: o for o in state.objects}[obj_name]
+            return np.asarray(np.linalg.inv(_pose(held.pose)) @ _pose(state.ee))
+        if verb in ("place", "insert", "stack"):
+            self._hold_gripper(False, 0.3)
+        return grasp
