@@ -70,7 +70,7 @@ def load(path: Path = COMPOSE, port_offset: int = 0, scale: dict[str, int] | Non
         env = {k: local(_expand(str(v), environ)) for k, v in (svc.get("environment") or {}).items()}
         env["FUNCANON_HOST"] = "127.0.0.1"
         test = [local(str(x)) for x in svc.get("healthcheck", {}).get("test", [])]
-        command = [local(_expand(str(x), environ)) for x in svc.get("command", [])]
+        command = [local(_expand(str(x), environ)).replace("0.0.0.0", "127.0.0.1") for x in svc.get("command", [])]
         services[name] = Service(name, command, env, [int(str(m).split(":")[-1]) + port_offset
                                                        for m in svc.get("ports", [])],
                                  test[1:] if test[:1] == ["CMD"] else test, list(svc.get("depends_on") or {}),

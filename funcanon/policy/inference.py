@@ -156,6 +156,11 @@ class BatchedPolicy:
         self.device = next(model.parameters()).device
         self.batch_sizes: Counter[int] = Counter()
 
+    def warm_up(self) -> None:
+        """Embed every verb now (the text model loads on its first call, a second or so): not on a request."""
+        for verb in VERBS:
+            _verb(verb)
+
     @property
     def obs_horizon(self) -> int:
         return self.model.config.obs_horizon

@@ -100,13 +100,15 @@ class FuncDiffuser(nn.Module):
         sixth at batch 64, the same answers to 1e-6. Servers call it once; training never uses it."""
         example = (torch.randn(batch, self.config.horizon, ACTION_DIM), torch.zeros(batch, dtype=torch.long),
                    torch.randn(batch, self.cond_dim))
-        with torch.no_grad(), warnings.catch_warnings():
+        with torch.inference_mode(), warnings.catch_warnings():
             # torch 2.13 marks TorchScript deprecated (torch.compile needs a C++ toolchain and minutes per worker
             # here); the trace has no data-dependent branches, which is what its TracerWarning is about
             warnings.simplefilter("ignore", DeprecationWarning)
             warnings.simplefilter("ignore", torch.jit.TracerWarning)
             traced = torch.jit.trace(self.unet.eval(), example)
             frozen = torch.jit.optimize_for_inference(torch.jit.freeze(traced))
+            for n in (1, batch, 1):  # TorchScript optimises on its first calls: make them here, not on a request
+                frozen(*(x[:n] if x.dim() else x for x in example))
         object.__setattr__(self, "_frozen_unet", frozen)  # not a submodule: no weights of its own to save
 
     @torch.inference_mode()

@@ -168,12 +168,17 @@ class ControlLoop:
             self._fresh = time.monotonic()
 
     def estop(self) -> None:
-        """Engage the e-stop: the next cycle holds the pose, and every later command is refused until reset."""
+        """Engage the e-stop: the next cycle holds the pose, and every later command is refused until reset.
+        Returns once the hold was sent (at most about two cycles)."""
         self.safety.engage_estop()
         with self.lock:
             self._estop_at = time.monotonic()
             self.queue.clear()
             self.closed_reason = "e-stop engaged"
+        deadline = time.monotonic() + 5 * self.period
+        while self.stats.estop_ms is None and self._thread is not None and self._thread.is_alive() \
+                and time.monotonic() < deadline:
+            time.sleep(self.period / 10)
 
     def _close(self, reason: str) -> None:
         self.queue.clear()

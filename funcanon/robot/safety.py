@@ -98,24 +98,25 @@ class SafetyLayer:
         dt = max(now - t0, 1e-3)
         lim = self.limits
         v = (p - p0) / dt
-        limited = False
+        which = []
         dv = v - self._velocity
         if np.linalg.norm(dv) > lim.max_acceleration * dt:
             v = self._velocity + dv * (lim.max_acceleration * dt / np.linalg.norm(dv))
-            limited = True
+            which.append("acceleration")
         if np.linalg.norm(v) > lim.max_velocity:
             v = v * (lim.max_velocity / np.linalg.norm(v))
-            limited = True
+            which.append("velocity")
         angle = float((r0.inv() * r).magnitude())
         omega = angle / dt
         allowed = min(lim.max_rotational_velocity, self._omega + lim.max_rotational_acceleration * dt)
         fraction = 1.0
         if omega > allowed:
-            fraction, omega, limited = allowed / omega, allowed, True
+            fraction, omega = allowed / omega, allowed
+            which.append("rotation")
         p_out = p0 + v * dt
         r_out = Slerp([0.0, 1.0], Rotation.concatenate([r0, r]))(fraction) if angle > 0 else r
         self._last, self._velocity, self._omega = (p_out, r_out, now), v, omega
-        if limited:
-            self.counts["rate_limited"] += 1
-        return Verdict(p_out, r_out.as_quat(), "rate_limited: slowed to the Cartesian limits" if limited else None,
-                       limited)
+        for w in which:
+            self.counts[f"rate_limited_{w}"] += 1
+        return Verdict(p_out, r_out.as_quat(), f"rate_limited: slowed to the {' and '.join(which)} limits"
+                       if which else None, bool(which))

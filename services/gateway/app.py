@@ -111,10 +111,10 @@ def create_app(settings: GatewaySettings | None = None) -> FastAPI:
     @app.post("/estop")
     def estop() -> dict[str, Any]:
         """Stop all motion within one control cycle; latched until POST /estop/reset."""
-        estopped.set()
-        for r in runners.values():
+        for r in runners.values():  # the loops hold first; then the runners see the latch and end their tasks
             if r.loop is not None and r.task.status not in TERMINAL:
                 r.loop.estop()
+        estopped.set()
         return {"estop": True}
 
     @app.post("/estop/reset")

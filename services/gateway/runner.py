@@ -124,8 +124,12 @@ class Runner:
         finally:
             if self.loop is not None:
                 self.loop.stop()
-                self.task.event("loop", commands=self.loop.stats.cycles, refused=self.loop.stats.refused,
-                                command_rate_hz=round(self.loop.stats.command_rate_hz, 1))
+                st = self.loop.stats
+                self.task.event("loop", commands=st.cycles, refused=st.refused, holds=st.holds,
+                                command_rate_hz=round(st.command_rate_hz, 1),
+                                jitter_p99_ms=round(float(np.percentile(st.late_ms, 99)), 3) if st.late_ms else None,
+                                estop_ms=st.estop_ms, watchdog_hold_ms=st.watchdog_hold_ms,
+                                safety=dict(self.loop.safety.counts))
             if driver is not None:
                 driver.close()
             self.policy_channel.close()
@@ -205,6 +209,7 @@ class Runner:
         threading.Thread(target=read, args=(stream,), daemon=True).start()
         history: deque[np.ndarray] = deque(maxlen=OBS_HORIZON)
         t0, k, done = time.monotonic(), 0, False
+        latencies: list[float] = []
         try:
             while not done:
                 self._check()
@@ -229,7 +234,11 @@ class Runner:
                     raise TaskFailed(f"the policy sent no chunk within {self.s.chunk_timeout_s:.0f} s") from None
                 if isinstance(chunk, Exception):
                     raise chunk
-                self.loop.keep_alive()
+                latencies.append((time.monotonic() - asked) * 1000)
+                try:
+                    self.loop.keep_alive()
+                except StreamClosed as e:
+                    raise StreamClosed(f"{e} (the policy's chunk took {latencies[-1]:.0f} ms)") from None
                 poses = np.asarray(chunk.poses).reshape(-1, 9)[:8]
                 closed, progress = np.asarray(chunk.gripper)[:8] > 0.5, np.asarray(chunk.progress)[:8]
                 targets = chunk_targets(o_world, poses, a_frame, grasp)
@@ -242,7 +251,8 @@ class Runner:
         finally:
             requests.put(None)
         self.loop.end_stream()
-        self.task.event("step_done", step=step["step"], chunks=k, seconds=round(time.monotonic() - t0, 2))
+        self.task.event("step_done", step=step["step"], chunks=k, seconds=round(time.monotonic() - t0, 2),
+                        chunk_ms_p50=round(float(np.median(latencies)), 1), chunk_ms_max=round(max(latencies), 1))
         if verb == "grasp":  # a grasp ends closed, as a place ends open
             self._hold_gripper(True, 0.4)
             state = driver.observe()

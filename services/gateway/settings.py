@@ -15,7 +15,7 @@ class GatewaySettings(ServiceSettings):
     watchdog_ms: float = 200.0  # no fresh command for this long: hold the pose and end the stream
     chunk_timeout_s: float = 5.0  # a policy chunk later than this fails the step
     step_limit_s: float = 20.0  # wall-clock limit of one plan step
-    lead_s: float = 0.3  # ask for the next chunk when this much of the current one is left
+    lead_s: float = 0.4  # ask for the next chunk when this much of the current one is left
     max_tasks: int = 1  # tasks running at once (one robot)
     workspace_min: tuple[float, float, float] = (-0.30, -0.55, 0.0)
     workspace_max: tuple[float, float, float] = (0.45, 0.55, 0.75)

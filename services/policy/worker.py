@@ -171,7 +171,9 @@ def build_policy(s: PolicySettings, store: ByteStore) -> BatchedPolicy:
     if s.freeze:
         model.freeze_for_inference()
     meshes = MeshStore(store, s.cache_ttl_s)
-    return BatchedPolicy(model, CloudCache(meshes, s.frames, model.config.n_points, store))
+    policy = BatchedPolicy(model, CloudCache(meshes, s.frames, model.config.n_points, store))
+    policy.warm_up()
+    return policy
 
 
 def main() -> None:

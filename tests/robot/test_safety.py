@@ -55,7 +55,7 @@ def test_a_jump_is_slowed_to_the_velocity_and_acceleration_limits() -> None:
     assert max(speeds) <= lim.max_velocity + 1e-9
     assert max(np.abs(np.diff([0.0, *speeds]))) / 0.01 <= lim.max_acceleration + 1e-6
     assert np.allclose(last, [0.4, 0.0, 0.3], atol=1e-6)  # it gets there
-    assert s.counts["rate_limited"] > 0
+    assert s.counts["rate_limited_velocity"] > 0 and s.counts["rate_limited_acceleration"] > 0
 
 
 def test_a_fast_turn_is_slowed_to_the_rotational_limit() -> None:

@@ -1,0 +1,131 @@
+"""End to end: `funcanon stack up`'s launcher starts Redis and every service of docker-compose.yml on loopback
+(ports shifted so a developer's own stack is left alone); the gateway runs a pour over the services in the
+sim; the launcher agrees with the compose file; bad requests, cancel and the e-stop; a policy worker killed in
+the middle of a task never leaves it stuck."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+import yaml
+
+from services.stack import COMPOSE, Service, down, load, status, up
+
+OFFSET = 11000 + os.getpid() % 2000  # the compose ports + OFFSET stay under 65536
+POUR = {"instruction": "pour water from the mug into the bowl", "sim": {"seed": 5}}
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, list[Service], Path]]:
+    state = tmp_path_factory.mktemp("stack")
+    services = load(port_offset=OFFSET, scale={"policy-worker": 2})
+    up(services, state, log=lambda _: None)
+    gateway = next(s for s in services if s.name == "gateway")
+    yield f"http://127.0.0.1:{gateway.ports[0]}", services, state
+    down(state, log=lambda _: None)
+
+
+def run_task(url: str, body: dict[str, Any], timeout_s: float = 150, during: Any = None) -> dict[str, Any]:
+    r = httpx.post(url + "/tasks", json=body, timeout=10)
+    assert r.status_code == 202, r.text
+    task_id = r.json()["id"]
+    t0 = time.monotonic()
+    fired = False
+    while time.monotonic() - t0 < timeout_s:
+        task = httpx.get(f"{url}/tasks/{task_id}", timeout=10).json()
+        if task["status"] in ("succeeded", "failed", "cancelled"):
+            return dict(task)
+        if during is not None and not fired and task["step"] is not None:  # the first step is under way
+            time.sleep(1.0)
+            during(task_id)
+            fired = True
+        time.sleep(0.3)
+    raise AssertionError(f"task {task_id} still {task['status']} after {timeout_s} s")
+
+
+def test_the_launcher_follows_the_compose_file() -> None:
+    data = yaml.safe_load(COMPOSE.read_text())
+    services = load(port_offset=100)
+    names = [s.name for s in services]
+    assert set(names) == set(data["services"])
+    for s in services:  # every dependency starts first
+        assert all(names.index(d) < names.index(s.name) for d in s.depends_on)
+        spec = data["services"][s.name]
+        assert s.ports == [int(str(p).split(":")[-1]) + 100 for p in spec.get("ports", [])]
+        assert s.command[:2] == [str(c) for c in spec["command"]][:2]
+        for key in (spec.get("environment") or {}):
+            assert key in s.env
+        assert not any("redis:6379" in v or "//aligner:" in v for v in s.env.values())  # pointed at loopback
+    gateway = next(s for s in services if s.name == "gateway")
+    assert gateway.env["FUNCANON_POLICY_TARGET"] == "127.0.0.1:50151"
+    assert gateway.env["FUNCANON_PORT"] == "8105"
+
+
+POLICY_MISSES = ("the task's success check failed in the sim", "step 1: the grasp of the mug did not hold")
+
+
+def test_a_pour_runs_over_the_services_in_the_sim(stack: tuple[str, list[Service], Path]) -> None:
+    """The whole path works: plan, frames, chunks, commands, the sim's verdict. Whether the pour succeeds is
+    the policy's doing, and the control loop runs in real time, so runs differ: the default policy succeeds in
+    some (bench/results/gateway.json counts them); a miss must be the policy's, with its reason."""
+    url, _, state = stack
+    task = run_task(url, POUR)
+    assert [s["action"] for s in task["plan"]] == ["grasp", "pour"]
+    assert task["status"] == "succeeded" or task["failure"] in POLICY_MISSES, task["failure"]
+    done = [e for e in task["events"] if e["event"] == "step_done"]
+    assert done and all(e["chunks"] >= 1 for e in done)
+    if task["status"] == "succeeded":
+        assert task["subtask_success"] == [True, True] and len(done) == 2
+    loop = next(e for e in task["events"] if e["event"] == "loop")
+    assert loop["refused"] == 0 and loop["command_rate_hz"] > 50 and loop["watchdog_hold_ms"] is None
+    assert all(all(status(state)["services"][n]["alive"]) for n in ("gateway", "sim", "policy"))
+
+
+def test_bad_requests_get_a_reason(stack: tuple[str, list[Service], Path]) -> None:
+    url, _, _ = stack
+    for body, code, needle in [({"instruction": ""}, 422, "instruction"),
+                               ({"instruction": "pour", "driver": "magic"}, 422, "driver"),
+                               ({**POUR, "driver": "franka"}, 422, "franka"),
+                               ({**POUR, "sim": {"level": "galaxy"}}, 422, "level")]:
+        r = httpx.post(url + "/tasks", json=body, timeout=10)
+        assert r.status_code == code and needle in r.text, (body, r.text)
+    assert httpx.get(url + "/tasks/nope", timeout=10).status_code == 404
+    task = run_task(url, {"instruction": "pour water from the kettle into the cup"})
+    assert task["status"] == "failed" and "kettle" in task["failure"]  # the sim's scene has a mug and a bowl
+
+
+def test_the_estop_stops_the_task_and_latches(stack: tuple[str, list[Service], Path]) -> None:
+    url, _, _ = stack
+    try:
+        task = run_task(url, POUR, during=lambda _: httpx.post(url + "/estop", timeout=10))
+        assert task["status"] == "failed" and "e-stop" in task["failure"]
+        loop = next(e for e in task["events"] if e["event"] == "loop")
+        assert loop["estop_ms"] is not None and loop["estop_ms"] <= 15  # within about one 10 ms cycle
+        r = httpx.post(url + "/tasks", json=POUR, timeout=10)
+        assert r.status_code == 409 and "e-stop" in r.json()["detail"]
+    finally:
+        assert httpx.post(url + "/estop/reset", timeout=10).status_code == 200
+
+
+def test_cancel_ends_the_task(stack: tuple[str, list[Service], Path]) -> None:
+    url, _, _ = stack
+    task = run_task(url, POUR, during=lambda task_id: httpx.post(f"{url}/tasks/{task_id}/cancel", timeout=10))
+    assert task["status"] == "cancelled"
+
+
+def test_a_policy_worker_killed_mid_task_never_leaves_it_running(stack: tuple[str, list[Service], Path]) -> None:
+    url, _, state = stack
+    pids = status(state)["services"]["policy-worker"]["pids"]
+    task = run_task(url, POUR, during=lambda _: os.kill(pids[0], signal.SIGKILL))
+    assert task["status"] in ("succeeded", "failed")
+    if task["status"] == "failed":
+        assert task["failure"]  # a reason, e.g. the policy's chunk came too late
+    events = [e["event"] for e in task["events"]]
+    assert "loop" in events  # the control loop was stopped and reported
