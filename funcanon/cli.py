@@ -440,6 +440,37 @@ def bench_serve(
     typer.echo(json.dumps(result) if as_json else markdown(result))
 
 
+@bench_app.command("gateway")
+def bench_gateway(
+    runs: Annotated[int, typer.Option(min=1, help="pour tasks end to end")] = 3,
+    port_offset: Annotated[int, typer.Option(min=0, max=15000, help="added to the compose file's ports")] = 12000,
+    out: Annotated[Path, typer.Option(help="where gateway.json and gateway.md go")] = Path("bench/results"),
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """The gateway on the launched stack: command rate and jitter to the driver, watchdog and e-stop latency, and
+    a pour end to end over the services (wall time, success)."""
+    import subprocess
+
+    from services.gateway.bench import run
+    from services.stack import StackError
+
+    try:
+        result = run(runs, port_offset, log=lambda m: typer.echo(m, err=True))
+    except StackError as e:
+        fail(str(e))
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    result.update(command=f"funcanon bench gateway --runs {runs}", commit=commit or "unknown")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "gateway.json").write_text(json.dumps(result, indent=1) + "\n")
+    keys = ("command_rate_hz", "jitter_p99_ms", "watchdog_hold_ms", "estop_ms", "e2e_seconds", "e2e_success")
+    table = "\n".join(["| measure | value |", "|---|---|", *[f"| {k} | {result[k]} |" for k in keys]])
+    runs_md = "\n".join(f"- run {i + 1}: {r['status']} in {r['seconds']} s ({r['failure'] or 'ok'})"
+                         for i, r in enumerate(result["e2e_runs"]))
+    (out / "gateway.md").write_text(f"# Gateway (`{result['command']}`, commit {result['commit']})\n\n{table}\n\n"
+                                    f"{runs_md}\n")
+    typer.echo(json.dumps(result) if as_json else table)
+
+
 stack_app = typer.Typer(help="The compose file's services as local processes (no Docker needed).",
                         no_args_is_help=True)
 app.add_typer(stack_app, name="stack")

@@ -228,6 +228,6 @@ class ControlLoop:
             delay = next_t - time.monotonic()
             if delay > 0:
                 self._stop.wait(delay)
-            else:
-                next_t = time.monotonic()  # behind: start the schedule again rather than burst
+            elif delay < -self.period:
+                next_t = time.monotonic()  # a cycle or more behind: start the schedule again rather than burst
         self.stats.stopped = time.monotonic()

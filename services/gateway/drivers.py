@@ -26,6 +26,7 @@ class SimDriver:
         self.first = self.stub.Reset(sim_pb2.ResetRequest(task=task, level=level, seed=seed), timeout=60)
         self.session = self.first.session_id
         self.per_tick, self._owed = PHYSICS_HZ / rate_hz, 0.0
+        self._target: sim_pb2.Pose | None = None
 
     def observe(self) -> sim_pb2.Observation:
         return self.stub.Observe(sim_pb2.SessionRequest(session_id=self.session), timeout=self.timeout)
@@ -35,8 +36,8 @@ class SimDriver:
         return np.array(ee.position), np.array(ee.quaternion)
 
     def command(self, position: np.ndarray, quat: np.ndarray) -> None:
-        self.stub.CommandPose(sim_pb2.CommandPoseRequest(session_id=self.session, target=sim_pb2.Pose(
-            position=[float(v) for v in position], quaternion=[float(v) for v in quat])), timeout=self.timeout)
+        """Kept for the next tick, which sends it with the physics steps in one call."""
+        self._target = sim_pb2.Pose(position=[float(v) for v in position], quaternion=[float(v) for v in quat])
 
     def gripper(self, closed: bool) -> None:
         self.stub.CommandGripper(sim_pb2.CommandGripperRequest(session_id=self.session, closed=closed),
@@ -45,9 +46,14 @@ class SimDriver:
     def tick(self) -> None:
         self._owed += self.per_tick
         steps = int(self._owed)
+        target, self._target = self._target, None
         if steps:
             self._owed -= steps
-            self.stub.Step(sim_pb2.StepRequest(session_id=self.session, steps=steps), timeout=self.timeout)
+            self.stub.Step(sim_pb2.StepRequest(session_id=self.session, steps=steps, target=target),
+                           timeout=self.timeout)
+        elif target is not None:
+            self.stub.CommandPose(sim_pb2.CommandPoseRequest(session_id=self.session, target=target),
+                                  timeout=self.timeout)
 
     def success(self) -> list[bool]:
         return list(self.stub.Success(sim_pb2.SessionRequest(session_id=self.session), timeout=self.timeout)

@@ -90,6 +90,7 @@ class Runner:
 
     def run(self) -> None:
         driver: SimDriver | None = None
+        outcome: tuple[str, str | None] = ("failed", "internal error: the task ended without an outcome")
         try:
             self._set("running")
             plan = self._decompose(None)
@@ -111,16 +112,16 @@ class Runner:
             self._hold_gripper(self.loop.last_command_closed(), 1.0)  # let the liquid or the object settle
             self.task.subtask_success = driver.success()
             ok = bool(self.task.subtask_success and self.task.subtask_success[-1])
-            self._set("succeeded" if ok else "failed", None if ok else "the task's success check failed in the sim")
+            outcome = ("succeeded", None) if ok else ("failed", "the task's success check failed in the sim")
         except (TaskFailed, StreamClosed) as e:
-            self._set("cancelled" if self.task.cancel.is_set() else "failed", str(e))
+            outcome = ("cancelled" if self.task.cancel.is_set() else "failed", str(e))
         except grpc.RpcError as e:
-            self._set("failed", f"a service call failed: {e.code().name}: {e.details()}")
+            outcome = ("failed", f"a service call failed: {e.code().name}: {e.details()}")
         except httpx.HTTPError as e:
-            self._set("failed", f"a service call failed: {type(e).__name__}: {e}")
+            outcome = ("failed", f"a service call failed: {type(e).__name__}: {e}")
         except Exception as e:  # never leave a task "running"
             log.exception("task crashed", extra={"task": self.task.id})
-            self._set("failed", f"internal error: {type(e).__name__}: {e}")
+            outcome = ("failed", f"internal error: {type(e).__name__}: {e}")
         finally:
             if self.loop is not None:
                 self.loop.stop()
@@ -134,6 +135,7 @@ class Runner:
                 driver.close()
             self.policy_channel.close()
             self.http.close()
+            self._set(*outcome)  # last: whoever sees the end sees every event before it
 
     def _limits(self) -> Limits:
         s = self.s

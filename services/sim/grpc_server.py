@@ -29,6 +29,14 @@ def observation(session: Session) -> sim_pb2.Observation:
                                  for x in o.objects])
 
 
+def command_target(session: Session, target: sim_pb2.Pose) -> float:
+    """Command the TCP to a pose; ValueError (INVALID_ARGUMENT) unless it has 3 + 4 values."""
+    p, q = list(target.position), list(target.quaternion)
+    if len(p) != 3 or len(q) != 4:
+        raise ValueError(f"a pose needs 3 position and 4 quaternion values, got {len(p)} and {len(q)}")
+    return session.command_pose(np.array(p), np.array(q))
+
+
 class SimServicer(sim_pb2_grpc.SimServiceServicer):
     def __init__(self, pool: SessionPool) -> None:
         self.pool = pool
@@ -59,10 +67,7 @@ class SimServicer(sim_pb2_grpc.SimServiceServicer):
     def CommandPose(self, request: sim_pb2.CommandPoseRequest, context: grpc.ServicerContext
                     ) -> sim_pb2.CommandPoseResponse:
         def command(s: Session) -> sim_pb2.CommandPoseResponse:
-            p, q = list(request.target.position), list(request.target.quaternion)
-            if len(p) != 3 or len(q) != 4:
-                raise ValueError(f"a pose needs 3 position and 4 quaternion values, got {len(p)} and {len(q)}")
-            return sim_pb2.CommandPoseResponse(ik_residual=s.command_pose(np.array(p), np.array(q)))
+            return sim_pb2.CommandPoseResponse(ik_residual=command_target(s, request.target))
         return self._with(context, request.session_id, command)
 
     def CommandGripper(self, request: sim_pb2.CommandGripperRequest, context: grpc.ServicerContext
@@ -74,6 +79,8 @@ class SimServicer(sim_pb2_grpc.SimServiceServicer):
 
     def Step(self, request: sim_pb2.StepRequest, context: grpc.ServicerContext) -> sim_pb2.Observation:
         def step(s: Session) -> sim_pb2.Observation:
+            if request.HasField("target"):
+                command_target(s, request.target)
             s.step(request.steps)
             return observation(s)
         return self._with(context, request.session_id, step)

@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\"services/gen/funcanon/v1/sim.proto\x12\x0b\x66uncanon.v1\",\n\x04Pose\x12\x10\n\x08position\x18\x01 \x03(\x01\x12\x12\n\nquaternion\x18\x02 \x03(\x01\"H\n\x0cResetRequest\x12\x0c\n\x04task\x18\x01 \x01(\t\x12\r\n\x05level\x18\x02 \x01(\t\x12\x0c\n\x04seed\x18\x03 \x01(\x05\x12\r\n\x05split\x18\x04 \x01(\t\"\x83\x01\n\x0bObjectState\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x10\n\x08\x63\x61tegory\x18\x02 \x01(\t\x12\x0c\n\x04role\x18\x03 \x01(\t\x12\x1f\n\x04pose\x18\x04 \x01(\x0b\x32\x11.funcanon.v1.Pose\x12\x13\n\x0bmesh_sha256\x18\x05 \x01(\t\x12\x10\n\x08mesh_key\x18\x06 \x01(\t\"\xb2\x01\n\x0bObservation\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0c\n\x04step\x18\x02 \x01(\x03\x12\x10\n\x08sim_time\x18\x03 \x01(\x01\x12\x1d\n\x02\x65\x65\x18\x04 \x01(\x0b\x32\x11.funcanon.v1.Pose\x12\x17\n\x0fgripper_opening\x18\x05 \x01(\x01\x12\x0c\n\x04held\x18\x06 \x01(\t\x12)\n\x07objects\x18\x07 \x03(\x0b\x32\x18.funcanon.v1.ObjectState\"$\n\x0eSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"K\n\x12\x43ommandPoseRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12!\n\x06target\x18\x02 \x01(\x0b\x32\x11.funcanon.v1.Pose\"*\n\x13\x43ommandPoseResponse\x12\x13\n\x0bik_residual\x18\x01 \x01(\x01\";\n\x15\x43ommandGripperRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0e\n\x06\x63losed\x18\x02 \x01(\x08\"0\n\x0bStepRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\r\n\x05steps\x18\x02 \x01(\x05\";\n\x0fSuccessResponse\x12\x0f\n\x07success\x18\x01 \x01(\x08\x12\x17\n\x0fsubtask_success\x18\x02 \x03(\x08\"B\n\rRenderRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\r\n\x05width\x18\x02 \x01(\x05\x12\x0e\n\x06height\x18\x03 \x01(\x05\"\x1d\n\x0eRenderResponse\x12\x0b\n\x03png\x18\x01 \x01(\x0c\"\x0f\n\rCloseResponse2\xb5\x04\n\nSimService\x12<\n\x05Reset\x12\x19.funcanon.v1.ResetRequest\x1a\x18.funcanon.v1.Observation\x12@\n\x07Observe\x12\x1b.funcanon.v1.SessionRequest\x1a\x18.funcanon.v1.Observation\x12P\n\x0b\x43ommandPose\x12\x1f.funcanon.v1.CommandPoseRequest\x1a .funcanon.v1.CommandPoseResponse\x12N\n\x0e\x43ommandGripper\x12\".funcanon.v1.CommandGripperRequest\x1a\x18.funcanon.v1.Observation\x12:\n\x04Step\x12\x18.funcanon.v1.StepRequest\x1a\x18.funcanon.v1.Observation\x12\x44\n\x07Success\x12\x1b.funcanon.v1.SessionRequest\x1a\x1c.funcanon.v1.SuccessResponse\x12\x41\n\x06Render\x12\x1a.funcanon.v1.RenderRequest\x1a\x1b.funcanon.v1.RenderResponse\x12@\n\x05\x43lose\x12\x1b.funcanon.v1.SessionRequest\x1a\x1a.funcanon.v1.CloseResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\"services/gen/funcanon/v1/sim.proto\x12\x0b\x66uncanon.v1\",\n\x04Pose\x12\x10\n\x08position\x18\x01 \x03(\x01\x12\x12\n\nquaternion\x18\x02 \x03(\x01\"H\n\x0cResetRequest\x12\x0c\n\x04task\x18\x01 \x01(\t\x12\r\n\x05level\x18\x02 \x01(\t\x12\x0c\n\x04seed\x18\x03 \x01(\x05\x12\r\n\x05split\x18\x04 \x01(\t\"\x83\x01\n\x0bObjectState\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x10\n\x08\x63\x61tegory\x18\x02 \x01(\t\x12\x0c\n\x04role\x18\x03 \x01(\t\x12\x1f\n\x04pose\x18\x04 \x01(\x0b\x32\x11.funcanon.v1.Pose\x12\x13\n\x0bmesh_sha256\x18\x05 \x01(\t\x12\x10\n\x08mesh_key\x18\x06 \x01(\t\"\xb2\x01\n\x0bObservation\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0c\n\x04step\x18\x02 \x01(\x03\x12\x10\n\x08sim_time\x18\x03 \x01(\x01\x12\x1d\n\x02\x65\x65\x18\x04 \x01(\x0b\x32\x11.funcanon.v1.Pose\x12\x17\n\x0fgripper_opening\x18\x05 \x01(\x01\x12\x0c\n\x04held\x18\x06 \x01(\t\x12)\n\x07objects\x18\x07 \x03(\x0b\x32\x18.funcanon.v1.ObjectState\"$\n\x0eSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"K\n\x12\x43ommandPoseRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12!\n\x06target\x18\x02 \x01(\x0b\x32\x11.funcanon.v1.Pose\"*\n\x13\x43ommandPoseResponse\x12\x13\n\x0bik_residual\x18\x01 \x01(\x01\";\n\x15\x43ommandGripperRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0e\n\x06\x63losed\x18\x02 \x01(\x08\"S\n\x0bStepRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\r\n\x05steps\x18\x02 \x01(\x05\x12!\n\x06target\x18\x03 \x01(\x0b\x32\x11.funcanon.v1.Pose\";\n\x0fSuccessResponse\x12\x0f\n\x07success\x18\x01 \x01(\x08\x12\x17\n\x0fsubtask_success\x18\x02 \x03(\x08\"B\n\rRenderRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\r\n\x05width\x18\x02 \x01(\x05\x12\x0e\n\x06height\x18\x03 \x01(\x05\"\x1d\n\x0eRenderResponse\x12\x0b\n\x03png\x18\x01 \x01(\x0c\"\x0f\n\rCloseResponse2\xb5\x04\n\nSimService\x12<\n\x05Reset\x12\x19.funcanon.v1.ResetRequest\x1a\x18.funcanon.v1.Observation\x12@\n\x07Observe\x12\x1b.funcanon.v1.SessionRequest\x1a\x18.funcanon.v1.Observation\x12P\n\x0b\x43ommandPose\x12\x1f.funcanon.v1.CommandPoseRequest\x1a .funcanon.v1.CommandPoseResponse\x12N\n\x0e\x43ommandGripper\x12\".funcanon.v1.CommandGripperRequest\x1a\x18.funcanon.v1.Observation\x12:\n\x04Step\x12\x18.funcanon.v1.StepRequest\x1a\x18.funcanon.v1.Observation\x12\x44\n\x07Success\x12\x1b.funcanon.v1.SessionRequest\x1a\x1c.funcanon.v1.SuccessResponse\x12\x41\n\x06Render\x12\x1a.funcanon.v1.RenderRequest\x1a\x1b.funcanon.v1.RenderResponse\x12@\n\x05\x43lose\x12\x1b.funcanon.v1.SessionRequest\x1a\x1a.funcanon.v1.CloseResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -48,15 +48,15 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_COMMANDGRIPPERREQUEST']._serialized_start=645
   _globals['_COMMANDGRIPPERREQUEST']._serialized_end=704
   _globals['_STEPREQUEST']._serialized_start=706
-  _globals['_STEPREQUEST']._serialized_end=754
-  _globals['_SUCCESSRESPONSE']._serialized_start=756
-  _globals['_SUCCESSRESPONSE']._serialized_end=815
-  _globals['_RENDERREQUEST']._serialized_start=817
-  _globals['_RENDERREQUEST']._serialized_end=883
-  _globals['_RENDERRESPONSE']._serialized_start=885
-  _globals['_RENDERRESPONSE']._serialized_end=914
-  _globals['_CLOSERESPONSE']._serialized_start=916
-  _globals['_CLOSERESPONSE']._serialized_end=931
-  _globals['_SIMSERVICE']._serialized_start=934
-  _globals['_SIMSERVICE']._serialized_end=1499
+  _globals['_STEPREQUEST']._serialized_end=789
+  _globals['_SUCCESSRESPONSE']._serialized_start=791
+  _globals['_SUCCESSRESPONSE']._serialized_end=850
+  _globals['_RENDERREQUEST']._serialized_start=852
+  _globals['_RENDERREQUEST']._serialized_end=918
+  _globals['_RENDERRESPONSE']._serialized_start=920
+  _globals['_RENDERRESPONSE']._serialized_end=949
+  _globals['_CLOSERESPONSE']._serialized_start=951
+  _globals['_CLOSERESPONSE']._serialized_end=966
+  _globals['_SIMSERVICE']._serialized_start=969
+  _globals['_SIMSERVICE']._serialized_end=1534
 # @@protoc_insertion_point(module_scope)

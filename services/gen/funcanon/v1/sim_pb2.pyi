@@ -89,12 +89,14 @@ class CommandGripperRequest(_message.Message):
     def __init__(self, session_id: _Optional[str] = ..., closed: bool = ...) -> None: ...
 
 class StepRequest(_message.Message):
-    __slots__ = ("session_id", "steps")
+    __slots__ = ("session_id", "steps", "target")
     SESSION_ID_FIELD_NUMBER: _ClassVar[int]
     STEPS_FIELD_NUMBER: _ClassVar[int]
+    TARGET_FIELD_NUMBER: _ClassVar[int]
     session_id: str
     steps: int
-    def __init__(self, session_id: _Optional[str] = ..., steps: _Optional[int] = ...) -> None: ...
+    target: Pose
+    def __init__(self, session_id: _Optional[str] = ..., steps: _Optional[int] = ..., target: _Optional[_Union[Pose, _Mapping]] = ...) -> None: ...
 
 class SuccessResponse(_message.Message):
     __slots__ = ("success", "subtask_success")

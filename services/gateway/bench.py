@@ -1,0 +1,105 @@
+"""`funcanon bench gateway`: the gateway on the launched stack. It runs pour tasks end to end (wall time, success,
+the command rate to the driver and its jitter), one with the e-stop pressed half-way through its first step,
+and the control loop alone on a sim session to time the watchdog's hold after a stream stops."""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+
+from funcanon.robot.control import Command, ControlLoop
+from funcanon.robot.safety import SafetyLayer
+from services.gateway.drivers import SimDriver
+from services.stack import down, load, up
+
+POUR = {"instruction": "pour water from the mug into the bowl", "sim": {"seed": 5}}
+
+
+def _task(url: str, body: dict[str, Any], during: Callable[[str], object] | None = None,
+          timeout_s: float = 180) -> tuple[dict[str, Any], float]:
+    t0 = time.monotonic()
+    task_id = httpx.post(url + "/tasks", json=body, timeout=10).raise_for_status().json()["id"]
+    fired = False
+    while time.monotonic() - t0 < timeout_s:
+        task = httpx.get(f"{url}/tasks/{task_id}", timeout=10).json()
+        if task["status"] in ("succeeded", "failed", "cancelled"):
+            return task, time.monotonic() - t0
+        if during is not None and not fired and task["step"] is not None:
+            time.sleep(1.0)
+            during(task_id)
+            fired = True
+        time.sleep(0.1)
+    raise RuntimeError(f"task {task_id} did not end in {timeout_s} s")
+
+
+def _loop_event(task: dict[str, Any]) -> dict[str, Any]:
+    """The control loop's numbers (absent when a task failed before its loop started)."""
+    return next((e for e in task["events"] if e["event"] == "loop"),
+                {"command_rate_hz": None, "jitter_p99_ms": None, "safety": {}, "estop_ms": None})
+
+
+def watchdog_holds(sim_target: str, rate_hz: float, watchdog_ms: float, trials: int = 5) -> list[float]:
+    """The control loop on a sim session: a short stream, then silence; how long past its deadline the watchdog
+    took to hold, per trial."""
+    out = []
+    for k in range(trials):
+        driver = SimDriver(sim_target, "pour", seed=k, rate_hz=rate_hz)
+        loop = ControlLoop(driver, SafetyLayer(), rate_hz, watchdog_ms).start()
+        try:
+            p, q = driver.pose()
+            loop.push([Command(np.add(p, [0.0, 0.0005 * i, 0.0]), q, False) for i in range(1, 21)])
+            deadline = time.monotonic() + 5
+            while loop.closed_reason is None and time.monotonic() < deadline:
+                time.sleep(0.005)
+        finally:
+            loop.stop()
+            driver.close()
+        if loop.stats.watchdog_hold_ms is not None:
+            out.append(loop.stats.watchdog_hold_ms)
+    return out
+
+
+def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = print) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory(prefix="funcanon-gateway-") as tmp:
+        services = load(port_offset=port_offset)
+        by_name = {s.name: s for s in services}
+        up(services, Path(tmp), log=log)
+        try:
+            url = f"http://127.0.0.1:{by_name['gateway'].ports[0]}"
+            gw = by_name["gateway"].env
+            tasks = []
+            for k in range(runs):
+                task, seconds = _task(url, POUR)
+                loop = _loop_event(task)
+                tasks.append({"status": task["status"], "failure": task["failure"], "seconds": round(seconds, 2),
+                              "command_rate_hz": loop["command_rate_hz"], "jitter_p99_ms": loop["jitter_p99_ms"],
+                              "safety": loop["safety"],
+                              "chunk_ms_p50": [e["chunk_ms_p50"] for e in task["events"]
+                                               if e["event"] == "step_done"]})
+                log(f"pour {k + 1}/{runs}: {task['status']} in {seconds:.1f} s ({task['failure'] or 'ok'}); "
+                    f"{loop['command_rate_hz']} Hz, jitter p99 {loop['jitter_p99_ms']} ms")
+            stopped, _ = _task(url, POUR, during=lambda _: httpx.post(url + "/estop", timeout=10))
+            httpx.post(url + "/estop/reset", timeout=10)
+            estop_ms = _loop_event(stopped)["estop_ms"]
+            log(f"e-stop: held after {estop_ms} ms ({stopped['failure']})")
+            holds = watchdog_holds(gw["FUNCANON_SIM_TARGET"], float(gw["FUNCANON_RATE_HZ"]),
+                                   float(gw["FUNCANON_WATCHDOG_MS"]))
+            log(f"watchdog: held {np.round(holds, 2).tolist()} ms past its deadline")
+        finally:
+            down(Path(tmp), log=lambda _: None)
+    ok = [t for t in tasks if t["status"] == "succeeded"]
+    looped = [t for t in tasks if t["command_rate_hz"] is not None]
+    return {"command_rate_hz": round(float(np.median([t["command_rate_hz"] for t in looped])), 1),
+            "jitter_p99_ms": round(float(np.median([t["jitter_p99_ms"] for t in looped])), 3),
+            "watchdog_hold_ms": round(float(max(holds)), 3) if holds else None,
+            "estop_ms": estop_ms,
+            "e2e_seconds": round(float(np.median([t["seconds"] for t in tasks])), 2),
+            "e2e_success": round(len(ok) / len(tasks), 3),
+            "e2e_runs": tasks, "rate_hz": float(gw["FUNCANON_RATE_HZ"]),
+            "watchdog_ms": float(gw["FUNCANON_WATCHDOG_MS"]), "watchdog_holds_ms": holds}
