@@ -169,13 +169,13 @@ class ControlLoop:
 
     def estop(self) -> None:
         """Engage the e-stop: the next cycle holds the pose, and every later command is refused until reset.
-        Returns once the hold was sent (at most about two cycles)."""
+        Returns once the hold was sent (the cycle in flight, then one more)."""
         self.safety.engage_estop()
         with self.lock:
             self._estop_at = time.monotonic()
             self.queue.clear()
             self.closed_reason = "e-stop engaged"
-        deadline = time.monotonic() + 5 * self.period
+        deadline = time.monotonic() + 1.0
         while self.stats.estop_ms is None and self._thread is not None and self._thread.is_alive() \
                 and time.monotonic() < deadline:
             time.sleep(self.period / 10)
@@ -230,4 +230,8 @@ class ControlLoop:
                 self._stop.wait(delay)
             elif delay < -self.period:
                 next_t = time.monotonic()  # a cycle or more behind: start the schedule again rather than burst
+        if self._estop_at is not None:  # stopped before the cycle that holds: hold now, never skip it
+            self.stats.estop_ms = (time.monotonic() - self._estop_at) * 1000
+            self.driver.command(self._hold.position, self._hold.quat)  # type: ignore[union-attr]
+            self.driver.tick()
         self.stats.stopped = time.monotonic()
