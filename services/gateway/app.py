@@ -64,7 +64,8 @@ def create_app(settings: GatewaySettings | None = None) -> FastAPI:
     def create(req: TaskRequest) -> dict[str, Any]:
         """Start a task; answers its id at once (follow it with GET /tasks/{id})."""
         if req.driver == "franka":
-            raise HTTPException(422, "the franka driver is not built yet: use the sim driver")
+            raise HTTPException(422, "tasks on the franka driver need a pose tracker for the scene's objects, which "
+                                     "is not built yet: use the sim driver (funcanon.robot.franka drives the arm)")
         if estopped.is_set():
             raise HTTPException(409, "the e-stop is engaged: POST /estop/reset first")
         if len(running()) >= settings.max_tasks:

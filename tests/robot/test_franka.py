@@ -1,0 +1,73 @@
+"""The Franka driver over libfranka's real network protocol: franky-control against franky-sim (a MuJoCo Panda
+that speaks the protocol) on loopback. The control loop drives the simulated arm through a short end-effector
+trajectory under the safety layer; it must track the commands, refuse what leaves the workspace, and hold when
+the stream stops."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from funcanon.robot.control import Command, ControlLoop
+from funcanon.robot.franka import FrankaDriver
+from funcanon.robot.safety import Limits, SafetyLayer
+
+
+class Recording(FrankaDriver):
+    """The driver, keeping each command sent beside the pose measured at that moment."""
+
+    def __init__(self, *args: object, **kw: object) -> None:
+        super().__init__(*args, **kw)  # type: ignore[arg-type]
+        self.log: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def command(self, position: np.ndarray, quat: np.ndarray) -> None:
+        super().command(position, quat)
+        self.log.append((np.array(position), self.pose()[0]))
+
+
+@pytest.fixture(scope="module")
+def host() -> Iterator[str]:
+    address = f"127.0.{os.getpid() % 200 + 20}.{os.getpid() % 250 + 2}"  # a loopback address of its own
+    server = subprocess.Popen([sys.executable, "-m", "franky_sim.run_server", "--simulator", "mujoco",
+                               "--hostname", address], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert server.stdout is not None
+    deadline = time.monotonic() + 120
+    for line in server.stdout:
+        if "Connect to the server" in line or time.monotonic() > deadline:
+            break
+    assert server.poll() is None, "franky-sim did not start"
+    yield address
+    server.terminate()
+    server.wait(20)
+
+
+def test_the_loop_drives_the_arm_under_the_safety_layer_and_holds_when_the_stream_stops(host: str) -> None:
+    driver = Recording(host, realtime_ignore=True, dynamics_factor=0.2)
+    start, quat = driver.pose()
+    limits = Limits(workspace_min=tuple(start - 0.2), workspace_max=tuple(start + 0.2))  # type: ignore[arg-type]
+    loop = ControlLoop(driver, SafetyLayer(limits), rate_hz=100, watchdog_ms=200).start()
+    try:
+        path = [Command(np.add(start, [0.0, 0.1 * k / 100, 0.0]), quat, False) for k in range(1, 101)]  # 10 cm in 1 s
+        away = [Command(np.add(start, [0.5, 0.1, 0.0]), quat, False) for _ in range(5)]  # 50 cm out: outside the box
+        loop.push(path + away)
+        time.sleep(1.5)
+        assert loop.closed_reason is None or loop.closed_reason.startswith("watchdog")
+        time.sleep(0.5)  # the stream has stopped: the watchdog holds
+        assert loop.closed_reason is not None and loop.closed_reason.startswith("watchdog")
+        held_at = driver.pose()[0]
+        time.sleep(0.5)
+        still = driver.pose()[0]
+    finally:
+        loop.stop()
+        driver.close()
+    assert loop.safety.counts["workspace"] == 5 and loop.stats.refused == 5
+    assert np.linalg.norm(still - np.add(start, [0.0, 0.1, 0.0])) < 0.01  # it went where the stream said, no further
+    assert np.linalg.norm(still - held_at) < 0.002  # and holds there
+    errors = [np.linalg.norm(cmd - measured) for cmd, measured in driver.log[20:100]]
+    assert np.median(errors) < 0.02  # it tracks the moving command within 2 cm (a 10 cm/s move)
