@@ -68,7 +68,14 @@ def test_the_launcher_follows_the_compose_file() -> None:
     assert gateway.env["FUNCANON_PORT"] == "8105"
 
 
-POLICY_MISSES = ("the task's success check failed in the sim", "step 1: the grasp of the mug did not hold")
+SYSTEM_FAULTS = ("watchdog", "service call failed", "internal error", "no chunk", "not held", "names an object")
+
+
+def policy_miss(failure: str | None) -> bool:
+    """A task the policy failed (a grasp that slipped, a step past its time limit, too little water), as
+    against the system failing it."""
+    return failure is not None and not any(f in failure for f in SYSTEM_FAULTS) and (
+        failure == "the task's success check failed in the sim" or failure.startswith("step "))
 
 
 def test_a_pour_runs_over_the_services_in_the_sim(stack: tuple[str, list[Service], Path]) -> None:
@@ -78,7 +85,7 @@ def test_a_pour_runs_over_the_services_in_the_sim(stack: tuple[str, list[Service
     url, _, state = stack
     task = run_task(url, POUR)
     assert [s["action"] for s in task["plan"]] == ["grasp", "pour"]
-    assert task["status"] == "succeeded" or task["failure"] in POLICY_MISSES, task["failure"]
+    assert task["status"] == "succeeded" or policy_miss(task["failure"]), task["failure"]
     done = [e for e in task["events"] if e["event"] == "step_done"]
     assert done and all(e["chunks"] >= 1 for e in done)
     if task["status"] == "succeeded":

@@ -1,7 +1,8 @@
 """`funcanon bench serve`: the policy service under load. It starts what it needs (a private Redis unless one is
 given, the gRPC front-end, worker processes), stores a few meshes as the aligner would, and runs closed-loop
 gRPC clients (each sends its next request when its last is answered) for each client count, batched and with
-max_batch=1. A last run kills one of two workers with SIGKILL half-way through."""
+max_batch=1. A last run kills one of two workers with SIGKILL half-way through. It also reports the workers'
+peak resident memory."""
 
 from __future__ import annotations
 
@@ -76,6 +77,19 @@ class Stack:
     def start_workers(self, n: int, max_batch: int) -> None:
         env = {**self.env, "FUNCANON_MAX_BATCH": str(max_batch), "FUNCANON_TORCH_THREADS": "1"}
         self.workers = [start_module("services.policy.worker", env, self.work / f"worker{k}.log") for k in range(n)]
+
+    def worker_peak_rss_mb(self) -> float:
+        """The largest peak resident memory (VmHWM) of the live workers, in MB."""
+        peaks = []
+        for w in self.workers:
+            try:
+                status = Path(f"/proc/{w.pid}/status").read_text()
+            except OSError:
+                continue
+            m = re.search(r"^VmHWM:\s+(\d+) kB", status, re.M)
+            if m:
+                peaks.append(int(m.group(1)) / 1024)
+        return round(max(peaks), 1) if peaks else float("nan")
 
     def stop_workers(self) -> None:
         for w in self.workers:
@@ -166,6 +180,7 @@ def run(clients: list[int], duration_s: float, work: Path, ckpt: Path = DEFAULT_
                 r.update(max_batch=max_batch, batch_sizes=stack.batch_sizes(reset=True),
                          duplicate_replies_dropped=stack.duplicates_dropped() - before)
                 results.append(r)
+                out["worker_peak_rss_mb"] = max(out.get("worker_peak_rss_mb", 0.0), stack.worker_peak_rss_mb())
                 log(f"  {n:3d} clients: {r['throughput_per_s']:7.1f} chunks/s, p50 {r['p50_ms']:.0f} ms, "
                     f"p99 {r['p99_ms']:.0f} ms, lost {r['lost']}, duplicated {r['duplicated']}")
             stack.stop_workers()
@@ -202,6 +217,7 @@ def summary(out: dict[str, Any]) -> dict[str, Any]:
         s["p99_at_max_clients_over_single_client_p50"] = round(batched["p99_ms"] / max(single["p50_ms"], 1e-9), 2)
     s["lost"] = sum(r["lost"] for r in out["results"]) + out.get("worker_killed", {}).get("lost", 0)
     s["duplicated"] = sum(r["duplicated"] for r in out["results"]) + out.get("worker_killed", {}).get("duplicated", 0)
+    s["worker_peak_rss_mb"] = out.get("worker_peak_rss_mb")
     return s
 
 
