@@ -29,6 +29,8 @@ bench: setup
 	$(BIN)/python bench/align_service.py
 	$(BIN)/python bench/align.py
 	$(BIN)/python bench/sim.py
+	$(BIN)/funcanon bench serve
+	$(BIN)/funcanon bench gateway
 
 # gRPC code for services/ from protos/ (checked in; tests/services/test_protos.py checks it is current)
 protos: setup
