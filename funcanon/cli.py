@@ -10,6 +10,8 @@ from typing import Annotated, Any, NoReturn
 import numpy as np
 import typer
 
+from funcanon.policy.config import DEFAULT_CKPT
+
 app = typer.Typer(help="FunCanon: functional object canonicalization for robot manipulation.",
                   no_args_is_help=True, pretty_exceptions_enable=False, add_completion=False)
 
@@ -268,9 +270,6 @@ def datagen(
     typer.echo(f"{result['episodes']} validated episodes of {result['jobs']} in {out} ({result['seconds']} s)")
     for key, row in result["levels"].items():
         typer.echo(f"  {key:18s} {row['validated']:4d} / {row['jobs']:4d}  ({row['success_rate']:.0%})")
-
-
-DEFAULT_CKPT = Path(__file__).resolve().parent / "policy" / "default" / "model.pt"
 
 
 @app.command()

@@ -14,7 +14,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +40,6 @@ class Service:
     depends_on: list[str]
     image_only: bool
     replicas: int = 1
-    pids: list[int] = field(default_factory=list)
 
 
 def _expand(value: str, environ: dict[str, str]) -> str:

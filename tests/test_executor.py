@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from funcanon.cli import DEFAULT_CKPT
+from funcanon.policy.config import DEFAULT_CKPT
 from funcanon.policy.executor import run_policy_episode
 from funcanon.policy.train import load_policy
 from funcanon.robot.control import from_rot6d

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
+DEFAULT_CKPT = Path(__file__).resolve().parent / "default" / "model.pt"  # the committed small checkpoint
 POSE_DIM = 9  # position + rot6d
 ACTION_DIM = POSE_DIM + 2  # + gripper closed, progress
 

@@ -64,6 +64,7 @@ class Session:
     grasped: bool = False  # sub-task 1: the first role's object has been held
     lock: threading.Lock = field(default_factory=threading.Lock)
     _files: dict[str, tuple[str, bytes]] | None = None
+    _array_sha: dict[str, str] = field(default_factory=dict)  # mesh_sha256 per object, hashed once
 
     def mesh_files(self) -> dict[str, tuple[str, bytes]]:
         """Each object's mesh as an OBJ file in its body frame, with the file's SHA-256 (made once)."""
@@ -83,8 +84,10 @@ class Session:
         files = self.mesh_files()
         for role, obj in self.scene.objects.items():
             p, q = w.pose(obj.category)
+            if obj.category not in self._array_sha:
+                self._array_sha[obj.category] = mesh_sha256(obj.mesh)
             objects.append(ObjectState(obj.category, obj.category, role, p.tolist(), q.tolist(),
-                                       mesh_sha256(obj.mesh), files[obj.category][0]))
+                                       self._array_sha[obj.category], files[obj.category][0]))
         return SimObservation(self.id, w.steps, w.steps * w.time_step, pos.tolist(), quat.tolist(),
                               w.gripper_opening(), w.held() or "", objects)
 

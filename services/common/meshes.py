@@ -3,6 +3,7 @@ service reads them by key, so requests carry keys and not meshes."""
 
 from __future__ import annotations
 
+import hashlib
 from collections import OrderedDict
 
 from funcanon.objects.mesh_io import DEFAULT_MAX_FACES, NormalizedMesh, load_mesh
@@ -16,6 +17,12 @@ class MeshStore:
                  items: int = 32) -> None:
         self.store, self.ttl_s, self.max_faces, self.items = store, ttl_s, max_faces, items
         self.loaded: OrderedDict[str, NormalizedMesh] = OrderedDict()
+
+    def add(self, data: bytes, fmt: str) -> str:
+        """Store a mesh file under its SHA-256; returns the key."""
+        sha = hashlib.sha256(data).hexdigest()
+        self.put(sha, data, fmt)
+        return sha
 
     def put(self, sha: str, data: bytes, fmt: str) -> None:
         self.store.set(f"mesh:{sha}", data, self.ttl_s)

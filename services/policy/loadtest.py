@@ -7,7 +7,6 @@ peak resident memory."""
 from __future__ import annotations
 
 import asyncio
-import hashlib
 import os
 import re
 import signal
@@ -24,12 +23,12 @@ import redis
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from funcanon.objects import make_object
+from funcanon.policy.config import DEFAULT_CKPT
 from services.common.cache import ByteStore
 from services.common.grpc_setup import KEEPALIVE
 from services.common.meshes import MeshStore
 from services.common.processes import RedisServer, free_port, start_module, wait_for
 from services.gen.funcanon.v1 import policy_pb2, policy_pb2_grpc
-from services.policy.settings import DEFAULT_CKPT
 from services.policy.streams import BATCH_SIZES
 
 POSE = [0.05, 0.0, 0.15, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0] * 2
@@ -69,9 +68,7 @@ class Stack:
         for category in {c for _, a, o in SCENES for c in (a, o) if c}:
             path = self.work / f"{category}.obj"
             make_object(category, 1).mesh.export(path)
-            data = path.read_bytes()
-            keys[category] = hashlib.sha256(data).hexdigest()
-            store.put(keys[category], data, "obj")
+            keys[category] = store.add(path.read_bytes(), "obj")
         return keys
 
     def start_workers(self, n: int, max_batch: int) -> None:

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from funcanon.policy.config import DEFAULT_CKPT
 from services.common.settings import ServiceSettings
-
-DEFAULT_CKPT = Path(__file__).resolve().parents[2] / "funcanon" / "policy" / "default" / "model.pt"
 
 
 class PolicySettings(ServiceSettings):

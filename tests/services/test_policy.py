@@ -4,7 +4,6 @@ the dead-letter stream and a Redis restart are provoked on purpose."""
 
 from __future__ import annotations
 
-import hashlib
 import math
 import signal
 import time
@@ -68,9 +67,7 @@ class Stack:
         for category in ("cup", "kettle"):
             path = self.tmp / f"{category}.obj"
             make_object(category, 1).mesh.export(path)
-            data = path.read_bytes()
-            self.keys[category] = hashlib.sha256(data).hexdigest()
-            store.put(self.keys[category], data, "obj")
+            self.keys[category] = store.add(path.read_bytes(), "obj")
 
     def obs(self, **kw: Any) -> policy_pb2.PolicyObservation:
         fields: dict[str, Any] = {"relative_pose": POSE, "verb": "grasp", "object_mesh_key": self.keys["cup"],
