@@ -3,11 +3,15 @@ end effector in the robot's base frame. Each command replaces the motion in flig
 CartesianMotion, with its own jerk-limited trajectory generation), so the control loop can stream targets.
 
 libfranka refuses a kernel without real-time scheduling; `realtime_ignore` tells it to go on anyway. That is
-for simulators and development machines, never for a real arm, so it is off by default."""
+for simulators and development machines, never for a real arm, so it is off by default. libfranka also moves
+the thread that connects to SCHED_FIFO at the highest priority, and every thread or process started from it
+later inherits that; with `realtime_ignore` the driver puts the thread back as it was (on a 2-core machine a
+spinning real-time process starves everything else)."""
 
 from __future__ import annotations
 
 import contextlib
+import os
 import time
 
 import numpy as np
@@ -23,7 +27,10 @@ class FrankaDriver:
 
         self._franky = franky
         config = franky.RealtimeConfig.Ignore if realtime_ignore else franky.RealtimeConfig.Enforce
+        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
         self.robot = franky.Robot(host, realtime_config=config)
+        if realtime_ignore:
+            os.sched_setscheduler(0, policy, param)
         self.robot.relative_dynamics_factor = dynamics_factor
         self.gripper_device = franky.Gripper(host) if gripper else None
         self.grasp_width_m, self.grasp_force_n = grasp_width_m, grasp_force_n

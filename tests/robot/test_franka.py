@@ -48,7 +48,9 @@ def host() -> Iterator[str]:
 
 
 def test_the_loop_drives_the_arm_under_the_safety_layer_and_holds_when_the_stream_stops(host: str) -> None:
+    policy = os.sched_getscheduler(0)
     driver = Recording(host, realtime_ignore=True, dynamics_factor=0.2)
+    assert os.sched_getscheduler(0) == policy  # libfranka made this thread real-time; the driver undid it
     start, quat = driver.pose()
     limits = Limits(workspace_min=tuple(start - 0.2), workspace_max=tuple(start + 0.2))  # type: ignore[arg-type]
     loop = ControlLoop(driver, SafetyLayer(limits), rate_hz=100, watchdog_ms=200).start()
@@ -70,4 +72,6 @@ def test_the_loop_drives_the_arm_under_the_safety_layer_and_holds_when_the_strea
     assert np.linalg.norm(still - np.add(start, [0.0, 0.1, 0.0])) < 0.01  # it went where the stream said, no further
     assert np.linalg.norm(still - held_at) < 0.002  # and holds there
     errors = [np.linalg.norm(cmd - measured) for cmd, measured in driver.log[20:100]]
-    assert np.median(errors) < 0.02  # it tracks the moving command within 2 cm (a 10 cm/s move)
+    # it follows the moving command (10 cm/s) within 3 cm: franky re-plans a jerk-limited motion every 50 ms, so the
+    # arm trails by 0.15 to 0.3 s, more on a loaded machine; an arm that stopped would trail by up to 10 cm
+    assert np.median(errors) < 0.03
