@@ -2,9 +2,11 @@
 
 `put_in`: approach above the object, descend, close, lift, carry above the receptacle's free floor, lower,
 release, retreat. `pour` and `water`: pinch the handle from above, lift, turn the vessel so that one side of
-its rim faces the target, tilt it sideways about the rim point (the lip stays over the target's opening while
-the body swings up and away), hold, tilt back, retreat. Each pour plan is checked on the kinematic twin before
-the arm moves; an expert that finds no reachable plan reports a failed sub-task instead of trying anyway.
+its rim faces the target, carry it over the target high enough to clear it, lower it to the start, tilt it
+sideways about the rim point (the lip stays over the target's opening while the body swings up and away; slowly,
+3 s, so that a big vessel's stream leaves slowly and lands where it is aimed), hold, tilt back, retreat. Each
+pour plan is checked on the kinematic twin before the arm moves; an expert that finds no reachable plan reports
+a failed sub-task instead of trying anyway.
 """
 
 from __future__ import annotations
@@ -223,7 +225,8 @@ def plan_pour(world: World, a: str, actor: ProceduralObject, b: str, target: Pro
     obj_pos, obj_quat = world.pose(a)
     in_hand = hand.inv() * Rotation.from_quat(obj_quat)
     offset = hand.inv().apply(obj_pos - hand_pos)
-    points = np.vstack([offset + in_hand.apply(actor.mesh.vertices), HAND_POINTS])
+    surface = np.vstack([actor.mesh.vertices, trimesh.sample.sample_surface(actor.mesh, 800, seed=0)[0]])
+    points = np.vstack([offset + in_hand.apply(surface), HAND_POINTS])  # dense: big faces have few vertices
     cavity = offset + in_hand.apply(actor.mesh.vertices[np.unique(actor.mesh.faces[actor.labels == "interior"])])
     middle = offset + in_hand.apply(np.array([*actor.axis_xy, 0.5 * actor.mesh.bounds[1, 2]]))
     cav = Cavity.of(target)
@@ -307,7 +310,7 @@ def _settled(stream: Stream, rim_z: float) -> bool:
 
 
 def pour_expert(world: World, a: str, actor: ProceduralObject, b: str, target: ProceduralObject,
-                clearance: float = 0.01, lead: float = 0.4, tilt_steps: int = 30,
+                clearance: float = 0.01, lead: float = 0.4, tilt_steps: int = 60,
                 max_tilt: float = np.radians(160.0)) -> bool:
     """Pinch vessel `a` by its handle, lift it and pour it into `b` sideways; returns whether the grasp held
     (sub-task 1). Whether the pour succeeded is the task's to judge, from the particles."""
@@ -326,7 +329,11 @@ def pour_expert(world: World, a: str, actor: ProceduralObject, b: str, target: P
         return held
     tilt = plan.tilt
     start, start_quat = plan.hand(0.0, clearance)
-    world.move_to(start + _up(0.03), start_quat, max_steps=960)
+    # carried over the target high enough that the vessel and the hand clear its rim, then lowered to the start
+    low = float(plan.carry.apply(plan.points_hand)[:, 2].min())
+    above = np.array([start[0], start[1], max(start[2] + 0.03, world.ee_pose()[0][2], plan.rim_z + 0.03 - low)])
+    world.move_to(above, start_quat, max_steps=960)
+    world.move_to(start + _up(0.03), start_quat)
     world.move_to(start, start_quat)
     # quickly to where the liquid reaches the rim, then slowly: a stream that leaves as soon as the wall passes
     # the horizontal leaves slowly and lands where it is aimed

@@ -17,6 +17,7 @@ from funcanon.sim.world import World
     ("put_in", "pose", 0), ("put_in", "instance", 1), ("put_in", "category", 2),
     ("pour", "pose", 0), ("pour", "instance", 2), ("pour", "category", 2),
     ("water", "pose", 0), ("water", "instance", 0), ("water", "category", 3),
+    ("water", "instance", 1),  # a big can tilted in 1.5 s threw half its water past the pot; in 3 s it lands
 ])
 def test_expert_solves_each_task_at_each_level(task: str, level: str, seed: int) -> None:
     r = run_episode(task, level, seed)
