@@ -19,7 +19,7 @@ import yaml
 from services.stack import COMPOSE, Service, down, load, status, up
 
 OFFSET = 11000 + os.getpid() % 2000  # the compose ports + OFFSET stay under 65536
-POUR = {"instruction": "pour water from the mug into the bowl", "sim": {"seed": 5}}
+POUR = {"instruction": "pour water from the kettle into the cup", "sim": {"seed": 5}}  # the sim sets the scene up
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +84,9 @@ def test_a_pour_runs_over_the_services_in_the_sim(stack: tuple[str, list[Service
     some (bench/results/gateway.json counts them); a miss must be the policy's, with its reason."""
     url, _, state = stack
     task = run_task(url, POUR)
-    assert [s["action"] for s in task["plan"]] == ["grasp", "pour"]
+    assert [(s["action"], s["object"]) for s in task["plan"]] == [("grasp", "kettle"), ("pour", "cup")]
+    scene = next(e for e in task["events"] if e["event"] == "plan")["scene"]
+    assert sorted(scene.values()) == ["cup", "kettle"]
     assert task["status"] == "succeeded" or policy_miss(task["failure"]), task["failure"]
     done = [e for e in task["events"] if e["event"] == "step_done"]
     assert done and all(e["chunks"] >= 1 for e in done)
@@ -104,8 +106,8 @@ def test_bad_requests_get_a_reason(stack: tuple[str, list[Service], Path]) -> No
         r = httpx.post(url + "/tasks", json=body, timeout=10)
         assert r.status_code == code and needle in r.text, (body, r.text)
     assert httpx.get(url + "/tasks/nope", timeout=10).status_code == 404
-    task = run_task(url, {"instruction": "pour water from the kettle into the cup"})
-    assert task["status"] == "failed" and "kettle" in task["failure"]  # the sim's scene has a mug and a bowl
+    task = run_task(url, {"instruction": "pour water from the dolomiti bear into the cup"})
+    assert task["status"] == "failed" and "dolomiti bear" in task["failure"]  # no such object in the sim
 
 
 def test_the_estop_stops_the_task_and_latches(stack: tuple[str, list[Service], Path]) -> None:

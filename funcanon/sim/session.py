@@ -9,7 +9,7 @@ import io
 import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -134,8 +134,10 @@ class SessionPool:
     def __len__(self) -> int:
         return len(self._sessions)
 
-    def create(self, task: str, level: str = "pose", seed: int = 0, split: str = "test") -> Session:
-        """A new world for `task` at `level`; ValueError for an unknown task, level or split."""
+    def create(self, task: str, level: str = "pose", seed: int = 0, split: str = "test",
+               categories: Mapping[str, str] | None = None) -> Session:
+        """A new world for `task` at `level`, with the categories named per role (tasks.sample_scene); ValueError
+        for an unknown task, level, split, role or category."""
         if task not in TASKS:
             raise ValueError(f"unknown task '{task}': choose one of {', '.join(TASKS)}")
         self.reap()
@@ -143,7 +145,7 @@ class SessionPool:
             if len(self._sessions) >= self.max_sessions:
                 raise OverflowError(f"all {self.max_sessions} sim sessions are in use: close one or retry later")
         rng = np.random.default_rng(seed)
-        scene = sample_scene(task, level, split, rng)
+        scene = sample_scene(task, level, split, rng, categories)
         session = Session(uuid.uuid4().hex, task, level, seed, scene, build_world(scene, seed, rng))
         if self.on_create is not None:
             self.on_create(session)

@@ -10,6 +10,7 @@ checks; `run_episode` runs one episode with the scripted expert.
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -19,7 +20,7 @@ from scipy.spatial import Delaunay
 from scipy.spatial.transform import Rotation
 
 from funcanon.demo import Demonstration
-from funcanon.objects import make_object
+from funcanon.objects import CATEGORIES, make_object
 from funcanon.objects.families import ProceduralObject
 from funcanon.sim import splits
 from funcanon.sim.camera import Recorder
@@ -73,11 +74,25 @@ def instance(category: str, seed: int) -> ProceduralObject:
     return make_object(category, seed)
 
 
-def sample_scene(task: str, level: str, split: str, rng: np.random.Generator) -> Scene:
-    """Instances for every role of the task, drawn from the level's split."""
+def sample_scene(task: str, level: str, split: str, rng: np.random.Generator,
+                 categories: Mapping[str, str] | None = None) -> Scene:
+    """Instances for every role of the task, drawn from the level's split. `categories` (role -> category) names
+    the category a role must take: its instances in the split where it has some there, else its instance 0 (the
+    same draws either way, so naming a role's usual category changes nothing). ValueError for an unknown role or
+    category."""
+    roles = splits.roles(task)
+    named = dict(categories or {})
+    unknown = set(named) - set(roles)
+    if unknown:
+        raise ValueError(f"the {task} task has no role {', '.join(sorted(unknown))}: its roles are {', '.join(roles)}")
+    for category in named.values():
+        if category not in CATEGORIES:
+            raise ValueError(f"unknown category '{category}': choose one of {', '.join(CATEGORIES)}")
     objects = {}
-    for role in splits.roles(task):
+    for role in roles:
         options = splits.choices(task, role, level, split)
+        if role in named:
+            options = [o for o in options if o[0] == named[role]] or [(named[role], 0)]
         objects[role] = instance(*options[int(rng.integers(len(options)))])
     return Scene(task, objects)
 

@@ -18,7 +18,7 @@ from funcanon.robot.safety import SafetyLayer
 from services.gateway.drivers import SimDriver
 from services.stack import down, load, up
 
-POUR = {"instruction": "pour water from the mug into the bowl", "sim": {"seed": 5}}
+POUR = {"instruction": "pour water from the kettle into the cup", "sim": {"seed": 5}}  # issue 8's end-to-end task
 
 
 def _task(url: str, body: dict[str, Any], during: Callable[[str], object] | None = None,

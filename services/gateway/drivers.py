@@ -19,11 +19,12 @@ class SimDriver:
     """One sim session: `tick` steps the physics by one control period (2 or 3 steps of 1/240 s at 100 Hz)."""
 
     def __init__(self, target: str, task: str, level: str = "pose", seed: int = 0, rate_hz: float = 100.0,
-                 timeout_s: float = 30.0) -> None:
+                 categories: dict[str, str] | None = None, timeout_s: float = 30.0) -> None:
         self.channel = grpc.insecure_channel(target, options=KEEPALIVE)
         self.stub = sim_pb2_grpc.SimServiceStub(self.channel)
         self.timeout = timeout_s
-        self.first = self.stub.Reset(sim_pb2.ResetRequest(task=task, level=level, seed=seed), timeout=60)
+        self.first = self.stub.Reset(sim_pb2.ResetRequest(task=task, level=level, seed=seed,
+                                                          categories=categories or {}), timeout=60)
         self.session = self.first.session_id
         self.per_tick, self._owed = PHYSICS_HZ / rate_hz, 0.0
         self._target: sim_pb2.Pose | None = None

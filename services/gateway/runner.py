@@ -18,9 +18,11 @@ import grpc
 import httpx
 import numpy as np
 
+from funcanon.objects import CATEGORIES
 from funcanon.robot.control import ControlLoop, StreamClosed, chunk_targets, interpolate, relative_pose
 from funcanon.robot.safety import Limits, SafetyLayer
 from funcanon.schemas import GRIPPER
+from funcanon.sim import splits
 from funcanon.transfer import matrix
 from services.common.grpc_setup import KEEPALIVE
 from services.gateway.drivers import SimDriver
@@ -65,6 +67,14 @@ class Task:
                 "subtask_success": self.subtask_success, "events": self.events}
 
 
+def scene_categories(task: str, plan: list[dict[str, Any]]) -> dict[str, str]:
+    """The sim scene the instruction names: its last step's actor and object in the task's roles (pour(kettle,
+    cup) -> actor kettle, target cup), where the sim has them; a role it does not name takes the level's draw."""
+    last = plan[-1]
+    named = zip(splits.roles(task), (last["actor"], last["object"]), strict=True)
+    return {role: category for role, category in named if category in CATEGORIES}
+
+
 def _pose(p: sim_pb2.Pose) -> np.ndarray:
     return matrix(np.array(p.position), np.array(p.quaternion))
 
@@ -98,7 +108,7 @@ class Runner:
             if task_name is None:
                 raise TaskFailed(f"the sim has no task for the verb '{plan[-1]['action']}'")
             driver = SimDriver(self.s.sim_target, task_name, self.task.sim.get("level", "pose"),
-                               int(self.task.sim.get("seed", 0)), self.s.rate_hz)
+                               int(self.task.sim.get("seed", 0)), self.s.rate_hz, scene_categories(task_name, plan))
             scene = {o.name: o for o in driver.first.objects}
             self.task.plan = plan = self._decompose([o.category for o in scene.values()])
             self.task.event("plan", steps=plan, scene={n: o.category for n, o in scene.items()})

@@ -22,6 +22,8 @@ class ResetRequest(BaseModel):
     level: str = "pose"
     seed: int = 0
     split: str = "test"
+    categories: dict[str, str] = Field(default_factory=dict, examples=[{"actor": "kettle", "target": "cup"}],
+                                       description="role -> category a role must take, in place of the level's draw")
 
 
 class PoseRequest(BaseModel):
@@ -63,7 +65,7 @@ def create_app(settings: SimSettings | None = None, pool: SessionPool | None = N
                                                        429: {"description": "all sessions in use"}})
     def reset(req: ResetRequest) -> SimObservation:
         """A new world for a task at a level; returns its first observation (with `session_id`)."""
-        s = pool.create(req.task, req.level, req.seed, req.split)
+        s = pool.create(req.task, req.level, req.seed, req.split, req.categories)
         with s.lock:
             return s.observe()
 

@@ -58,7 +58,7 @@ class SimServicer(sim_pb2_grpc.SimServiceServicer):
 
     def Reset(self, request: sim_pb2.ResetRequest, context: grpc.ServicerContext) -> sim_pb2.Observation:
         session = self._run(context, lambda: self.pool.create(request.task, request.level or "pose", request.seed,
-                                                              request.split or "test"))
+                                                              request.split or "test", dict(request.categories)))
         return observation(session)
 
     def Observe(self, request: sim_pb2.SessionRequest, context: grpc.ServicerContext) -> sim_pb2.Observation:

@@ -52,11 +52,24 @@ def test_grpc_episode_reset_command_step_success_render(stub: tuple[sim_pb2_grpc
     sim.Close(sim_pb2.SessionRequest(session_id=sid), timeout=10)
 
 
+def test_grpc_reset_with_the_categories_an_instruction_names(stub: tuple[sim_pb2_grpc.SimServiceStub, grpc.Channel]
+                                                             ) -> None:
+    sim, _ = stub
+    obs = sim.Reset(sim_pb2.ResetRequest(task="pour", seed=1, categories={"actor": "kettle", "target": "cup"}),
+                    timeout=30)
+    assert {(o.role, o.category) for o in obs.objects} == {("actor", "kettle"), ("target", "cup")}
+    sim.Close(sim_pb2.SessionRequest(session_id=obs.session_id), timeout=10)
+
+
 def test_grpc_bad_requests_get_codes_not_crashes(stub: tuple[sim_pb2_grpc.SimServiceStub, grpc.Channel]) -> None:
     sim, channel = stub
     with pytest.raises(grpc.RpcError) as e:
         sim.Reset(sim_pb2.ResetRequest(task="juggle"), timeout=10)
     assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT and "unknown task" in (e.value.details() or "")
+    for categories, message in (({"actor": "spaceship"}, "unknown category"), ({"pilot": "kettle"}, "no role pilot")):
+        with pytest.raises(grpc.RpcError) as e:
+            sim.Reset(sim_pb2.ResetRequest(task="pour", categories=categories), timeout=10)
+        assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT and message in (e.value.details() or "")
     with pytest.raises(grpc.RpcError) as e:
         sim.Observe(sim_pb2.SessionRequest(session_id="nope"), timeout=10)
     assert e.value.code() == grpc.StatusCode.NOT_FOUND

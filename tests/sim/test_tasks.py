@@ -9,7 +9,7 @@ import pytest
 
 from funcanon.objects import make_object
 from funcanon.sim.cavity import Cavity, fraction_inside, pour_liquid
-from funcanon.sim.tasks import put_in_success, run_episode
+from funcanon.sim.tasks import put_in_success, run_episode, sample_scene
 from funcanon.sim.world import World
 
 
@@ -99,3 +99,18 @@ def test_a_pour_demonstration_segments_into_grasp_then_pour() -> None:
     assert r.success and r.demonstration is not None
     steps = [(s.step.action, s.step.actor, s.step.object) for s in segment(r.demonstration)]
     assert steps == [("grasp", "robot gripper", "mug"), ("pour", "mug", "bowl")]
+
+
+def test_a_scene_takes_the_categories_named_per_role() -> None:
+    usual = sample_scene("pour", "instance", "test", np.random.default_rng(4))
+    named = sample_scene("pour", "instance", "test", np.random.default_rng(4), {"actor": usual.name("actor")})
+    assert {r: (o.category, o.seed) for r, o in named.objects.items()} == \
+        {r: (o.category, o.seed) for r, o in usual.objects.items()}  # naming the usual category draws the same
+    scene = sample_scene("pour", "pose", "test", np.random.default_rng(0), {"actor": "kettle", "target": "cup"})
+    assert (scene.name("actor"), scene.name("target")) == ("kettle", "cup")
+    with pytest.raises(ValueError, match="unknown category 'spaceship'"):
+        sample_scene("pour", "pose", "test", np.random.default_rng(0), {"actor": "spaceship"})
+    with pytest.raises(ValueError, match="no role receptacle"):
+        sample_scene("pour", "pose", "test", np.random.default_rng(0), {"receptacle": "bowl"})
+    with pytest.raises(ValueError, match="different categories"):
+        sample_scene("pour", "pose", "test", np.random.default_rng(0), {"actor": "cup", "target": "cup"})

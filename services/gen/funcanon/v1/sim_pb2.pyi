@@ -15,16 +15,25 @@ class Pose(_message.Message):
     def __init__(self, position: _Optional[_Iterable[float]] = ..., quaternion: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class ResetRequest(_message.Message):
-    __slots__ = ("task", "level", "seed", "split")
+    __slots__ = ("task", "level", "seed", "split", "categories")
+    class CategoriesEntry(_message.Message):
+        __slots__ = ("key", "value")
+        KEY_FIELD_NUMBER: _ClassVar[int]
+        VALUE_FIELD_NUMBER: _ClassVar[int]
+        key: str
+        value: str
+        def __init__(self, key: _Optional[str] = ..., value: _Optional[str] = ...) -> None: ...
     TASK_FIELD_NUMBER: _ClassVar[int]
     LEVEL_FIELD_NUMBER: _ClassVar[int]
     SEED_FIELD_NUMBER: _ClassVar[int]
     SPLIT_FIELD_NUMBER: _ClassVar[int]
+    CATEGORIES_FIELD_NUMBER: _ClassVar[int]
     task: str
     level: str
     seed: int
     split: str
-    def __init__(self, task: _Optional[str] = ..., level: _Optional[str] = ..., seed: _Optional[int] = ..., split: _Optional[str] = ...) -> None: ...
+    categories: _containers.ScalarMap[str, str]
+    def __init__(self, task: _Optional[str] = ..., level: _Optional[str] = ..., seed: _Optional[int] = ..., split: _Optional[str] = ..., categories: _Optional[_Mapping[str, str]] = ...) -> None: ...
 
 class ObjectState(_message.Message):
     __slots__ = ("name", "category", "role", "pose", "mesh_sha256", "mesh_key")
