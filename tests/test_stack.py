@@ -20,6 +20,9 @@ from services.stack import COMPOSE, Service, down, load, status, up
 
 OFFSET = 11000 + os.getpid() % 2000  # the compose ports + OFFSET stay under 65536
 POUR = {"instruction": "pour water from the kettle into the cup", "sim": {"seed": 5}}  # the sim sets the scene up
+# the fault tests interrupt a step under way: on the mug the default policy's grasp runs for seconds, where on the
+# kettle it can fail within one, before the e-stop, the cancel or the kill lands
+LONG_POUR = {"instruction": "pour water from the mug into the bowl", "sim": {"seed": 5}}
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +116,7 @@ def test_bad_requests_get_a_reason(stack: tuple[str, list[Service], Path]) -> No
 def test_the_estop_stops_the_task_and_latches(stack: tuple[str, list[Service], Path]) -> None:
     url, _, _ = stack
     try:
-        task = run_task(url, POUR, during=lambda _: httpx.post(url + "/estop", timeout=10))
+        task = run_task(url, LONG_POUR, during=lambda _: httpx.post(url + "/estop", timeout=10))
         assert task["status"] == "failed" and "e-stop" in task["failure"]
         loop = next(e for e in task["events"] if e["event"] == "loop")
         assert loop["estop_ms"] is not None  # the hold was sent (its latency: bench gateway)
@@ -125,14 +128,14 @@ def test_the_estop_stops_the_task_and_latches(stack: tuple[str, list[Service], P
 
 def test_cancel_ends_the_task(stack: tuple[str, list[Service], Path]) -> None:
     url, _, _ = stack
-    task = run_task(url, POUR, during=lambda task_id: httpx.post(f"{url}/tasks/{task_id}/cancel", timeout=10))
+    task = run_task(url, LONG_POUR, during=lambda task_id: httpx.post(f"{url}/tasks/{task_id}/cancel", timeout=10))
     assert task["status"] == "cancelled"
 
 
 def test_a_policy_worker_killed_mid_task_never_leaves_it_running(stack: tuple[str, list[Service], Path]) -> None:
     url, _, state = stack
     pids = status(state)["services"]["policy-worker"]["pids"]
-    task = run_task(url, POUR, during=lambda _: os.kill(pids[0], signal.SIGKILL))
+    task = run_task(url, LONG_POUR, during=lambda _: os.kill(pids[0], signal.SIGKILL))
     assert task["status"] in ("succeeded", "failed")
     if task["status"] == "failed":
         assert task["failure"]  # a reason, e.g. the policy's chunk came too late
