@@ -7,6 +7,7 @@ are kept as point sets; their hulls are built only when asked for.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import cast
@@ -104,11 +105,43 @@ def revolve(profile: Sequence[tuple[float, float]], seg_labels: Sequence[str], s
     mesh.fix_normals()
     convex = []
     for section in solids:
+        sec = np.asarray(section, dtype=float)
+        if _holds_axis(sec):  # a convex section along the axis revolves into one convex solid (a floor disc)
+            convex.append(np.array([(r * np.cos(t), r * np.sin(t), z) for r, z in sec for t in theta]))
+            continue
         for j in range(solid_sectors):
             t0, t1 = 2 * np.pi * j / solid_sectors, 2 * np.pi * (j + 1.05) / solid_sectors
             convex.append(np.array([(r * np.cos(t), r * np.sin(t), z) for r, z in section
                                     for t in (t0, (t0 + t1) / 2, t1)]))
     return Part(mesh, np.array(labels), convex)
+
+
+def _holds_axis(section: np.ndarray) -> bool:
+    """Whether an (r, z) section holds the axis over its whole height: its lowest and highest points include r = 0."""
+    z = section[:, 1]
+    return bool(np.any((section[:, 0] < 1e-9) & (z <= z.min() + 1e-12))
+                and np.any((section[:, 0] < 1e-9) & (z >= z.max() - 1e-12)))
+
+
+def _straight_runs(r_out: np.ndarray, r_in: np.ndarray, zs: np.ndarray, start: int, tolerance: float) -> list[int]:
+    """Indices from `start` that cut a wall profile into runs along which both sides stay within `tolerance` (m)
+    of a straight line: each run is one convex band (fewer collision pieces, the same wall to 0.5 mm)."""
+    cuts, k = [start], start
+    while k < len(zs) - 1:
+        m = k + 1
+        while m + 1 < len(zs) and all(_off_line(side, zs, k, m + 1) <= tolerance for side in (r_out, r_in)):
+            m += 1
+        cuts.append(m)
+        k = m
+    return cuts
+
+
+def _off_line(r: np.ndarray, z: np.ndarray, a: int, b: int) -> float:
+    """Largest distance of profile points a..b from the straight line through points a and b."""
+    p = np.stack([r[a:b + 1], z[a:b + 1]], axis=1)
+    d = p[-1] - p[0]
+    rel = p - p[0]
+    return float(np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0]).max() / max(np.linalg.norm(d), 1e-12))
 
 
 def vessel(outer: Sequence[tuple[float, float]], thickness: float, rim_band: float, sections: int = 48) -> Part:
@@ -139,11 +172,10 @@ def vessel(outer: Sequence[tuple[float, float]], thickness: float, rim_band: flo
     prof.append((0.0, thickness))
     labels.append("interior")
     solids = [np.array([(0, 0), (r_out[0], 0), (r_in[np.searchsorted(zs, thickness)], thickness), (0, thickness)])]
-    for k in range(len(zs) - 1):
-        if zs[k + 1] <= thickness:
-            continue
-        solids.append(np.array([(r_out[k], zs[k]), (r_out[k + 1], zs[k + 1]), (r_in[k + 1], zs[k + 1]),
-                                (r_in[k], zs[k])]))
+    first = int(np.searchsorted(zs, thickness, side="right")) - 1  # the band the floor's top lies in
+    cuts = _straight_runs(r_out, r_in, zs, max(first, 0), tolerance=5e-4)
+    for k, m in itertools.pairwise(cuts):
+        solids.append(np.array([(r_out[k], zs[k]), (r_out[m], zs[m]), (r_in[m], zs[m]), (r_in[k], zs[k])]))
     return revolve(prof, labels, sections, solids)
 
 

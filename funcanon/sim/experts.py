@@ -310,7 +310,7 @@ def _settled(stream: Stream, rim_z: float) -> bool:
 
 
 def pour_expert(world: World, a: str, actor: ProceduralObject, b: str, target: ProceduralObject,
-                clearance: float = 0.01, lead: float = 0.4, tilt_steps: int = 60,
+                clearance: float = 0.01, lead: float = 0.55, tilt_steps: int = 60,
                 max_tilt: float = np.radians(160.0)) -> bool:
     """Pinch vessel `a` by its handle, lift it and pour it into `b` sideways; returns whether the grasp held
     (sub-task 1). Whether the pour succeeded is the task's to judge, from the particles."""
@@ -340,19 +340,27 @@ def pour_expert(world: World, a: str, actor: ProceduralObject, b: str, target: P
     brim = min(np.radians(80.0), 0.7 * tilt)
     cavity, aimed = Cavity.of(actor), plan.lip_xy.copy()
     ramp = [*np.linspace(0.0, brim, tilt_steps // 3), *np.linspace(brim, tilt, tilt_steps)]
-    theta, still, left = 0.0, 0, len(world.particles)
-    # then hold while it runs out: 3 s at most, less (after 1 s) once the vessel is empty; where the vessel has not
-    # lost a particle for half a second, tip it further (the particles jam in a narrow cavity)
-    for k in range(len(ramp) + 60):
-        theta = ramp[k] if k < len(ramp) else theta
+    theta, still, left, i, held_for = 0.0, 0, len(world.particles), 0, 0
+    # past the brim the tilt waits while a stream is falling (as a person pours: the stream stays slow and lands
+    # where it is aimed; tipping on through it throws the last of a big can past the pot); then hold while it runs
+    # out: 3 s at most, less (after 1 s) once the vessel is empty; where the vessel has not lost a particle for half
+    # a second, tip it further (the particles jam in a narrow cavity)
+    for _ in range(2 * len(ramp) + 60):
+        if i < len(ramp):
+            theta = ramp[i]
         world.command_pose(*plan.hand(float(theta), clearance))
         world.step(12)
         stream = Stream.observe(world, a, cavity)
         _correct_aim(stream, plan, aimed, limit=0.6 * plan.target_radius)
-        if k >= len(ramp) + 20 and _settled(stream, plan.rim_z):
+        if i < len(ramp):
+            flowing = int((~stream.in_vessel & stream.falling(plan.rim_z + 0.005)).sum()) >= 2
+            i += 1 if ramp[i] <= brim or not flowing else 0
+            continue
+        held_for += 1
+        if held_for > 60 or (held_for > 20 and _settled(stream, plan.rim_z)):
             break
         inside = int(stream.in_vessel.sum())
-        still, left = (still + 1 if k >= len(ramp) and inside >= left else 0), min(left, inside)
+        still, left = (still + 1 if inside >= left else 0), min(left, inside)
         if still >= 10:
             theta, still = min(theta + np.radians(8.0), max_tilt), 0
     tilt = theta

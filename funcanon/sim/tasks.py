@@ -10,10 +10,11 @@ checks; `run_episode` runs one episode with the scripted expert.
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.spatial import Delaunay
@@ -27,12 +28,13 @@ from funcanon.sim.camera import Recorder
 from funcanon.sim.cavity import Cavity, fraction_inside, pour_liquid
 from funcanon.sim.experts import pour_expert, put_in_expert
 from funcanon.sim.recording import record_demonstration
-from funcanon.sim.world import World
+from funcanon.sim.world import ROBOT_BASE, World
 
 TASKS = ("put_in", "pour", "water")
 ROLES = {"put_in": ("object", "receptacle"), "pour": ("actor", "target"), "water": ("actor", "target")}  # (A, B)
 WORKSPACE_X = (-0.15, 0.2)
 WORKSPACE_Y = (-0.3, 0.3)
+REACH = 0.8  # m from the robot's base, horizontally: where a top-down grasp at a tall vessel's handle still reaches
 PARTICLES = 20
 POUR_THRESHOLD = 0.6
 COLOURS = [(0.85, 0.2, 0.15, 1.0), (0.25, 0.45, 0.85, 1.0)]
@@ -97,13 +99,24 @@ def sample_scene(task: str, level: str, split: str, rng: np.random.Generator,
     return Scene(task, objects)
 
 
+def scene_categories(task: str, plan: Sequence[Mapping[str, Any]]) -> dict[str, str]:
+    """The sim scene the instruction names: its last step's actor and object in the task's roles (pour(kettle,
+    cup) -> actor kettle, target cup), where the sim has them; a role it does not name takes the level's draw."""
+    last = plan[-1]
+    named = zip(splits.roles(task), (last["actor"], last["object"]), strict=True)
+    return {role: category for role, category in named if category in CATEGORIES}
+
+
 def place_apart(rng: np.random.Generator, radii: list[float], gap: float = 0.04) -> list[tuple[float, float]]:
-    """Random table positions in the workspace whose footprints do not overlap."""
+    """Random table positions in the workspace whose footprints do not overlap and lie within the arm's reach
+    (a handle on the far side of a big vessel in the workspace's far corner is out of it)."""
     for _ in range(1000):
         pts = [(float(rng.uniform(*WORKSPACE_X)), float(rng.uniform(*WORKSPACE_Y))) for _ in radii]
-        ok = all(np.hypot(pts[i][0] - pts[j][0], pts[i][1] - pts[j][1]) > radii[i] + radii[j] + gap
-                 for i in range(len(pts)) for j in range(i + 1, len(pts)))
-        if ok:
+        apart = all(np.hypot(pts[i][0] - pts[j][0], pts[i][1] - pts[j][1]) > radii[i] + radii[j] + gap
+                    for i in range(len(pts)) for j in range(i + 1, len(pts)))
+        near = all(np.hypot(x - ROBOT_BASE[0], y - ROBOT_BASE[1]) + r <= REACH for (x, y), r in zip(pts, radii,
+                                                                                                       strict=True))
+        if apart and near:
             return pts
     raise RuntimeError("could not place the objects apart in the workspace")
 

@@ -99,6 +99,8 @@ class DepthTracker:
         pts = trimesh.sample.sample_surface_even(mesh, 3000, seed=seed)[0]
         self.model = self._cloud(pts)
         self.radius = float(np.linalg.norm(mesh.extents) / 2)
+        self.centre = np.asarray(mesh.bounds.mean(axis=0), dtype=float)
+        self.tie = 0.03  # fitness within this of the best: as good a fit (then the upright pose is taken)
         self.K: np.ndarray | None = None
         self.last: np.ndarray | None = None
 
@@ -115,11 +117,24 @@ class DepthTracker:
                                                                                       max_nn=100))
 
     def _icp(self, scene: Any, init: np.ndarray) -> np.ndarray:
+        return self._icp_scored(scene, init)[0]
+
+    def _icp_scored(self, scene: Any, init: np.ndarray) -> tuple[np.ndarray, float]:
+        """ICP from `init`, coarse then fine; the pose and its fitness (share of model points matched)."""
         reg = self.o3d.pipelines.registration
+        result = None
         for dist in (4 * self.voxel, 1.5 * self.voxel):
-            init = reg.registration_icp(self.model, scene, dist, init,
-                                        reg.TransformationEstimationPointToPlane()).transformation
-        return np.asarray(init)
+            result = reg.registration_icp(self.model, scene, dist, init, reg.TransformationEstimationPointToPlane())
+            init = result.transformation
+        assert result is not None
+        return np.asarray(init), float(result.fitness)
+
+    def _flipped(self, pose: np.ndarray) -> np.ndarray:
+        """The pose turned upside down about the model's centre (a half turn about its x axis)."""
+        flip = np.eye(4)
+        flip[:3, :3] = np.diag([1.0, -1.0, -1.0])
+        flip[:3, 3] = self.centre - flip[:3, :3] @ self.centre
+        return pose @ flip
 
     def register(self, K: np.ndarray, rgb: np.ndarray | None, depth: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """The first pose: global registration (FPFH + RANSAC) of the mesh to the masked points, then ICP."""
@@ -141,7 +156,12 @@ class DepthTracker:
             if best is None or result.fitness > best.fitness:
                 best = result
         assert best is not None
-        self.last = self._icp(scene, np.asarray(best.transformation))
+        # an object on a table stands upright unless the points say otherwise: a top-bottom symmetric shape (a can)
+        # fits as well upside down, and RANSAC may pick either
+        candidates = [self._icp_scored(scene, init) for init in
+                      (np.asarray(best.transformation), self._flipped(np.asarray(best.transformation)))]
+        top = max(f for _, f in candidates)
+        self.last = max((pose for pose, f in candidates if f >= top - self.tie), key=lambda pose: pose[2, 2])
         return self.last.copy()
 
     def track(self, rgb: np.ndarray | None, depth: np.ndarray) -> np.ndarray:

@@ -140,6 +140,8 @@ class World:
         self.bodies: dict[str, Body] = {}
         self.particles: list[int] = []
         self.grasp: tuple[int, str] | None = None  # (constraint id, body name)
+        self._released: list[int] = []  # bodies let go whose finger collisions are still off
+        self._grip: list[float] = [FINGER_OPEN, FINGER_OPEN]  # finger positions where they closed on what is held
         self._arm_target = np.array(HOME)
         self._commanded: np.ndarray | None = None
         self._finger_target = FINGER_OPEN
@@ -248,7 +250,26 @@ class World:
         self._finger_target = 0.0 if closed else FINGER_OPEN
         if not closed and self.grasp is not None:
             pb.removeConstraint(self.grasp[0], physicsClientId=self.client)
+            self._released.append(self.bodies[self.grasp[1]].uid)
             self.grasp = None
+
+    def _finger_contacts(self, uid: int, enabled: bool) -> None:
+        """Collisions between the fingers and an object: off while the grasp constraint holds it (the fingers
+        would only fight the constraint, and their contacts were a third of a pour's contacts), on again once
+        the opening fingers have cleared it after release (on while they still overlap it, they would kick it)."""
+        for f in FINGERS:
+            pb.setCollisionFilterPair(self.robot, uid, f, -1, int(enabled), physicsClientId=self.client)
+
+    def _finger_targets(self) -> list[float]:
+        """The fingers' joint targets: where they touched a held object (with their collisions off they would
+        close through it), else open or closed as commanded."""
+        return self._grip if self.grasp is not None else [self._finger_target] * 2
+
+    def _restore_finger_contacts(self) -> None:
+        for uid in list(self._released):
+            if not any(pb.getClosestPoints(self.robot, uid, 0.0, f, -1, physicsClientId=self.client) for f in FINGERS):
+                self._finger_contacts(uid, True)
+                self._released.remove(uid)
 
     def held(self) -> str | None:
         return None if self.grasp is None else self.grasp[1]
@@ -268,6 +289,8 @@ class World:
                 cid = pb.createConstraint(self.robot, TCP_LINK, body.uid, -1, pb.JOINT_FIXED, [0, 0, 0],
                                           rel_pos, [0, 0, 0], rel_quat, physicsClientId=self.client)
                 pb.changeConstraint(cid, maxForce=200, physicsClientId=self.client)
+                self._grip = [pb.getJointState(self.robot, f, physicsClientId=self.client)[0] for f in FINGERS]
+                self._finger_contacts(body.uid, False)
                 self.grasp = (cid, name)
                 return
 
@@ -279,11 +302,12 @@ class World:
                                          targetPositions=self._arm_target.tolist(), forces=[87.0] * 7,
                                          physicsClientId=self.client)
             pb.setJointMotorControlArray(self.robot, list(FINGERS), pb.POSITION_CONTROL,
-                                         targetPositions=[self._finger_target] * 2, forces=[40.0] * 2,
+                                         targetPositions=self._finger_targets(), forces=[40.0] * 2,
                                          physicsClientId=self.client)
             pb.stepSimulation(physicsClientId=self.client)
             self.steps += 1
             self._try_grasp()
+            self._restore_finger_contacts()
             for every, callback in self._observers:
                 if self.steps % every == 0:
                     callback(self)

@@ -18,11 +18,10 @@ import grpc
 import httpx
 import numpy as np
 
-from funcanon.objects import CATEGORIES
 from funcanon.robot.control import ControlLoop, StreamClosed, chunk_targets, interpolate, relative_pose
 from funcanon.robot.safety import Limits, SafetyLayer
 from funcanon.schemas import GRIPPER
-from funcanon.sim import splits
+from funcanon.sim.tasks import scene_categories
 from funcanon.transfer import matrix
 from services.common.grpc_setup import KEEPALIVE
 from services.gateway.drivers import SimDriver
@@ -65,14 +64,6 @@ class Task:
         return {"id": self.id, "instruction": self.instruction, "driver": self.driver, "status": self.status,
                 "step": self.step, "failure": self.failure, "plan": self.plan,
                 "subtask_success": self.subtask_success, "events": self.events}
-
-
-def scene_categories(task: str, plan: list[dict[str, Any]]) -> dict[str, str]:
-    """The sim scene the instruction names: its last step's actor and object in the task's roles (pour(kettle,
-    cup) -> actor kettle, target cup), where the sim has them; a role it does not name takes the level's draw."""
-    last = plan[-1]
-    named = zip(splits.roles(task), (last["actor"], last["object"]), strict=True)
-    return {role: category for role, category in named if category in CATEGORIES}
 
 
 def _pose(p: sim_pb2.Pose) -> np.ndarray:

@@ -9,7 +9,7 @@ import pytest
 
 from funcanon.objects import make_object
 from funcanon.sim.cavity import Cavity, fraction_inside, pour_liquid
-from funcanon.sim.tasks import put_in_success, run_episode, sample_scene
+from funcanon.sim.tasks import put_in_success, run_episode, sample_scene, scene_categories
 from funcanon.sim.world import World
 
 
@@ -84,7 +84,7 @@ def test_demonstration_is_recorded_and_segmented(tmp_path: Path) -> None:
     assert demo is not None and demo.hz >= 10 and len(demo) > 30
     assert set(demo.scene) == {"can", "bowl"} and len(demo.scene["can"]["mesh_sha256"]) == 64
     dt = np.diff(demo.times)
-    assert np.allclose(dt, dt[0]) and dt[0] <= 0.1
+    assert np.allclose(dt, dt[0]) and dt[0] <= 0.1 + 1e-9  # 10 Hz or more (times are sums of float steps)
     again = Demonstration.load(demo.save(tmp_path / "d.npz"))
     steps = [(s.step.action, s.step.actor, s.step.object) for s in segment(again)]
     assert steps == [("grasp", "robot gripper", "can"), ("place", "can", "bowl")]
@@ -114,3 +114,16 @@ def test_a_scene_takes_the_categories_named_per_role() -> None:
         sample_scene("pour", "pose", "test", np.random.default_rng(0), {"receptacle": "bowl"})
     with pytest.raises(ValueError, match="different categories"):
         sample_scene("pour", "pose", "test", np.random.default_rng(0), {"actor": "cup", "target": "cup"})
+
+
+def step(action: str, actor: str, obj: str) -> dict[str, str]:
+    return {"action": action, "actor": actor, "object": obj}
+
+
+def test_the_sim_scene_holds_the_objects_the_instruction_names() -> None:
+    pour = [step("grasp", "robot gripper", "kettle"), step("pour", "kettle", "cup")]
+    assert scene_categories("pour", pour) == {"actor": "kettle", "target": "cup"}
+    place = [step("grasp", "robot gripper", "can"), step("place", "can", "bowl")]
+    assert scene_categories("put_in", place) == {"object": "can", "receptacle": "bowl"}
+    unknown = [step("grasp", "robot gripper", "jug"), step("pour", "jug", "cup")]
+    assert scene_categories("pour", unknown) == {"target": "cup"}  # no jug in the sim: the level draws the actor

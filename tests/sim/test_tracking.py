@@ -1,13 +1,18 @@
-"""The ground-truth tracker: exact without noise, noise of the configured size, dropped frames."""
+"""The trackers: ground truth exact without noise, noise of the configured size, dropped frames; the depth tracker
+registers and follows objects, upright where a symmetric shape fits either way."""
 
 from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from funcanon.objects import make_object
-from funcanon.sim.tracking import GroundTruthTracker
+from funcanon.sim.camera import Camera
+from funcanon.sim.tracking import DepthTracker, GroundTruthTracker, pose_error, true_pose
 from funcanon.sim.world import World
 
 
@@ -59,21 +64,23 @@ def test_errors(world: World) -> None:
         GroundTruthTracker(world, "can").track()
 
 
-def test_depth_tracker_registers_and_follows_a_mug() -> None:
-    import pybullet as pb
-    from scipy.spatial.transform import Rotation
-
-    from funcanon.sim.camera import Camera
-    from funcanon.sim.tracking import DepthTracker, pose_error, true_pose
-
-    mug = make_object("mug", 0)
+@contextmanager
+def _registered(category: str, seed: int) -> Iterator[tuple[World, Camera, DepthTracker, np.ndarray]]:
+    """An object on the table seen by a camera, and the depth tracker's first pose of it."""
+    obj = make_object(category, seed)
     with World(seed=0) as w:
-        w.add_object("mug", mug, (0.05, 0.05), yaw=0.7)
+        w.add_object(category, obj, (0.05, 0.05), yaw=0.7)
         w.step(60)
         cam = Camera(eye=(0.45, -0.45, 0.5), target=(0.05, 0.05, 0.05))
         rgb, depth, seg = cam.rgbd(w)
-        tracker = DepthTracker(mug.mesh, cam.pose)
-        first = tracker.register(cam.K, rgb, depth, seg == w.bodies["mug"].uid)
+        tracker = DepthTracker(obj.mesh, cam.pose)
+        yield w, cam, tracker, tracker.register(cam.K, rgb, depth, seg == w.bodies[category].uid)
+
+
+def test_depth_tracker_registers_and_follows_a_mug() -> None:
+    import pybullet as pb
+
+    with _registered("mug", 0) as (w, cam, tracker, first):
         dt, dr = pose_error(first, true_pose(w, "mug"))
         assert dt < 0.01 and dr < 3.0
         uid = w.bodies["mug"].uid
@@ -88,12 +95,15 @@ def test_depth_tracker_registers_and_follows_a_mug() -> None:
         assert pose_error(first, true_pose(w, "mug"))[0] > 0.04  # it did move: the check can fail
 
 
+def test_depth_tracker_takes_a_can_upright() -> None:
+    """A can fits its depth points as well upside down (RANSAC took that pose for this scene): the tracker
+    keeps the upright one, as an object standing on a table is."""
+    with _registered("can", 0) as (w, _, _, pose):
+        dt, dr = pose_error(pose, true_pose(w, "can"), symmetric=True)
+        assert dt < 0.01 and dr < 3.0
+
+
 def test_pose_error_with_symmetry() -> None:
-    import numpy as np
-    from scipy.spatial.transform import Rotation
-
-    from funcanon.sim.tracking import pose_error
-
     a, b = np.eye(4), np.eye(4)
     b[:3, :3] = Rotation.from_euler("z", 2.0).as_matrix()
     assert pose_error(a, b)[1] > 100 and pose_error(a, b, symmetric=True)[1] < 1e-6

@@ -10,7 +10,7 @@ import trimesh
 
 from funcanon.objects import make_object
 from funcanon.sim.cavity import fraction_inside, pour_liquid
-from funcanon.sim.world import World
+from funcanon.sim.world import FINGERS, World
 
 
 @pytest.fixture
@@ -35,6 +35,30 @@ def test_pick_lift_release(world: World) -> None:
     world.command_gripper(False)
     world.step(240)
     assert world.held() is None and world.pose("can")[0][2] < 0.02  # released, it fell back to the table
+
+
+def test_held_objects_do_not_collide_with_the_fingers_until_they_clear_it(world: World) -> None:
+    """While the constraint holds an object its finger contacts are off (they only fought the constraint); after
+    release they come back once the fingers have left it, so the same object can be grasped again."""
+    import pybullet as pb
+
+    can = make_object("can", 11)  # 6.6 cm: room for the open fingers on either side
+    world.add_object("can", can, (0.0, 0.0))
+    world.step(60)
+    h = float(can.mesh.bounds[1, 2])
+    world.move_to(np.array([0.0, 0.0, h + 0.10]))
+    world.move_to(np.array([0.0, 0.0, 0.6 * h]))
+    world.command_gripper(True)
+    world.step(120)
+    uid = world.bodies["can"].uid
+    assert world.held() == "can"
+    assert not any(pb.getContactPoints(world.robot, uid, f, physicsClientId=world.client) for f in FINGERS)
+    assert world.gripper_opening() > 0.06  # the fingers stay where they touched it, not closed through it
+    world.command_gripper(False)
+    world.step(120)
+    world.command_gripper(True)
+    world.step(120)
+    assert world.held() == "can"  # the fingers touch it again: contacts are back
 
 
 def test_closing_on_nothing_holds_nothing(world: World) -> None:
