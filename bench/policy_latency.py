@@ -1,5 +1,6 @@
 """Inference cost of the policy (issue 6): 10-step DDIM sampling of one action chunk, in process, batch sizes
-1 to 128; p50 at batch 1 (target <= 15 ms on this CPU) and the throughput curve.
+1 to 128, with the UNet frozen and the clouds' features cached as the workers serve it; p50 at batch 1 (target
+<= 15 ms on this CPU), the same with the cache empty (a primitive's first chunk), and the throughput curve.
 
 Run: .venv/bin/python bench/policy_latency.py [--ckpt PATH] ; writes bench/results/policy_latency.{json,png}
 """
@@ -35,11 +36,15 @@ def observation(batch: int, config: PolicyConfig, clouds: int = 2) -> Observatio
                        torch.randn(batch, 384, generator=g))
 
 
-def measure(model: FuncDiffuser, batch: int, repeats: int) -> dict[str, float]:
+def measure(model: FuncDiffuser, batch: int, repeats: int, cold: bool = False) -> dict[str, float]:
+    """Sampling latency for a batch; `cold` empties the cloud-feature cache before each call (a primitive's
+    first chunk), else the clouds are cached (every later chunk of it)."""
     obs = observation(batch, model.config)
     model.sample(obs)  # warm-up
     times = []
     for _ in range(repeats):
+        if cold:
+            model.cloud_cache.features.clear()
         t0 = time.perf_counter()
         model.sample(obs)
         times.append(time.perf_counter() - t0)
@@ -54,11 +59,17 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=30)
     args = ap.parse_args()
     model = load_policy(args.ckpt) if args.ckpt.exists() else FuncDiffuser(PolicyConfig()).eval()
+    plain = measure(model, 1, args.repeats, cold=True)  # the UNet eager and no cache: how sampling ran before
+    model.freeze_for_inference()  # as the policy workers serve it
     rows = [measure(model, b, args.repeats if b <= 16 else max(5, args.repeats // 4)) for b in BATCHES]
+    cold = measure(model, 1, args.repeats, cold=True)
     result = {"bench": "policy_latency", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "checkpoint": str(args.ckpt) if args.ckpt.exists() else "random init (same shapes)",
               "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
-              "inference_steps": model.config.inference_steps, "target_p50_ms_batch1": 15, "rows": rows}
+              "inference_steps": model.config.inference_steps, "target_p50_ms_batch1": 15,
+              "unet": "frozen TorchScript (freeze_for_inference)",
+              "clouds": "features cached (a primitive's later chunks)",
+              "batch1_cold_cache": cold, "batch1_eager_uncached": plain, "rows": rows}
     out = ROOT / "bench" / "results"
     out.mkdir(parents=True, exist_ok=True)
     (out / "policy_latency.json").write_text(json.dumps(result, indent=1) + "\n")

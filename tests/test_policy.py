@@ -83,6 +83,25 @@ def test_sampling_gives_chunks_and_training_lowers_the_loss() -> None:
     assert chunk.shape == (2, SMALL.horizon, ACTION_DIM) and torch.isfinite(chunk).all()
 
 
+def test_sampling_encodes_each_cloud_once_and_forgets_it_when_the_weights_change() -> None:
+    torch.manual_seed(0)
+    model = FuncDiffuser(SMALL).eval()
+    calls: list[int] = []
+    model.actor_encoder.register_forward_hook(lambda _m, args, _out: calls.append(len(args[0])))
+    obs = _obs(4)
+    noise = torch.randn(4, SMALL.horizon, ACTION_DIM)
+    first = model.sample(obs, noise=noise)
+    again = model.sample(obs, noise=noise)
+    assert calls == [4] and torch.equal(first, again)  # the second chunk reused the features
+    model.load_state_dict(model.state_dict())
+    model.sample(obs, noise=noise)
+    assert calls == [4, 4]  # loading weights emptied the cache
+    model.train()
+    model.sample(obs, noise=noise)
+    model.sample(obs, noise=noise)
+    assert calls == [4, 4, 4, 4]  # in training mode nothing is cached
+
+
 def test_rot6d_round_trip() -> None:
     from scipy.spatial.transform import Rotation
 

@@ -3,8 +3,11 @@ normaliser that travels in the checkpoint."""
 
 from __future__ import annotations
 
+import hashlib
 import warnings
+from collections import OrderedDict
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from diffusers import DDIMScheduler
@@ -54,6 +57,30 @@ class Observation:
     verb: torch.Tensor
 
 
+class CloudFeatureCache:
+    """Features of the clouds an encoder has seen, keyed by their bytes, for sampling: a primitive's two clouds
+    are the same for every chunk of it, and a batch from many clients holds few meshes. Bounded (oldest out)."""
+
+    def __init__(self, size: int = 256) -> None:
+        self.size = size
+        self.features: OrderedDict[tuple[int, bytes], torch.Tensor] = OrderedDict()
+
+    def encode(self, encoder: nn.Module, points: torch.Tensor) -> torch.Tensor:
+        """(B, N, 4) clouds -> (B, F) features; each distinct cloud is encoded once, and only if not cached."""
+        unique, inverse = torch.unique(points.flatten(1), dim=0, return_inverse=True)
+        keys = [(id(encoder), hashlib.blake2b(row.cpu().numpy().tobytes(), digest_size=16).digest()) for row in unique]
+        missing = [k for k, key in enumerate(keys) if key not in self.features]
+        if missing:
+            new = encoder(unique[missing].view(len(missing), *points.shape[1:]))
+            for k, f in zip(missing, new, strict=True):
+                self.features[keys[k]] = f
+        for key in keys:
+            self.features.move_to_end(key)
+        while len(self.features) > self.size:
+            self.features.popitem(last=False)
+        return torch.stack([self.features[key] for key in keys])[inverse]
+
+
 def _encode_unique(encoder: nn.Module, points: torch.Tensor) -> torch.Tensor:
     """Encode each distinct cloud of a batch once: a batch holds few meshes, each many times."""
     unique, inverse = torch.unique(points.flatten(1), dim=0, return_inverse=True)
@@ -78,11 +105,31 @@ class FuncDiffuser(nn.Module):
                                        prediction_type=config.prediction_type, clip_sample=True)
         self.cond_dim = cond
         self._frozen_unet: torch.jit.ScriptModule | None = None
+        # sampling: DDIM's step reads its schedule and keeps no state, so one set-up sampler serves every call
+        self.sampler = DDIMScheduler.from_config(self.scheduler.config)  # type: ignore[attr-defined]
+        self.sampler.set_timesteps(config.inference_steps)
+        self.cloud_cache = CloudFeatureCache()
+
+    def train(self, mode: bool = True) -> FuncDiffuser:
+        """Switch mode; the cached cloud features go (weights change only while training)."""
+        self.cloud_cache.features.clear()
+        return super().train(mode)
+
+    def load_state_dict(self, *args: Any, **kwargs: Any) -> Any:
+        self.cloud_cache.features.clear()
+        return super().load_state_dict(*args, **kwargs)
 
     def condition(self, obs: Observation) -> torch.Tensor:
+        """The observation features the UNet is conditioned on; sampling in eval mode takes the cloud features from
+        the cache (in training mode the weights move, and the features need their gradients)."""
         poses = self.pose_normalizer(obs.poses).flatten(1)
-        return torch.cat([self.pose_encoder(poses), _encode_unique(self.actor_encoder, obs.actor_points),
-                          _encode_unique(self.object_encoder, obs.object_points), self.verb_encoder(obs.verb)], dim=-1)
+        if torch.is_inference_mode_enabled() and not self.training:
+            actor = self.cloud_cache.encode(self.actor_encoder, obs.actor_points)
+            obj = self.cloud_cache.encode(self.object_encoder, obs.object_points)
+        else:
+            actor = _encode_unique(self.actor_encoder, obs.actor_points)
+            obj = _encode_unique(self.object_encoder, obs.object_points)
+        return torch.cat([self.pose_encoder(poses), actor, obj, self.verb_encoder(obs.verb)], dim=-1)
 
     def loss(self, obs: Observation, actions: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """The denoising loss (MSE) on a batch of action chunks (B, horizon, 11)."""
@@ -117,8 +164,7 @@ class FuncDiffuser(nn.Module):
         """Action chunks (B, horizon, 11) by DDIM in `inference_steps` steps, from `noise` (B, horizon, 11) or
         noise drawn from `generator`. DDIM is deterministic from its start, so given noise fixes the answer."""
         cond = self.condition(obs)
-        scheduler = DDIMScheduler.from_config(self.scheduler.config)  # type: ignore[attr-defined]
-        scheduler.set_timesteps(self.config.inference_steps)
+        scheduler = self.sampler
         x = noise.to(cond.device) if noise is not None else \
             torch.randn((len(cond), self.config.horizon, ACTION_DIM), generator=generator, device=cond.device)
         unet = self._frozen_unet or self.unet
