@@ -114,6 +114,7 @@ class ControlLoop:
         self.stats = LoopStats()
         self.closed_reason: str | None = None
         self._stop = threading.Event()
+        self._wake = threading.Event()  # cuts the wait for the next cycle short (the e-stop, stop)
         self._estop_at: float | None = None
         self._thread: threading.Thread | None = None
         self._hold: Command | None = None
@@ -132,6 +133,7 @@ class ControlLoop:
 
     def stop(self) -> None:
         self._stop.set()
+        self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=5)
 
@@ -168,13 +170,14 @@ class ControlLoop:
             self._fresh = time.monotonic()
 
     def estop(self) -> None:
-        """Engage the e-stop: the next cycle holds the pose, and every later command is refused until reset.
-        Returns once the hold was sent (the cycle in flight, then one more)."""
+        """Engage the e-stop: the loop holds the pose at once (after the cycle in flight, without waiting for the
+        next scheduled one), and every later command is refused until reset. Returns once the hold was sent."""
         self.safety.engage_estop()
         with self.lock:
             self._estop_at = time.monotonic()
             self.queue.clear()
             self.closed_reason = "e-stop engaged"
+        self._wake.set()  # hold now, not at the next scheduled cycle
         deadline = time.monotonic() + 1.0
         while self.stats.estop_ms is None and self._thread is not None and self._thread.is_alive() \
                 and time.monotonic() < deadline:
@@ -227,7 +230,8 @@ class ControlLoop:
             next_t += self.period
             delay = next_t - time.monotonic()
             if delay > 0:
-                self._stop.wait(delay)
+                self._wake.wait(delay)
+                self._wake.clear()
             else:  # behind: start the schedule again rather than burst (catching up cost 9 ms of p99 jitter
                 next_t = time.monotonic()  # and gained no rate, measured with bench gateway)
         if self._estop_at is not None:  # stopped before the cycle that holds: hold now, never skip it

@@ -92,3 +92,17 @@ def test_the_estop_holds_within_a_cycle_and_refuses_what_follows() -> None:
     assert all(np.allclose(p, after[0]) for p in after)  # holding
     assert np.linalg.norm(after[0] - stopped_at) <= 0.002  # at most one more cycle of motion
     assert loop.safety.estopped
+
+
+def test_the_estop_does_not_wait_for_the_next_scheduled_cycle() -> None:
+    """At 20 Hz cycles are 50 ms apart; the hold goes out as soon as the cycle in flight is done."""
+    latencies = []
+    for pause in (0.013, 0.023, 0.037):  # somewhere inside a period
+        loop = ControlLoop(Recorder(), SafetyLayer(), rate_hz=20).start()
+        try:
+            time.sleep(pause)
+            loop.estop()
+        finally:
+            loop.stop()
+        latencies.append(loop.stats.estop_ms)
+    assert all(ms is not None and ms < 10 for ms in latencies), latencies  # waiting out the period took up to 50
