@@ -59,32 +59,32 @@ class Observation:
 
 class CloudFeatureCache:
     """Features of the clouds an encoder has seen, keyed by their bytes, for sampling: a primitive's two clouds
-    are the same for every chunk of it, and a batch from many clients holds few meshes. Bounded (oldest out)."""
+    are the same for every chunk of it. Bounded (oldest out)."""
 
     def __init__(self, size: int = 256) -> None:
         self.size = size
         self.features: OrderedDict[tuple[int, bytes], torch.Tensor] = OrderedDict()
 
-    def encode(self, encoder: nn.Module, points: torch.Tensor) -> torch.Tensor:
-        """(B, N, 4) clouds -> (B, F) features; each distinct cloud is encoded once, and only if not cached."""
-        unique, inverse = torch.unique(points.flatten(1), dim=0, return_inverse=True)
-        keys = [(id(encoder), hashlib.blake2b(row.cpu().numpy().tobytes(), digest_size=16).digest()) for row in unique]
+    def encode(self, encoder: nn.Module, clouds: torch.Tensor) -> torch.Tensor:
+        """(U, N, 4) distinct clouds -> (U, F) features; only those not cached run through the encoder."""
+        keys = [(id(encoder), hashlib.blake2b(c.cpu().numpy().tobytes(), digest_size=16).digest()) for c in clouds]
         missing = [k for k, key in enumerate(keys) if key not in self.features]
         if missing:
-            new = encoder(unique[missing].view(len(missing), *points.shape[1:]))
-            for k, f in zip(missing, new, strict=True):
+            for k, f in zip(missing, encoder(clouds[missing]), strict=True):
                 self.features[keys[k]] = f
         for key in keys:
             self.features.move_to_end(key)
         while len(self.features) > self.size:
             self.features.popitem(last=False)
-        return torch.stack([self.features[key] for key in keys])[inverse]
+        return torch.stack([self.features[key] for key in keys])
 
 
-def _encode_unique(encoder: nn.Module, points: torch.Tensor) -> torch.Tensor:
-    """Encode each distinct cloud of a batch once: a batch holds few meshes, each many times."""
+def _encode_unique(encoder: nn.Module, points: torch.Tensor, cache: CloudFeatureCache | None = None) -> torch.Tensor:
+    """Encode each distinct cloud of a batch once (a batch holds few meshes, each many times), through `cache`
+    where given."""
     unique, inverse = torch.unique(points.flatten(1), dim=0, return_inverse=True)
-    features: torch.Tensor = encoder(unique.view(len(unique), *points.shape[1:]))
+    clouds = unique.view(len(unique), *points.shape[1:])
+    features: torch.Tensor = encoder(clouds) if cache is None else cache.encode(encoder, clouds)
     return features[inverse]
 
 
@@ -123,12 +123,9 @@ class FuncDiffuser(nn.Module):
         """The observation features the UNet is conditioned on; sampling in eval mode takes the cloud features from
         the cache (in training mode the weights move, and the features need their gradients)."""
         poses = self.pose_normalizer(obs.poses).flatten(1)
-        if torch.is_inference_mode_enabled() and not self.training:
-            actor = self.cloud_cache.encode(self.actor_encoder, obs.actor_points)
-            obj = self.cloud_cache.encode(self.object_encoder, obs.object_points)
-        else:
-            actor = _encode_unique(self.actor_encoder, obs.actor_points)
-            obj = _encode_unique(self.object_encoder, obs.object_points)
+        cache = self.cloud_cache if torch.is_inference_mode_enabled() and not self.training else None
+        actor = _encode_unique(self.actor_encoder, obs.actor_points, cache)
+        obj = _encode_unique(self.object_encoder, obs.object_points, cache)
         return torch.cat([self.pose_encoder(poses), actor, obj, self.verb_encoder(obs.verb)], dim=-1)
 
     def loss(self, obs: Observation, actions: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
