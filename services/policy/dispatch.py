@@ -63,6 +63,9 @@ class LocalDispatcher:
         return to_proto(chunk, obs)
 
 
+LISTEN_BLOCK_MS = 500  # how long one XREAD of the reply stream waits, and so how long close() waits for the listener
+
+
 class RedisDispatcher:
     """Requests go on the stream with this front-end's reply stream; one listener reads every reply and hands it
     to the waiting call. A second reply for a request (after a redelivery) is dropped and counted; when Redis goes
@@ -77,14 +80,20 @@ class RedisDispatcher:
         self.duplicates = 0
         self.known_meshes: dict[str, float] = {}
         self._listener: asyncio.Task[None] | None = None
+        self._stopping = asyncio.Event()
 
     async def start(self) -> None:
         self._listener = asyncio.create_task(self._listen())
 
     async def close(self) -> None:
+        """Stop the listener between reads rather than cancel it: redis-py can swallow a cancel that lands in a
+        blocking XREAD (redis/redis-py#2028), which left the front-end hanging on SIGTERM."""
+        self._stopping.set()
         if self._listener is not None:
-            self._listener.cancel()
-            await asyncio.gather(self._listener, return_exceptions=True)
+            await asyncio.wait({self._listener}, timeout=LISTEN_BLOCK_MS / 1000 + self.s.redis_backoff_max_s + 1)
+            if not self._listener.done():
+                log.warning("reply listener did not stop; abandoning it")
+                self._listener.cancel()
         with contextlib.suppress(redis.RedisError):
             await self.client.delete(self.replies)
         await self.client.aclose()
@@ -151,9 +160,9 @@ class RedisDispatcher:
 
     async def _listen(self) -> None:
         last, backoff = "0-0", 0.05
-        while True:
+        while not self._stopping.is_set():
             try:
-                got: Any = await self.client.xread({self.replies: last}, count=512, block=1000)
+                got: Any = await self.client.xread({self.replies: last}, count=512, block=LISTEN_BLOCK_MS)
                 backoff = 0.05
                 ids = []
                 for _, entries in got or []:
