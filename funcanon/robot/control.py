@@ -68,16 +68,14 @@ class Command:
 
 def interpolate(start: np.ndarray, targets: np.ndarray, closed: Iterable[bool], substeps: int) -> list[Command]:
     """Commands between consecutive targets (4x4, from `start`), `substeps` per target: linear in position,
-    slerp in rotation; the gripper command of each target is held over the span that leads to it."""
+    slerp in rotation; the gripper command of each target is held over the span that leads to it. One vectorised
+    Slerp: this runs in the gateway beside the control loop's thread, and a slerp per command held the GIL."""
     frames = np.concatenate([start[None], targets])
-    quats = Rotation.from_matrix(frames[:, :3, :3])
-    out = []
-    for k, c in enumerate(closed, start=1):
-        slerp = Slerp([0.0, 1.0], quats[[k - 1, k]])
-        for u in np.arange(1, substeps + 1) / substeps:
-            p = (1 - u) * frames[k - 1, :3, 3] + u * frames[k, :3, 3]
-            out.append(Command(p, slerp(u).as_quat(), bool(c)))
-    return out
+    closed = [bool(c) for c in closed]
+    times = (np.arange(len(closed) * substeps) + 1) / substeps  # in units of targets: k - 1 < t <= k for target k
+    positions = np.stack([np.interp(times, np.arange(len(frames)), frames[:, :3, 3][:, i]) for i in range(3)], 1)
+    quats = Slerp(np.arange(len(frames)), Rotation.from_matrix(frames[:, :3, :3]))(times).as_quat()
+    return [Command(p, q, closed[n // substeps]) for n, (p, q) in enumerate(zip(positions, quats, strict=True))]
 
 
 class StreamClosed(RuntimeError):

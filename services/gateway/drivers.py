@@ -1,5 +1,6 @@
-"""Drivers the gateway commands. `sim`: a session of the sim service over gRPC, stepped in real time, one control
-cycle per `tick`. (`franka`, the real robot through franky-control, is not built yet.)"""
+"""Drivers the gateway's tasks command. `sim`: a session of the sim service over gRPC, stepped in real time, one
+control cycle per `tick`. The real arm's driver is funcanon.robot.franka.FrankaDriver; tasks cannot run on it yet
+(POST /tasks answers 422), for want of a pose tracker for real objects."""
 
 from __future__ import annotations
 

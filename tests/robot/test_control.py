@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from funcanon.robot.control import Command, ControlLoop, StreamClosed, chunk_targets, interpolate, relative_pose
 from funcanon.robot.safety import SafetyLayer
@@ -54,6 +55,14 @@ def test_interpolate_spans_each_target() -> None:
     cmds = interpolate(matrix(np.array([0.0, 0.0, 0.3]), DOWN), targets, [False, True], 4)
     assert len(cmds) == 8 and np.allclose(cmds[3].position, [0.1, 0.0, 0.3]) and cmds[-1].closed
     assert np.allclose(cmds[1].position, [0.05, 0.0, 0.3])
+
+
+def test_interpolate_slerps_rotation_within_each_span() -> None:
+    turn = Rotation.from_euler("z", [[90], [180]], degrees=True)
+    targets = np.stack([matrix(np.zeros(3), q) for q in turn.as_quat()])
+    cmds = interpolate(np.eye(4), targets, [False, False], 2)
+    angles = [Rotation.from_quat(c.quat).as_euler("xyz", degrees=True)[2] for c in cmds]
+    assert np.allclose(np.abs(angles), [45, 90, 135, 180], atol=1e-6)
 
 
 def test_the_loop_paces_sends_the_stream_then_holds_and_the_watchdog_closes_it() -> None:
