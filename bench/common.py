@@ -1,4 +1,5 @@
-"""Helpers shared by the benchmark scripts: a service started as its own process on a free loopback port."""
+"""Helpers shared by the benchmark scripts: a service started as its own process on a free loopback port, and a
+process pool's map with a progress bar."""
 
 from __future__ import annotations
 
@@ -7,14 +8,31 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from multiprocessing.pool import Pool
 from pathlib import Path
+from typing import Any, TypeVar
 
 import httpx
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+T = TypeVar("T")
+
+
+def mapped(pool: Pool, fn: Callable[[Any], T], jobs: Sequence[Any], what: str) -> list[T]:
+    """`pool.map(fn, jobs)` in order, one job at a time per process, with a progress bar on stderr."""
+    from rich.console import Console
+    from rich.progress import Progress
+
+    out: list[T] = []
+    with Progress(console=Console(stderr=True), transient=True) as bar:
+        job = bar.add_task(what, total=len(jobs))
+        for r in pool.imap(fn, jobs, chunksize=1):
+            out.append(r)
+            bar.advance(job)
+    return out
 
 
 def percentiles_ms(samples_s: list[float]) -> dict[str, float]:

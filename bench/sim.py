@@ -20,6 +20,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.common import mapped  # noqa: E402
 from funcanon.sim.tasks import TASKS, EpisodeResult, run_episode, subtask_rates  # noqa: E402
 
 LEVELS = ("pose", "instance", "category")
@@ -32,7 +33,7 @@ def _episode(args: tuple[str, str, int]) -> EpisodeResult:
 def expert(episodes: int) -> dict[str, object]:
     jobs = [(t, lv, s) for t in TASKS for lv in LEVELS for s in range(episodes)]
     with Pool(2) as pool:
-        results = pool.map(_episode, jobs, chunksize=1)
+        results = mapped(pool, _episode, jobs, "expert episodes")
     table: dict[str, object] = {}
     for t in TASKS:
         for lv in LEVELS:

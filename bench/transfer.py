@@ -25,6 +25,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.common import mapped  # noqa: E402
 from funcanon.datagen import Settings, base_scene, source_demo, transfer_episode  # noqa: E402
 from funcanon.sim.tasks import TASKS, sample_scene  # noqa: E402
 
@@ -53,7 +54,7 @@ def transfer_table(base_demos: int, per_demo: int) -> dict[str, object]:
         pool.starmap(source_demo, bases, chunksize=1)
         jobs = [(settings, out, t, lv, v, f, b, c) for t in TASKS for lv in LEVELS for v, f in CELLS
                 for b in range(base_demos) for c in range(per_demo)]
-        rows = pool.map(_replay, jobs, chunksize=1)
+        rows = mapped(pool, _replay, jobs, "transferred replays")
     table: dict[str, object] = {}
     for t in TASKS:
         for lv in LEVELS:
