@@ -44,7 +44,7 @@ def measure(model: FuncDiffuser, batch: int, repeats: int, cold: bool = False) -
     times = []
     for _ in range(repeats):
         if cold:
-            model.cloud_cache.features.clear()
+            model.cloud_cache.clear()
         t0 = time.perf_counter()
         model.sample(obs)
         times.append(time.perf_counter() - t0)

@@ -78,6 +78,10 @@ class CloudFeatureCache:
             self.features.popitem(last=False)
         return torch.stack([self.features[key] for key in keys])
 
+    def clear(self) -> None:
+        """Forget every feature (the encoders' weights changed)."""
+        self.features.clear()
+
 
 def _encode_unique(encoder: nn.Module, points: torch.Tensor, cache: CloudFeatureCache | None = None) -> torch.Tensor:
     """Encode each distinct cloud of a batch once (a batch holds few meshes, each many times), through `cache`
@@ -112,11 +116,11 @@ class FuncDiffuser(nn.Module):
 
     def train(self, mode: bool = True) -> FuncDiffuser:
         """Switch mode; the cached cloud features go (weights change only while training)."""
-        self.cloud_cache.features.clear()
+        self.cloud_cache.clear()
         return super().train(mode)
 
     def load_state_dict(self, *args: Any, **kwargs: Any) -> Any:
-        self.cloud_cache.features.clear()
+        self.cloud_cache.clear()
         return super().load_state_dict(*args, **kwargs)
 
     def condition(self, obs: Observation) -> torch.Tensor:
