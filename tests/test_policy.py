@@ -10,10 +10,10 @@ import pytest
 import torch
 
 from funcanon.policy.config import ACTION_DIM, PolicyConfig
-from funcanon.policy.dataset import PolicyDataset, Step, perturb
+from funcanon.policy.dataset import PolicyDataset, Step, load_steps, perturb
 from funcanon.policy.encoders import PointCloudEncoder, ball_query, farthest_point_sample
 from funcanon.policy.model import FuncDiffuser, Normalizer, Observation
-from funcanon.policy.train import CheckpointError, load_policy
+from funcanon.policy.train import FORMAT, CheckpointError, fit_normalizers, load_policy
 from funcanon.policy.unet import ConditionalUnet1D
 from funcanon.robot.control import from_rot6d
 from funcanon.transfer import matrix, rot6d
@@ -44,6 +44,18 @@ def test_encoder_sees_where_the_functional_points_are() -> None:
     marked[0, :20, 3] = 1.0
     assert enc(pts).shape == (1, 32)
     assert not torch.allclose(enc(pts), enc(marked))
+
+
+def test_encoder_remembers_each_clouds_grouping_and_gives_the_same_features() -> None:
+    torch.manual_seed(0)
+    enc = PointCloudEncoder(32)
+    pts = torch.rand(3, 128, 4) * 0.1
+    first = enc(pts)
+    assert len(enc.groupings.entries) == 3
+    again = enc(pts[[2, 0]])
+    assert torch.allclose(again, first[[2, 0]]) and len(enc.groupings.entries) == 3  # nothing grouped anew
+    enc.groupings.clear()
+    assert torch.allclose(enc(pts), first)
 
 
 def test_unet_keeps_the_shape_and_listens_to_the_condition() -> None:
@@ -134,10 +146,10 @@ def test_checkpoints_refuse_what_they_cannot_load(tmp_path: Path) -> None:
         load_policy(junk)
     other = tmp_path / "other.pt"
     torch.save({"format": "something-else"}, other)
-    with pytest.raises(CheckpointError, match="funcanon-policy-1"):
+    with pytest.raises(CheckpointError, match=FORMAT):
         load_policy(other)
     wrong = tmp_path / "wrong.pt"
-    torch.save({"format": "funcanon-policy-1", "config": SMALL.to_dict(),
+    torch.save({"format": FORMAT, "config": SMALL.to_dict(),
                 "state_dict": FuncDiffuser(PolicyConfig()).state_dict()}, wrong)
     with pytest.raises(CheckpointError, match="does not fit"):
         load_policy(wrong)
@@ -185,3 +197,19 @@ def test_tables_render_as_markdown_and_a_chart(tmp_path: Path) -> None:
     assert "| funcanon | 50% ± 10% |" in md and "| monolithic | 100% | 50% | 50% |" in md
     write(result, tmp_path, "funcanon bench tables --quick", "abc123")
     assert (tmp_path / "tables.png").stat().st_size > 1000 and "abc123" in (tmp_path / "tables.md").read_text()
+
+
+def test_policy_fit_compares_sampled_chunks_with_the_recorded_ones(tiny_data: Path) -> None:
+    from bench.policy_fit import fit
+
+    torch.manual_seed(0)
+    model = FuncDiffuser(SMALL).eval()
+    steps = load_steps(tiny_data, SMALL.n_points)
+    fit_normalizers(model, PolicyDataset(steps, SMALL, augment=False))
+    result = fit(model, tiny_data, windows=8)
+    assert set(result) == {"grasp", "place"}
+    for verb, row in result.items():
+        assert row["windows"] == min(8, sum(len(s.relative) for s in steps if s.verb == verb))
+        assert row["position_mm_p50"] > 0 and row["hold_still_mm_p50"] > 0 and 0 <= row["gripper_wrong"] <= 1
+    # an untrained policy samples noise: further from the recorded chunk than holding still
+    assert result["grasp"]["position_mm_p50"] > result["grasp"]["hold_still_mm_p50"]

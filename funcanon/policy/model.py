@@ -3,9 +3,7 @@ normaliser that travels in the checkpoint."""
 
 from __future__ import annotations
 
-import hashlib
 import warnings
-from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
 
@@ -14,7 +12,7 @@ from diffusers import DDIMScheduler
 from torch import nn
 
 from funcanon.policy.config import ACTION_DIM, POSE_DIM, PolicyConfig
-from funcanon.policy.encoders import PointCloudEncoder, pose_mlp
+from funcanon.policy.encoders import CloudMemo, PointCloudEncoder, pose_mlp
 from funcanon.policy.unet import ConditionalUnet1D
 
 VERB_EMBEDDING = 384  # MiniLM
@@ -57,38 +55,13 @@ class Observation:
     verb: torch.Tensor
 
 
-class CloudFeatureCache:
-    """Features of the clouds an encoder has seen, keyed by their bytes, for sampling: a primitive's two clouds
-    are the same for every chunk of it. Bounded (oldest out)."""
-
-    def __init__(self, size: int = 256) -> None:
-        self.size = size
-        self.features: OrderedDict[tuple[int, bytes], torch.Tensor] = OrderedDict()
-
-    def encode(self, encoder: nn.Module, clouds: torch.Tensor) -> torch.Tensor:
-        """(U, N, 4) distinct clouds -> (U, F) features; only those not cached run through the encoder."""
-        keys = [(id(encoder), hashlib.blake2b(c.cpu().numpy().tobytes(), digest_size=16).digest()) for c in clouds]
-        missing = [k for k, key in enumerate(keys) if key not in self.features]
-        if missing:
-            for k, f in zip(missing, encoder(clouds[missing]), strict=True):
-                self.features[keys[k]] = f
-        for key in keys:
-            self.features.move_to_end(key)
-        while len(self.features) > self.size:
-            self.features.popitem(last=False)
-        return torch.stack([self.features[key] for key in keys])
-
-    def clear(self) -> None:
-        """Forget every feature (the encoders' weights changed)."""
-        self.features.clear()
-
-
-def _encode_unique(encoder: nn.Module, points: torch.Tensor, cache: CloudFeatureCache | None = None) -> torch.Tensor:
+def _encode_unique(encoder: nn.Module, points: torch.Tensor, cache: CloudMemo[torch.Tensor] | None = None
+                   ) -> torch.Tensor:
     """Encode each distinct cloud of a batch once (a batch holds few meshes, each many times), through `cache`
     where given."""
     unique, inverse = torch.unique(points.flatten(1), dim=0, return_inverse=True)
     clouds = unique.view(len(unique), *points.shape[1:])
-    features: torch.Tensor = encoder(clouds) if cache is None else cache.encode(encoder, clouds)
+    features = encoder(clouds) if cache is None else torch.stack(cache.lookup(clouds, encoder, id(encoder)))
     return features[inverse]
 
 
@@ -112,7 +85,7 @@ class FuncDiffuser(nn.Module):
         # sampling: DDIM's step reads its schedule and keeps no state, so one set-up sampler serves every call
         self.sampler = DDIMScheduler.from_config(self.scheduler.config)  # type: ignore[attr-defined]
         self.sampler.set_timesteps(config.inference_steps)
-        self.cloud_cache = CloudFeatureCache()
+        self.cloud_cache: CloudMemo[torch.Tensor] = CloudMemo(256)  # features of the clouds sampling met
 
     def train(self, mode: bool = True) -> FuncDiffuser:
         """Switch mode; the cached cloud features go (weights change only while training)."""

@@ -20,7 +20,7 @@ from funcanon.policy.config import PolicyConfig
 from funcanon.policy.dataset import PolicyDataset, as_observation, load_steps
 from funcanon.policy.model import FuncDiffuser
 
-FORMAT = "funcanon-policy-1"
+FORMAT = "funcanon-policy-2"  # 2: ReLU in the set abstraction (same shapes as 1, other activations)
 
 
 def _batch(ds: PolicyDataset, seed: int, step: int, size: int) -> dict[str, torch.Tensor]:
