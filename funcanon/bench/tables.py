@@ -41,7 +41,7 @@ class Budget:
 
     @classmethod
     def of(cls, quick: bool) -> Budget:
-        return cls(6, 1, 600, 3, 1) if quick else cls(12, 2, 3000, 25, 3)
+        return cls(6, 1, 600, 3, 1) if quick else cls(48, 1, 3000, 25, 3)  # full: the default checkpoint's recipe
 
 
 def checkpoint(method: str, work: Path, budget: Budget, seed: int = 0,

@@ -1,0 +1,69 @@
+"""How closely a policy reproduces its own training data (open loop): for windows of a data set, one sampled chunk
+against the recorded one, per verb — the position error over the executed part of the chunk, the progress error,
+the share of wrong gripper commands — beside holding the present pose still. A policy that cannot reproduce its
+training windows will not succeed closed loop; one that can and still fails closed loop generalises poorly.
+
+Run: .venv/bin/python bench/policy_fit.py --data DIR [--ckpt PATH] [--windows 128]
+     writes bench/results/policy_fit.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
+from funcanon.policy.dataset import PolicyDataset, as_observation, load_steps  # noqa: E402
+from funcanon.policy.model import FuncDiffuser  # noqa: E402
+from funcanon.policy.train import load_policy  # noqa: E402
+
+
+def fit(model: FuncDiffuser, data: Path, windows: int = 128, seed: int = 0) -> dict[str, dict[str, float]]:
+    """Per verb: median and p90 position error (mm) over the executed part of the chunk, the same for holding
+    still, the median progress error and the share of wrong gripper commands, on up to `windows` windows."""
+    steps = load_steps(data, model.config.n_points)
+    ds = PolicyDataset(steps, model.config, augment=False)
+    rng, k = np.random.default_rng(seed), model.config.n_action_steps
+    out = {}
+    for verb in sorted({s.verb for s in steps}):
+        idx = [n for n, (i, _) in enumerate(ds.items) if steps[i].verb == verb]
+        items = [ds[int(n)] for n in rng.choice(idx, size=min(windows, len(idx)), replace=False)]
+        batch = {key: torch.from_numpy(np.stack([it[key] for it in items])) for key in items[0]}
+        pred = model.sample(as_observation(batch), generator=torch.Generator().manual_seed(seed)).numpy()[:, :k]
+        true, now = batch["actions"].numpy()[:, :k], batch["poses"].numpy()[:, -1:]
+        err = 1000 * np.linalg.norm(pred[..., :3] - true[..., :3], axis=-1)
+        still = 1000 * np.linalg.norm(now[..., :3] - true[..., :3], axis=-1)
+        out[verb] = {"windows": len(items), "position_mm_p50": round(float(np.median(err)), 1),
+                     "position_mm_p90": round(float(np.percentile(err, 90)), 1),
+                     "hold_still_mm_p50": round(float(np.median(still)), 1),
+                     "progress_error_p50": round(float(np.median(np.abs(pred[..., 10] - true[..., 10]))), 3),
+                     "gripper_wrong": round(float(np.mean((pred[..., 9] > 0.5) != (true[..., 9] > 0.5))), 3)}
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", type=Path, required=True, help="a `funcanon datagen` directory")
+    ap.add_argument("--ckpt", type=Path, default=DEFAULT_CKPT)
+    ap.add_argument("--windows", type=int, default=128)
+    args = ap.parse_args()
+    result = {"bench": "policy_fit", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+              "checkpoint": str(args.ckpt), "data": str(args.data),
+              "verbs": fit(load_policy(args.ckpt), args.data, args.windows)}
+    out = ROOT / "bench" / "results"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "policy_fit.json").write_text(json.dumps(result, indent=1) + "\n")
+    print(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
