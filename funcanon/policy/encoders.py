@@ -38,6 +38,7 @@ class CloudMemo(Generic[T]):
         return out
 
     def clear(self) -> None:
+        """Forget everything (for features: the weights changed)."""
         self.entries.clear()
 
 
