@@ -26,7 +26,7 @@ class PolicyConfig:
     train_timesteps: int = 100  # the paper: 100 training steps, 10 inference steps (DDIM)
     inference_steps: int = 10
     prediction_type: str = "sample"  # SPOT's choice
-    lr: float = 1e-3  # the paper: 1e-4 over 5,000 epochs; a CPU budget of ~30 epochs fits twice as close at 1e-3
+    lr: float = 1e-3  # the paper: 1e-4 over 5,000 epochs; over the ~30 of a CPU budget 1e-3 fits closer (README)
     weight_decay: float = 1e-6
     batch_size: int = 64
     ema_decay: float = 0.995
