@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -25,11 +26,19 @@ from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
 from funcanon.policy.dataset import PolicyDataset, as_observation, load_steps  # noqa: E402
 from funcanon.policy.model import FuncDiffuser  # noqa: E402
 from funcanon.policy.train import load_policy  # noqa: E402
+from funcanon.robot.control import from_rot6d  # noqa: E402
+
+
+def _turn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rotation angle (deg) between the rot6d rotations of two (..., >= 9) pose arrays."""
+    ra, rb = (from_rot6d(x[..., :9].reshape(-1, 9))[:, :3, :3] for x in (a, b))
+    return np.degrees(Rotation.from_matrix(np.transpose(ra, (0, 2, 1)) @ rb).magnitude())
 
 
 def fit(model: FuncDiffuser, data: Path, windows: int = 128, seed: int = 0) -> dict[str, dict[str, float]]:
-    """Per verb: median and p90 position error (mm) over the executed part of the chunk, the same for holding
-    still, the median progress error and the share of wrong gripper commands, on up to `windows` windows."""
+    """Per verb: median and p90 position error (mm) and median rotation error (deg) over the executed part of the
+    chunk, the same for holding still, the median progress error and the share of wrong gripper commands, on up
+    to `windows` windows."""
     steps = load_steps(data, model.config.n_points)
     ds = PolicyDataset(steps, model.config, augment=False)
     rng, k = np.random.default_rng(seed), model.config.n_action_steps
@@ -42,9 +51,12 @@ def fit(model: FuncDiffuser, data: Path, windows: int = 128, seed: int = 0) -> d
         true, now = batch["actions"].numpy()[:, :k], batch["poses"].numpy()[:, -1:]
         err = 1000 * np.linalg.norm(pred[..., :3] - true[..., :3], axis=-1)
         still = 1000 * np.linalg.norm(now[..., :3] - true[..., :3], axis=-1)
+        held = np.broadcast_to(now, (*true.shape[:2], now.shape[-1]))
         out[verb] = {"windows": len(items), "position_mm_p50": round(float(np.median(err)), 1),
                      "position_mm_p90": round(float(np.percentile(err, 90)), 1),
                      "hold_still_mm_p50": round(float(np.median(still)), 1),
+                     "rotation_deg_p50": round(float(np.median(_turn(pred, true))), 1),
+                     "hold_still_deg_p50": round(float(np.median(_turn(held, true))), 1),
                      "progress_error_p50": round(float(np.median(np.abs(pred[..., 10] - true[..., 10]))), 3),
                      "gripper_wrong": round(float(np.mean((pred[..., 9] > 0.5) != (true[..., 9] > 0.5))), 3)}
     return out

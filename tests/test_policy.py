@@ -211,5 +211,6 @@ def test_policy_fit_compares_sampled_chunks_with_the_recorded_ones(tiny_data: Pa
     for verb, row in result.items():
         assert row["windows"] == min(8, sum(len(s.relative) for s in steps if s.verb == verb))
         assert row["position_mm_p50"] > 0 and row["hold_still_mm_p50"] > 0 and 0 <= row["gripper_wrong"] <= 1
+        assert 0 < row["rotation_deg_p50"] <= 180 and 0 <= row["hold_still_deg_p50"] <= 180
     # an untrained policy samples noise: further from the recorded chunk than holding still
     assert result["grasp"]["position_mm_p50"] > result["grasp"]["hold_still_mm_p50"]

@@ -22,7 +22,7 @@ from funcanon.robot.control import chunk_targets, relative_pose
 from funcanon.schemas import GRIPPER, AVOStep
 from funcanon.sim.camera import Camera, Recorder
 from funcanon.sim.replay import follow, grasp_transform
-from funcanon.sim.tasks import Scene, build_world, sample_scene, succeeded
+from funcanon.sim.tasks import Scene, build_world, sample_scene, shortfall, succeeded
 from funcanon.sim.tracking import DepthTracker, GroundTruthTracker, PoseTracker
 from funcanon.sim.world import World
 from funcanon.transfer import matrix
@@ -165,7 +165,7 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
             if step is steps[-1]:
                 ok = ok and succeeded(world, scene)
                 if failure is None and not ok:
-                    failure = "the task's success check failed"
+                    failure = f"the task's success check failed: {shortfall(world, scene)}"
             subtasks.append(ok)
             log.append({**entry, "ok": ok})
             if failure is not None:

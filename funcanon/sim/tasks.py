@@ -169,6 +169,22 @@ def succeeded(world: World, scene: Scene, threshold: float = POUR_THRESHOLD) -> 
     return fraction_inside(world, target.category, Cavity.of(target)) >= threshold
 
 
+def shortfall(world: World, scene: Scene, threshold: float = POUR_THRESHOLD) -> str:
+    """Why the task's success check fails on the world as it is now, in a line (a failure reason for people)."""
+    if scene.task == "put_in":
+        obj, rec = scene.name("object"), scene.name("receptacle")
+        if world.held() is not None:
+            return f"the {obj} is still held"
+        if np.linalg.norm(world.velocity(obj)) > 0.05:
+            return f"the {obj} is still moving"
+        return f"the {obj} came to rest outside the {rec}"
+    target, actor = scene.objects["target"], scene.objects["actor"]
+    inside = fraction_inside(world, target.category, Cavity.of(target))
+    left = fraction_inside(world, actor.category, Cavity.of(actor))
+    return (f"{inside:.0%} of the liquid reached the {target.category} ({threshold:.0%} needed), {left:.0%} stayed in "
+            f"the {actor.category}")
+
+
 def run_episode(task: str, level: str = "pose", seed: int = 0, split: str = "test",
                 record: str | Path | None = None, demo: bool = False, threshold: float = POUR_THRESHOLD
                 ) -> EpisodeResult:

@@ -1,4 +1,4 @@
-"""The three tasks with the scripted expert at every level; their success checks can fail."""
+"""The three tasks with the scripted expert at every level; their success checks can fail, and say why."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 
 from funcanon.objects import make_object
 from funcanon.sim.cavity import Cavity, fraction_inside, pour_liquid
-from funcanon.sim.tasks import put_in_success, run_episode, sample_scene, scene_categories
+from funcanon.sim.tasks import Scene, put_in_success, run_episode, sample_scene, scene_categories, shortfall
 from funcanon.sim.world import World
 
 
@@ -38,6 +38,8 @@ def test_put_in_success_needs_the_object_inside_and_released() -> None:
         w.add_object("bowl", rec, (0.1, 0.15))
         w.step(120)
         assert not put_in_success(w, "can", "bowl", rec)  # on the table beside it
+        assert shortfall(w, Scene("put_in", {"object": obj, "receptacle": rec})) == \
+            "the can came to rest outside the bowl"
 
 
 def test_pour_success_counts_particles_in_the_target() -> None:
@@ -49,6 +51,8 @@ def test_pour_success_counts_particles_in_the_target() -> None:
         w.step(240)
         assert fraction_inside(w, "mug", Cavity.of(mug)) == 1.0
         assert fraction_inside(w, "bowl", Cavity.of(bowl)) == 0.0  # nothing poured yet
+        assert shortfall(w, Scene("pour", {"actor": mug, "target": bowl})) == \
+            "0% of the liquid reached the bowl (60% needed), 100% stayed in the mug"
 
 
 def test_unknown_task_or_level_is_refused() -> None:
