@@ -37,6 +37,7 @@ WORKSPACE_Y = (-0.3, 0.3)
 REACH = 0.8  # m from the robot's base, horizontally: where a top-down grasp at a tall vessel's handle still reaches
 PARTICLES = 20
 POUR_THRESHOLD = 0.6
+AT_REST = 0.05  # m/s: an object slower than this has come to rest
 COLOURS = [(0.85, 0.2, 0.15, 1.0), (0.25, 0.45, 0.85, 1.0)]
 
 
@@ -127,7 +128,7 @@ def footprint_radius(obj: ProceduralObject) -> float:
 
 def put_in_success(world: World, name: str, receptacle_name: str, receptacle: ProceduralObject) -> bool:
     """Object `name` released, at rest, and inside the receptacle's volume (over its floor, below its top)."""
-    if world.held() is not None or np.linalg.norm(world.velocity(name)) > 0.05:
+    if world.held() is not None or np.linalg.norm(world.velocity(name)) > AT_REST:
         return False
     pos, _ = world.pose(name)
     rec_pos, rec_quat = world.pose(receptacle_name)
@@ -175,7 +176,7 @@ def shortfall(world: World, scene: Scene, threshold: float = POUR_THRESHOLD) -> 
         obj, rec = scene.name("object"), scene.name("receptacle")
         if world.held() is not None:
             return f"the {obj} is still held"
-        if np.linalg.norm(world.velocity(obj)) > 0.05:
+        if np.linalg.norm(world.velocity(obj)) > AT_REST:
             return f"the {obj} is still moving"
         return f"the {obj} came to rest outside the {rec}"
     target, actor = scene.objects["target"], scene.objects["actor"]
