@@ -78,7 +78,7 @@ def policy_miss(failure: str | None) -> bool:
     """A task the policy failed (a grasp that slipped, a step past its time limit, too little water), as
     against the system failing it."""
     return failure is not None and not any(f in failure for f in SYSTEM_FAULTS) and (
-        failure == "the task's success check failed in the sim" or failure.startswith("step "))
+        failure.startswith("the task's success check failed in the sim: ") or failure.startswith("step "))
 
 
 def test_a_pour_runs_over_the_services_in_the_sim(stack: tuple[str, list[Service], Path]) -> None:

@@ -17,7 +17,7 @@ import numpy as np
 from funcanon.objects.mesh_io import mesh_sha256
 from funcanon.sim import splits
 from funcanon.sim.camera import Camera
-from funcanon.sim.tasks import POUR_THRESHOLD, TASKS, Scene, build_world, sample_scene, succeeded
+from funcanon.sim.tasks import POUR_THRESHOLD, TASKS, Scene, build_world, sample_scene, shortfall, succeeded
 from funcanon.sim.world import World
 
 MAX_STEPS_PER_CALL = 2400  # 10 s of simulated time
@@ -109,6 +109,14 @@ class Session:
         """[sub-task 1, task success] as the expert's episodes count them."""
         done = self.grasped and succeeded(self.world, self.scene, threshold)
         return [self.grasped, bool(done)]
+
+    def shortfall(self, threshold: float = POUR_THRESHOLD) -> str:
+        """Why `success` says no, in a line; empty when it says yes."""
+        if self.success(threshold)[1]:
+            return ""
+        if not self.grasped:
+            return f"the {self.scene.name(splits.roles(self.task)[0])} was never held"
+        return shortfall(self.world, self.scene, threshold)
 
     def render_png(self, width: int = 320, height: int = 240) -> bytes:
         from PIL import Image

@@ -57,9 +57,10 @@ class SimDriver:
             self.stub.CommandPose(sim_pb2.CommandPoseRequest(session_id=self.session, target=target),
                                   timeout=self.timeout)
 
-    def success(self) -> list[bool]:
-        return list(self.stub.Success(sim_pb2.SessionRequest(session_id=self.session), timeout=self.timeout)
-                    .subtask_success)
+    def success(self) -> tuple[list[bool], str]:
+        """[sub-task 1, task success], and why the task's check fails (empty when it succeeds)."""
+        r = self.stub.Success(sim_pb2.SessionRequest(session_id=self.session), timeout=self.timeout)
+        return list(r.subtask_success), r.shortfall
 
     def close(self) -> None:
         with contextlib.suppress(grpc.RpcError):

@@ -111,9 +111,9 @@ class Runner:
                 self.task.event("step", **step)
                 grasp = self._step(step, driver, scene, grasp)
             self._hold_gripper(self.loop.last_command_closed(), 1.0)  # let the liquid or the object settle
-            self.task.subtask_success = driver.success()
+            self.task.subtask_success, why = driver.success()
             ok = bool(self.task.subtask_success and self.task.subtask_success[-1])
-            outcome = ("succeeded", None) if ok else ("failed", "the task's success check failed in the sim")
+            outcome = ("succeeded", None) if ok else ("failed", f"the task's success check failed in the sim: {why}")
         except (TaskFailed, StreamClosed) as e:
             outcome = ("cancelled" if self.task.cancel.is_set() else "failed", str(e))
         except grpc.RpcError as e:

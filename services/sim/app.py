@@ -101,8 +101,8 @@ def create_app(settings: SimSettings | None = None, pool: SessionPool | None = N
     def success(session_id: str) -> dict[str, object]:
         s = session(session_id)
         with s.lock:
-            subs = s.success()
-        return {"success": subs[1], "subtask_success": subs}
+            subs, why = s.success(), s.shortfall()
+        return {"success": subs[1], "subtask_success": subs, "shortfall": why}
 
     @app.get("/sessions/{session_id}/render.png", response_class=Response, responses={404: {}, 422: {}})
     def render(session_id: str, width: Annotated[int, Query(ge=16, le=1280)] = 320,

@@ -46,7 +46,8 @@ def test_grpc_episode_reset_command_step_success_render(stub: tuple[sim_pb2_grpc
     assert res.ik_residual < 0.01
     after = sim.Step(sim_pb2.StepRequest(session_id=sid, steps=240), timeout=30)
     assert after.step == obs.step + 240 and abs(after.ee.position[2] - 0.3) < 0.02
-    assert list(sim.Success(sim_pb2.SessionRequest(session_id=sid), timeout=10).subtask_success) == [False, False]
+    done = sim.Success(sim_pb2.SessionRequest(session_id=sid), timeout=10)
+    assert list(done.subtask_success) == [False, False] and done.shortfall.endswith("was never held")
     png = sim.Render(sim_pb2.RenderRequest(session_id=sid, width=64, height=48), timeout=30).png
     assert png.startswith(b"\x89PNG")
     sim.Close(sim_pb2.SessionRequest(session_id=sid), timeout=10)
@@ -100,8 +101,9 @@ def test_http_mirror(pool: SessionPool) -> None:
         assert r.status_code == 200 and r.json()["ik_residual"] < 0.01
         r = httpx.post(f"{url}/sessions/{sid}/step", json={"steps": 120}, timeout=30)
         assert r.status_code == 200 and r.json()["step"] > 0
-        assert httpx.get(f"{url}/sessions/{sid}/success", timeout=10).json() == {"success": False,
-                                                                                 "subtask_success": [False, False]}
+        done = httpx.get(f"{url}/sessions/{sid}/success", timeout=10).json()
+        assert done["success"] is False and done["subtask_success"] == [False, False]
+        assert done["shortfall"].endswith("was never held")
         png = httpx.get(f"{url}/sessions/{sid}/render.png?width=64&height=48", timeout=30)
         assert png.status_code == 200 and png.content.startswith(b"\x89PNG")
         bad = httpx.post(f"{url}/sessions/{sid}/pose", content=b'{"position": [NaN, 0, 0.3]}',

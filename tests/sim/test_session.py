@@ -31,7 +31,7 @@ def test_success_needs_the_task_done() -> None:
     pool = SessionPool()
     s = pool.create("pour", "pose", seed=0)
     s.step(24)
-    assert s.success() == [False, False]
+    assert s.success() == [False, False] and s.shortfall() == "the mug was never held"
     names = {o.role: o.name for o in s.observe().objects}
     assert names == {"actor": "mug", "target": "bowl"}
     pool.close(s.id)

@@ -108,12 +108,14 @@ class StepRequest(_message.Message):
     def __init__(self, session_id: _Optional[str] = ..., steps: _Optional[int] = ..., target: _Optional[_Union[Pose, _Mapping]] = ...) -> None: ...
 
 class SuccessResponse(_message.Message):
-    __slots__ = ("success", "subtask_success")
+    __slots__ = ("success", "subtask_success", "shortfall")
     SUCCESS_FIELD_NUMBER: _ClassVar[int]
     SUBTASK_SUCCESS_FIELD_NUMBER: _ClassVar[int]
+    SHORTFALL_FIELD_NUMBER: _ClassVar[int]
     success: bool
     subtask_success: _containers.RepeatedScalarFieldContainer[bool]
-    def __init__(self, success: bool = ..., subtask_success: _Optional[_Iterable[bool]] = ...) -> None: ...
+    shortfall: str
+    def __init__(self, success: bool = ..., subtask_success: _Optional[_Iterable[bool]] = ..., shortfall: _Optional[str] = ...) -> None: ...
 
 class RenderRequest(_message.Message):
     __slots__ = ("session_id", "width", "height")
