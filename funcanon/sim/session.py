@@ -111,9 +111,7 @@ class Session:
         return [self.grasped, bool(done)]
 
     def shortfall(self, threshold: float = POUR_THRESHOLD) -> str:
-        """Why `success` says no, in a line; empty when it says yes."""
-        if self.success(threshold)[1]:
-            return ""
+        """Why `success` says no, in a line (ask when it does: this does not check it again)."""
         if not self.grasped:
             return f"the {self.scene.name(splits.roles(self.task)[0])} was never held"
         return shortfall(self.world, self.scene, threshold)

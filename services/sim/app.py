@@ -101,7 +101,8 @@ def create_app(settings: SimSettings | None = None, pool: SessionPool | None = N
     def success(session_id: str) -> dict[str, object]:
         s = session(session_id)
         with s.lock:
-            subs, why = s.success(), s.shortfall()
+            subs = s.success()
+            why = "" if subs[1] else s.shortfall()
         return {"success": subs[1], "subtask_success": subs, "shortfall": why}
 
     @app.get("/sessions/{session_id}/render.png", response_class=Response, responses={404: {}, 422: {}})

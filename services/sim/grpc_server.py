@@ -88,7 +88,8 @@ class SimServicer(sim_pb2_grpc.SimServiceServicer):
     def Success(self, request: sim_pb2.SessionRequest, context: grpc.ServicerContext) -> sim_pb2.SuccessResponse:
         def success(s: Session) -> sim_pb2.SuccessResponse:
             subs = s.success()
-            return sim_pb2.SuccessResponse(success=subs[1], subtask_success=subs, shortfall=s.shortfall())
+            why = "" if subs[1] else s.shortfall()
+            return sim_pb2.SuccessResponse(success=subs[1], subtask_success=subs, shortfall=why)
         return self._with(context, request.session_id, success)
 
     def Render(self, request: sim_pb2.RenderRequest, context: grpc.ServicerContext) -> sim_pb2.RenderResponse:
