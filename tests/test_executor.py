@@ -88,3 +88,26 @@ def test_eval_refuses_bad_user_meshes(users_kettle: Path, extra: list[str], need
     p = subprocess.run([CLI, "eval", "--task", "pour", "--episodes", "1", "--seeds", "1", *args],
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and needle in p.stderr and len(p.stderr.strip().splitlines()) == 1
+
+
+def test_the_observer_keeps_poses_one_frame_apart_as_the_policy_learnt() -> None:
+    """Regression: the history held one pose per chunk (0.8 s apart) where training windows hold consecutive
+    frames (0.1 s): the policy saw eight times the speed. Now every carried-out frame is observed."""
+    from funcanon.objects import make_object
+    from funcanon.policy.executor import StepObserver, Trackers
+    from funcanon.sim.replay import follow
+    from funcanon.sim.world import World
+    from funcanon.transfer import matrix
+
+    with World(seed=0) as w:
+        w.add_object("can", make_object("can", 1), (0.1, 0.1))
+        w.step(60)
+        observer = StepObserver(w, Trackers(w, ["can"], "ground_truth", 0.0, 0.0, 0, {}), "can", np.eye(4), None,
+                                None, horizon=2)
+        calls = []
+        start = matrix(*w.ee_pose())
+        targets = np.stack([start @ matrix(np.array([0.0, 0.01 * (k + 1), 0.0]), np.array([0.0, 0.0, 0.0, 1.0]))
+                            for k in range(8)])
+        follow(w, targets, np.zeros(8, bool), on_frame=lambda: (calls.append(1), observer()))
+        step = np.linalg.norm(observer.poses()[1, :3] - observer.poses()[0, :3])
+    assert len(calls) == 8 and 0.004 < step < 0.02, step  # one frame's 1 cm, not the chunk's 8

@@ -1,6 +1,7 @@
 """Closed-loop execution of a plan with the policy (action in the loop): for each AVO step, the frames of actor and
-object, tracked poses, a chunk from the policy, its first poses carried out through the grasp measured when it
-closed, observe again; the progress channel ends a step, and every step has a time limit and a failure reason."""
+object, tracked poses (observed at every carried-out pose), a chunk from the policy, its first poses carried out
+through the grasp measured when it closed (or, where the chunk leaps to the step's end, the previous chunk's next
+poses: `chunking`); the progress channel ends a step, and every step has a time limit and a failure reason."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ import torch
 from funcanon.decompose import decompose
 from funcanon.decompose.segment import TASK_VERBS
 from funcanon.objects.families import ProceduralObject
+from funcanon.policy.chunking import ChunkFollower
 from funcanon.policy.dataset import gripper_cloud, verb_embedding
 from funcanon.policy.model import FuncDiffuser, Observation
 from funcanon.policy.perception import perceive
@@ -74,6 +76,34 @@ class Trackers:
         return self.trackers[name].track(rgb, depth)
 
 
+class StepObserver:
+    """A step's frames in the world and the recent history of the actor's frame in the object's, observed at the
+    data's rate (once per carried-out pose, 10 Hz): the policy learnt from consecutive frames of that rate."""
+
+    def __init__(self, world: World, trackers: Trackers, obj: str, o_frame: np.ndarray, actor: str | None,
+                 a_frame: np.ndarray | None, horizon: int) -> None:
+        self.world, self.trackers = world, trackers
+        self.obj, self.o_frame, self.actor, self.a_frame = obj, o_frame, actor, a_frame
+        self.history: deque[np.ndarray] = deque(maxlen=horizon)
+        self.object_world = np.eye(4)
+        self()
+
+    def __call__(self) -> None:
+        """Observe once: the object's frame from its tracker, the actor's (the gripper's TCP, or the held object's
+        frame from its tracker)."""
+        self.object_world = self.trackers.pose(self.obj) @ self.o_frame
+        if self.actor is None or self.a_frame is None:
+            actor_world = matrix(*self.world.ee_pose())
+        else:
+            actor_world = self.trackers.pose(self.actor) @ self.a_frame
+        self.history.append(relative_pose(self.object_world, actor_world))
+
+    def poses(self) -> np.ndarray:
+        """(horizon, 9): the observed relative poses, oldest first, padded back with the oldest."""
+        h = list(self.history)
+        return np.stack([h[0]] * (self.history.maxlen - len(h)) + h)  # type: ignore[operator]
+
+
 class PolicyRunner:
     """The policy with its inputs prepared: clouds as tensors, the verb embedded, a seeded sampler."""
 
@@ -128,27 +158,23 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
                                                             variant, cfg.n_points)
             o_perc = perceive(obj.mesh, obj.category, step.action, "passive", variant, cfg.n_points)
             a_cloud = gripper_cloud(cfg.n_points) if a_perc is None else a_perc.cloud
-            history: deque[np.ndarray] = deque(maxlen=cfg.obs_horizon)
-            start, done, chunks = world.steps, False, 0
-            while not done and (world.steps - start) * world.time_step < step_limit_s:
-                o_world = trackers.pose(obj.category) @ o_perc.frame.matrix
-                if actor is None:
-                    a_world = matrix(*world.ee_pose())
-                else:
-                    a_world = trackers.pose(actor.category) @ a_perc.frame.matrix  # type: ignore[union-attr]
-                history.append(relative_pose(o_world, a_world))
-                while len(history) < cfg.obs_horizon:
-                    history.appendleft(history[0])
-                chunk = runner.chunk(np.stack(history), a_cloud, o_perc.cloud, step.action)[:cfg.n_action_steps]
+            observer = StepObserver(world, trackers, obj.category, o_perc.frame.matrix,
+                                    None if actor is None else actor.category,
+                                    None if a_perc is None else a_perc.frame.matrix, cfg.obs_horizon)
+            start, chunks = world.steps, 0
+            follower = ChunkFollower(cfg.n_action_steps)
+            while not follower.done and (world.steps - start) * world.time_step < step_limit_s:
+                chunk = follower.next(runner.chunk(observer.poses(), a_cloud, o_perc.cloud, step.action))
                 chunks += 1
-                targets = chunk_targets(o_world, chunk[:, :9], None if a_perc is None else a_perc.frame.matrix, grasp)
+                targets = chunk_targets(observer.object_world, chunk[:, :9],
+                                        None if a_perc is None else a_perc.frame.matrix, grasp)
                 # the whole part of the chunk, then the step ends if its last pose is past 0.9 of the step: the
                 # progress channel runs ahead of the poses, so ending at the first pose past 0.9 stops short
-                follow(world, targets, chunk[:, 9] > 0.5)
+                follow(world, targets, chunk[:, 9] > 0.5, on_frame=observer)
                 held_ever = held_ever or world.held() is not None
-                done = bool(chunk[-1, 10] > 0.9)
+            done = follower.done
             entry: dict[str, object] = {"step": step.step, "action": step.action, "actor": step.actor,
-                                        "object": step.object, "chunks": chunks,
+                                        "object": step.object, "chunks": chunks, "leaps": follower.leaps,
                                         "seconds": round((world.steps - start) * world.time_step, 2)}
             if not done:
                 failure = f"step {step.step} ({step.action}) ran past its {step_limit_s:.0f} s limit"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -19,11 +21,11 @@ def approach(world: World, target: np.ndarray) -> None:
     world.move_to(target[:3, 3], quat, max_steps=960)
 
 
-def follow(world: World, targets: np.ndarray, gripper_closed: np.ndarray, hz: float = 10.0, substeps: int = 4
-           ) -> float:
+def follow(world: World, targets: np.ndarray, gripper_closed: np.ndarray, hz: float = 10.0, substeps: int = 4,
+           on_frame: Callable[[], None] | None = None) -> float:
     """Command the TCP through `targets` (T, 4, 4) recorded at `hz`, interpolating between frames, and close or
-    open the gripper as commanded. Returns the largest IK residual (m): large where the trajectory was out of
-    reach."""
+    open the gripper as commanded; `on_frame` is called as each frame ends (to observe at the data's rate).
+    Returns the largest IK residual (m): large where the trajectory was out of reach."""
     per_frame = max(1, round(1.0 / (hz * world.time_step)))
     quats = Rotation.from_matrix(targets[:, :3, :3]).as_quat()
     worst = 0.0
@@ -36,6 +38,8 @@ def follow(world: World, targets: np.ndarray, gripper_closed: np.ndarray, hz: fl
             position = (1 - u) * targets[prev, :3, 3] + u * targets[k, :3, 3]
             worst = max(worst, world.command_pose(position, slerp(u).as_quat()))
             world.step(max(1, per_frame // substeps))
+        if on_frame is not None:
+            on_frame()
     return worst
 
 

@@ -18,6 +18,7 @@ import grpc
 import httpx
 import numpy as np
 
+from funcanon.policy.chunking import ChunkFollower
 from funcanon.robot.control import ControlLoop, StreamClosed, chunk_targets, interpolate, relative_pose
 from funcanon.robot.safety import Limits, SafetyLayer
 from funcanon.schemas import GRIPPER
@@ -33,6 +34,7 @@ TASK_OF_VERB = {"pour": "pour", "water": "water", "place": "put_in", "insert": "
 TERMINAL = ("succeeded", "failed", "cancelled")
 POLICY_HZ = 10.0  # the rate of a chunk's poses
 OBS_HORIZON = 2
+CARRIED_OUT = 8  # poses of each chunk carried out before the next is asked for
 
 
 class TaskFailed(RuntimeError):
@@ -211,18 +213,24 @@ class Runner:
         stream = self.policy.StreamActions(outgoing(), timeout=self.s.step_limit_s + 30)
         threading.Thread(target=read, args=(stream,), daemon=True).start()
         history: deque[np.ndarray] = deque(maxlen=OBS_HORIZON)
-        t0, k, done = time.monotonic(), 0, False
+
+        def observe() -> np.ndarray:  # the object's frame in the world; the relative pose goes into the history
+            state = driver.observe()
+            objects = {o.name: o for o in state.objects}
+            o_world = _pose(objects[obj_name].pose) @ o_frame
+            a_world = _pose(state.ee) if actor is None else _pose(objects[actor_name].pose) @ a_frame
+            history.append(relative_pose(o_world, a_world))
+            return o_world
+
+        t0, k = time.monotonic(), 0
+        follower = ChunkFollower(CARRIED_OUT)
         latencies: list[float] = []
+        o_world = observe()
         try:
-            while not done:
+            while not follower.done:
                 self._check()
                 if time.monotonic() - t0 > self.s.step_limit_s:
                     raise TaskFailed(f"step {step['step']} ({verb}) ran past its {self.s.step_limit_s:.0f} s limit")
-                state = driver.observe()
-                objects = {o.name: o for o in state.objects}
-                o_world = _pose(objects[obj_name].pose) @ o_frame
-                a_world = _pose(state.ee) if actor is None else _pose(objects[actor_name].pose) @ a_frame
-                history.append(relative_pose(o_world, a_world))
                 while len(history) < OBS_HORIZON:
                     history.appendleft(history[0])
                 asked = time.monotonic()
@@ -242,20 +250,24 @@ class Runner:
                     self.loop.keep_alive()
                 except StreamClosed as e:
                     raise StreamClosed(f"{e} (the policy's chunk took {latencies[-1]:.0f} ms)") from None
-                poses = np.asarray(chunk.poses).reshape(-1, 9)[:8]
-                closed, progress = np.asarray(chunk.gripper)[:8] > 0.5, np.asarray(chunk.progress)[:8]
-                targets = chunk_targets(o_world, poses, a_frame, grasp)
+                part = follower.next(np.c_[np.asarray(chunk.poses).reshape(-1, 9), chunk.gripper, chunk.progress])
+                targets = chunk_targets(o_world, part[:, :9], a_frame, grasp)
                 skip = min(len(targets) - 1, int((time.monotonic() - asked) * POLICY_HZ))  # latency: it moved on
-                self.loop.push(interpolate(self.loop.last_sent(), targets[skip:], closed[skip:],
+                self.loop.push(interpolate(self.loop.last_sent(), targets[skip:], part[skip:, 9] > 0.5,
                                            int(self.s.rate_hz / POLICY_HZ)))
-                done = bool(progress[-1] > 0.9)
-                self._wait_idle(0.0 if done else self.s.lead_s)
+                if not follower.done:  # observed twice, one pose apart, as the policy learnt (10 Hz)
+                    self._wait_idle(self.s.lead_s + 1.0 / POLICY_HZ)
+                    observe()
+                    self._wait_idle(self.s.lead_s)
+                    o_world = observe()
                 k += 1
+            self._wait_idle(0.0)
         finally:
             requests.put(None)
         self.loop.end_stream()
-        self.task.event("step_done", step=step["step"], chunks=k, seconds=round(time.monotonic() - t0, 2),
-                        chunk_ms_p50=round(float(np.median(latencies)), 1), chunk_ms_max=round(max(latencies), 1))
+        self.task.event("step_done", step=step["step"], chunks=k, leaps=follower.leaps,
+                        seconds=round(time.monotonic() - t0, 2), chunk_ms_p50=round(float(np.median(latencies)), 1),
+                        chunk_ms_max=round(max(latencies), 1))
         if verb == "grasp":  # a grasp ends closed, as a place ends open
             self._hold_gripper(True, 0.4)
             state = driver.observe()

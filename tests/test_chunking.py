@@ -1,0 +1,47 @@
+"""Which poses of the policy's chunks are carried out, and when a step is done (funcanon.policy.chunking)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from funcanon.policy.chunking import ChunkFollower
+
+
+def chunk(progress_from: float, progress_to: float, tag: float, horizon: int = 16) -> np.ndarray:
+    """An (horizon, 11) chunk whose poses all carry `tag` in x and whose progress runs linearly between the two."""
+    c = np.zeros((horizon, 11))
+    c[:, 0], c[:, 10] = tag, np.linspace(progress_from, progress_to, horizon)
+    return c
+
+
+def test_chunks_are_carried_out_in_turn_until_the_progress_passes_point_nine() -> None:
+    f = ChunkFollower(8)
+    part = f.next(chunk(0.0, 0.3, tag=1.0))
+    assert part.shape == (8, 11) and np.all(part[:, 0] == 1.0) and not f.done
+    part = f.next(chunk(0.15, 0.45, tag=2.0))  # it agrees with what the first chunk predicted for the moment
+    assert np.all(part[:, 0] == 2.0) and not f.done and f.leaps == 0
+    late = ChunkFollower(8)
+    late.next(chunk(0.6, 0.9, tag=1.0))
+    part = late.next(chunk(0.85, 1.0, tag=2.0))
+    assert np.all(part[:, 0] == 2.0) and late.done
+
+
+def test_a_chunk_that_leaps_to_the_end_is_set_aside_once_for_the_rest_of_the_previous_plan() -> None:
+    f = ChunkFollower(8)
+    first = chunk(0.0, 0.3, tag=1.0)
+    f.next(first)
+    part = f.next(chunk(0.9, 1.0, tag=2.0))  # drawn from the step's end while the step is under way
+    assert np.all(part[:, 0] == 1.0) and np.allclose(part[:, 10], first[8:, 10])
+    assert f.leaps == 1 and not f.done
+    part = f.next(chunk(0.9, 1.0, tag=3.0))  # once only: the same leap again is believed
+    assert np.all(part[:, 0] == 3.0) and f.done and f.leaps == 1
+
+
+def test_the_first_chunk_is_never_set_aside_and_a_short_horizon_has_no_fallback() -> None:
+    f = ChunkFollower(8)
+    f.next(chunk(0.95, 1.0, tag=1.0))
+    assert f.done
+    g = ChunkFollower(6)
+    g.next(chunk(0.0, 0.2, tag=1.0, horizon=10))  # 10 poses hold no next 6 to fall back on
+    part = g.next(chunk(0.95, 1.0, tag=2.0, horizon=10))
+    assert np.all(part[:, 0] == 2.0) and g.done and g.leaps == 0
