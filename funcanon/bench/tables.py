@@ -60,7 +60,8 @@ def checkpoint(method: str, work: Path, budget: Budget, seed: int = 0,
     return ckpt
 
 
-def _episode(args: tuple[Path, str, str, str, int, str, float, float]) -> dict[str, Any]:
+def episode(args: tuple[Path, str, str, str, int, str, float, float]) -> dict[str, Any]:
+    """One closed-loop episode of (checkpoint, method, task, level, seed, tracker, noise m, noise deg), as a row."""
     from funcanon.policy.executor import run_policy_episode
     from funcanon.policy.train import load_policy
 
@@ -72,8 +73,9 @@ def _episode(args: tuple[Path, str, str, str, int, str, float, float]) -> dict[s
             "success": r.success, "subtask_success": r.subtask_success, "failure": r.failure}
 
 
-def _cell(rows: list[dict[str, Any]], budget: Budget) -> dict[str, Any]:
-    rates = [np.mean([r["success"] for r in rows if r["seed"] // 1000 == s]) for s in range(budget.seeds)]
+def cell(rows: list[dict[str, Any]], seeds: int) -> dict[str, Any]:
+    """A table cell from its episodes' rows: success rate mean and std over the seeds (episode seed // 1000)."""
+    rates = [np.mean([r["success"] for r in rows if r["seed"] // 1000 == s]) for s in range(seeds)]
     return {"episodes": len(rows), "success_rate_mean": round(float(np.mean(rates)), 3),
             "success_rate_std": round(float(np.std(rates)), 3),
             "subtask_success_rate": subtask_rates([r["subtask_success"] for r in rows])}
@@ -90,16 +92,17 @@ def build(work: Path, quick: bool, workers: int = 2, log: Callable[[str], None] 
     log(f"{len(jobs)} episodes ...")
     t0 = time.perf_counter()
     with get_context("spawn").Pool(workers) as pool:
-        rows = pool.map(_episode, jobs, chunksize=1)
+        rows = pool.map(episode, jobs, chunksize=1)
     clean = [r for r in rows if r["tracker"] == "ground_truth" and r["noise_m"] == 0.0]
-    table1 = {f"{m}/{t}/{lv}": _cell([r for r in clean if (r["method"], r["task"], r["level"]) == (m, t, lv)], budget)
+    table1 = {f"{m}/{t}/{lv}": cell([r for r in clean if (r["method"], r["task"], r["level"]) == (m, t, lv)],
+                                    budget.seeds)
               for m in METHODS for t in TASKS for lv in LEVELS}
     table2 = {m: table1[f"{m}/water/category"] for m in METHODS}
     robust = {}
     for t in TASKS:
         robust[f"{t}/clean"] = table1[f"funcanon/{t}/pose"]
-        robust[f"{t}/noise_5mm_3deg"] = _cell([r for r in rows if r["task"] == t and r["noise_m"] > 0], budget)
-        robust[f"{t}/depth"] = _cell([r for r in rows if r["task"] == t and r["tracker"] == "depth"], budget)
+        robust[f"{t}/noise_5mm_3deg"] = cell([r for r in rows if r["task"] == t and r["noise_m"] > 0], budget.seeds)
+        robust[f"{t}/depth"] = cell([r for r in rows if r["task"] == t and r["tracker"] == "depth"], budget.seeds)
     return {"bench": "tables", "quick": quick, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "budget": budget.__dict__, "seconds": round(time.perf_counter() - t0, 1), "table1": table1,
             "table2": table2, "robustness": robust,
