@@ -59,12 +59,13 @@ class Trackers:
         self.world, self.kind = world, kind
         self.camera = Camera(eye=(0.55, -0.55, 0.65), target=(0.02, 0.0, 0.05))
         self.trackers: dict[str, PoseTracker] = {}
+        self.hand_at: dict[str, np.ndarray] = {}  # the TCP pose at each object's last depth track
         for k, name in enumerate(names):
             if kind == "ground_truth":
                 t: PoseTracker = GroundTruthTracker(world, name, noise_m, noise_deg, seed=seed + k)
                 t.register(None, None, None, None)  # type: ignore[arg-type]
             else:
-                t = DepthTracker(meshes[name], self.camera.pose)  # type: ignore[arg-type]
+                t = DepthTracker(meshes[name], self.camera.pose, floor_z=0.0)  # type: ignore[arg-type]
                 rgb, depth, seg = self.camera.rgbd(world)
                 t.register(self.camera.K, rgb, depth, seg == world.bodies[name].uid)
             self.trackers[name] = t
@@ -72,8 +73,13 @@ class Trackers:
     def pose(self, name: str) -> np.ndarray:
         if self.kind == "ground_truth":
             return self.trackers[name].track(None, None)  # type: ignore[arg-type]
-        rgb, depth, _ = self.camera.rgbd(self.world)
-        return self.trackers[name].track(rgb, depth)
+        rgb, depth, seg = self.camera.rgbd(self.world)
+        tracker, hand = self.trackers[name], matrix(*self.world.ee_pose())
+        guess = None  # a held object moves with the hand: expected where the hand's motion since last took it
+        if self.world.held() == name and name in self.hand_at:
+            guess = hand @ np.linalg.inv(self.hand_at[name]) @ tracker.last  # type: ignore[attr-defined]
+        self.hand_at[name] = hand
+        return tracker.track(rgb, depth, guess, ignore=seg == self.world.robot)  # type: ignore[call-arg]
 
 
 class StepObserver:

@@ -4,7 +4,8 @@
 `GroundTruthTracker` reads the sim's true pose and adds the failure modes of the paper's analysis: Gaussian
 position and rotation noise, and dropped frames (the last pose is returned again, and `dropped` says so).
 `DepthTracker` registers the object's mesh to the points of a depth image: FPFH features and RANSAC for the
-first pose (inside the segmentation mask), then ICP seeded with the previous pose near where it was.
+first pose (inside the segmentation mask), then ICP seeded with the previous pose (or a guess) near where it was,
+less the table top and any pixels it is told to ignore (the robot's own); a poor fit is not believed.
 """
 
 from __future__ import annotations
@@ -88,7 +89,8 @@ def pose_error(estimate: np.ndarray, truth: np.ndarray, symmetric: bool = False)
 class DepthTracker:
     """Pose of a known mesh from depth images of a calibrated camera (`cam_to_world`, OpenCV convention)."""
 
-    def __init__(self, mesh: trimesh.Trimesh, cam_to_world: np.ndarray, voxel: float = 0.004, seed: int = 0) -> None:
+    def __init__(self, mesh: trimesh.Trimesh, cam_to_world: np.ndarray, voxel: float = 0.004, seed: int = 0,
+                 floor_z: float | None = None) -> None:
         import open3d as o3d
 
         self.o3d = o3d
@@ -101,6 +103,10 @@ class DepthTracker:
         self.radius = float(np.linalg.norm(mesh.extents) / 2)
         self.centre = np.asarray(mesh.bounds.mean(axis=0), dtype=float)
         self.tie = 0.03  # fitness within this of the best: as good a fit (then the upright pose is taken)
+        self.floor_z = floor_z  # the table top (world z), whose points tracking leaves out: a lifted object's fit
+        # otherwise stays on the table where it stood
+        self.min_fitness = 0.2  # share of model points matched below which a tracking fit is not believed
+        self.lost = False  # whether the last track() kept the pose before it (too few points, or a bad fit)
         self.K: np.ndarray | None = None
         self.last: np.ndarray | None = None
 
@@ -115,9 +121,6 @@ class DepthTracker:
         reg = self.o3d.pipelines.registration
         return reg.compute_fpfh_feature(pcd, self.o3d.geometry.KDTreeSearchParamHybrid(radius=6 * self.voxel,
                                                                                       max_nn=100))
-
-    def _icp(self, scene: Any, init: np.ndarray) -> np.ndarray:
-        return self._icp_scored(scene, init)[0]
 
     def _icp_scored(self, scene: Any, init: np.ndarray) -> tuple[np.ndarray, float]:
         """ICP from `init`, coarse then fine; the pose and its fitness (share of model points matched)."""
@@ -164,14 +167,25 @@ class DepthTracker:
         self.last = max((pose for pose, f in candidates if f >= top - self.tie), key=lambda pose: pose[2, 2])
         return self.last.copy()
 
-    def track(self, rgb: np.ndarray | None, depth: np.ndarray) -> np.ndarray:
-        """The next pose: ICP from the previous one, on the depth points near where the object was."""
+    def track(self, rgb: np.ndarray | None, depth: np.ndarray, guess: np.ndarray | None = None,
+              ignore: np.ndarray | None = None) -> np.ndarray:
+        """The next pose: ICP from `guess` (where the object is expected, e.g. moved with the hand that holds it)
+        or else the previous pose, on the depth points near there, less the pixels in `ignore` (the robot's own,
+        known from its model and joint states: the fingers round a held object pull the fit to them). A fit that
+        matches little of the model, or leaps further than the object's size, is ICP running off on a few points
+        (it ran off by metres): the starting pose stands then, and `lost` says so."""
         if self.last is None or self.K is None:
             raise RuntimeError("call register() before track()")
-        points = backproject(self.K, depth, self.cam_to_world)
-        near = np.linalg.norm(points - self.last[:3, 3], axis=1) < 1.5 * self.radius
+        start = self.last if guess is None else np.asarray(guess, dtype=float)
+        points = backproject(self.K, depth, self.cam_to_world, None if ignore is None else ~ignore)
+        near = np.linalg.norm(points - start[:3, 3], axis=1) < 1.5 * self.radius
+        if self.floor_z is not None:
+            near &= points[:, 2] > self.floor_z + self.voxel
+        self.last, self.lost = start.copy(), True
         if near.sum() >= 30:
-            self.last = self._icp(self._cloud(points[near]), self.last)
+            pose, fitness = self._icp_scored(self._cloud(points[near]), start)
+            if fitness >= self.min_fitness and np.linalg.norm(pose[:3, 3] - start[:3, 3]) <= self.radius:
+                self.last, self.lost = pose, False
         return self.last.copy()
 
 

@@ -107,3 +107,37 @@ def test_pose_error_with_symmetry() -> None:
     a, b = np.eye(4), np.eye(4)
     b[:3, :3] = Rotation.from_euler("z", 2.0).as_matrix()
     assert pose_error(a, b)[1] > 100 and pose_error(a, b, symmetric=True)[1] < 1e-6
+
+
+def _move(w: World, name: str, shift: tuple[float, float, float]) -> None:
+    import pybullet as pb
+
+    p, q = w.pose(name)
+    pb.resetBasePositionAndOrientation(w.bodies[name].uid, (p + np.asarray(shift)).tolist(), q.tolist(),
+                                       physicsClientId=w.client)
+
+
+def test_a_lifted_object_is_followed_off_the_table_and_a_guess_finds_it_after_a_long_move() -> None:
+    """Regression: tracking took the table's points with the object's, and a can lifted 6 cm stayed fitted on the
+    table (85 mm off for the rest of the episode); the table top is now left out. A held object that moves
+    further than the tracker's window in one frame is found where the hand's motion says (`guess`)."""
+    with _registered("mug", 0) as (w, cam, tracker, _):
+        tracker.floor_z = 0.0
+        for _ in range(3):  # lifted a centimetre a frame, as the hand lifts it
+            _move(w, "mug", (0.0, 0.0, 0.01))
+            est = tracker.track(None, cam.rgbd(w)[1])
+        assert pose_error(est, true_pose(w, "mug"))[0] < 0.01 and not tracker.lost
+        _move(w, "mug", (-0.15, 0.0, 0.05))  # beyond the window round the last pose
+        guess = true_pose(w, "mug")
+        guess[:3, 3] += (0.01, -0.01, 0.0)  # a guess a centimetre off, as a hand's motion gives one
+        est = tracker.track(None, cam.rgbd(w)[1], guess=guess)
+        assert pose_error(est, true_pose(w, "mug"))[0] < 0.01 and not tracker.lost
+
+
+def test_a_fit_on_too_few_points_leaves_the_pose_as_it_was_and_says_lost() -> None:
+    with _registered("mug", 0) as (w, cam, tracker, first):
+        _, depth, seg = cam.rgbd(w)
+        est = tracker.track(None, depth, ignore=np.ones_like(seg, dtype=bool))  # every pixel left out
+        assert tracker.lost and np.allclose(est, first)
+        est = tracker.track(None, depth, ignore=seg == w.robot)  # only the robot's own left out: found again
+        assert not tracker.lost and pose_error(est, true_pose(w, "mug"))[0] < 0.01
