@@ -65,6 +65,7 @@ class Trackers:
                 t: PoseTracker = GroundTruthTracker(world, name, noise_m, noise_deg, seed=seed + k)
                 t.register(None, None, None, None)  # type: ignore[arg-type]
             else:
+                # the table top is the world's z = 0
                 t = DepthTracker(meshes[name], self.camera.pose, floor_z=0.0)  # type: ignore[arg-type]
                 rgb, depth, seg = self.camera.rgbd(world)
                 t.register(self.camera.K, rgb, depth, seg == world.bodies[name].uid)
@@ -75,11 +76,12 @@ class Trackers:
             return self.trackers[name].track(None, None)  # type: ignore[arg-type]
         rgb, depth, seg = self.camera.rgbd(self.world)
         tracker, hand = self.trackers[name], matrix(*self.world.ee_pose())
+        assert isinstance(tracker, DepthTracker) and tracker.last is not None
         guess = None  # a held object moves with the hand: expected where the hand's motion since last took it
         if self.world.held() == name and name in self.hand_at:
-            guess = hand @ np.linalg.inv(self.hand_at[name]) @ tracker.last  # type: ignore[attr-defined]
+            guess = hand @ np.linalg.inv(self.hand_at[name]) @ tracker.last
         self.hand_at[name] = hand
-        return tracker.track(rgb, depth, guess, ignore=seg == self.world.robot)  # type: ignore[call-arg]
+        return tracker.track(rgb, depth, guess, ignore=seg == self.world.robot)
 
 
 class StepObserver:
