@@ -1,6 +1,7 @@
 """Inference cost of the policy (issue 6): 10-step DDIM sampling of one action chunk, in process, batch sizes
 1 to 128, with the UNet frozen and the clouds' features cached as the workers serve it; p50 at batch 1 (target
-<= 15 ms on this CPU), the same with the cache empty (a primitive's first chunk), and the throughput curve.
+<= 15 ms on this CPU), the same with the cache empty (a primitive's first chunk), the throughput curve, and the
+floor the UNet's own matrix products set on this CPU.
 
 Run: .venv/bin/python bench/policy_latency.py [--ckpt PATH] ; writes bench/results/policy_latency.{json,png}
 """
@@ -53,6 +54,44 @@ def measure(model: FuncDiffuser, batch: int, repeats: int, cold: bool = False) -
             "chunks_per_s": round(batch / p50, 1)}
 
 
+def gemm_floor(model: FuncDiffuser, repeats: int) -> dict[str, float]:
+    """What one UNet step costs at batch 1 as bare matrix products: each convolution's and linear layer's
+    multiply-accumulates (MACs), and the time of a single `torch.addmm` of its im2col shape on this CPU, summed.
+    No implementation of this network built on these kernels samples a chunk faster than `inference_steps` times
+    this."""
+    shapes: list[tuple[int, int, int]] = []  # (rows, inner, columns) of each layer's product
+
+    def hook(mod: torch.nn.Module, inp: tuple[torch.Tensor, ...], out: torch.Tensor) -> None:
+        if isinstance(mod, torch.nn.Conv1d):
+            shapes.append((out.shape[-1], mod.in_channels * mod.kernel_size[0], mod.out_channels))
+        elif isinstance(mod, torch.nn.ConvTranspose1d):
+            shapes.append((inp[0].shape[-1], mod.in_channels, mod.out_channels * mod.kernel_size[0]))
+        elif isinstance(mod, torch.nn.Linear):
+            shapes.append((1, mod.in_features, mod.out_features))
+
+    layers = [m for m in model.unet.modules() if isinstance(m, (torch.nn.Conv1d, torch.nn.ConvTranspose1d,
+                                                                 torch.nn.Linear))]
+    handles = [m.register_forward_hook(hook) for m in layers]
+    with torch.inference_mode():
+        model.unet(torch.randn(1, model.config.horizon, 11), torch.zeros(1, dtype=torch.long),
+                   torch.randn(1, model.cond_dim))
+    for h in handles:
+        h.remove()
+    total = 0.0
+    for rows, inner, cols in shapes:
+        a, b, bias = torch.randn(rows, inner), torch.randn(inner, cols), torch.randn(cols)
+        times = []
+        for _ in range(repeats + 5):
+            t0 = time.perf_counter()
+            torch.addmm(bias, a, b)
+            times.append(time.perf_counter() - t0)
+        total += float(np.median(times[5:]))
+    macs = sum(r * i * c for r, i, c in shapes)
+    return {"unet_macs_per_step": macs, "gemm_ms_per_step": round(1000 * total, 3),
+            "gemm_gmacs_per_s": round(macs / total / 1e9, 2),
+            "floor_ms_batch1": round(1000 * total * model.config.inference_steps, 2)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--ckpt", type=Path, default=ROOT / "funcanon" / "policy" / "default" / "model.pt")
@@ -63,13 +102,14 @@ def main() -> None:
     model.freeze_for_inference()  # as the policy workers serve it
     rows = [measure(model, b, args.repeats if b <= 16 else max(5, args.repeats // 4)) for b in BATCHES]
     cold = measure(model, 1, args.repeats, cold=True)
+    floor = gemm_floor(model, 4 * args.repeats)
     result = {"bench": "policy_latency", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "checkpoint": str(args.ckpt) if args.ckpt.exists() else "random init (same shapes)",
               "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
               "inference_steps": model.config.inference_steps, "target_p50_ms_batch1": 15,
               "unet": "frozen TorchScript (freeze_for_inference)",
               "clouds": "features cached (a primitive's later chunks)",
-              "batch1_cold_cache": cold, "batch1_eager_uncached": plain, "rows": rows}
+              "batch1_cold_cache": cold, "batch1_eager_uncached": plain, "gemm_floor": floor, "rows": rows}
     out = ROOT / "bench" / "results"
     out.mkdir(parents=True, exist_ok=True)
     (out / "policy_latency.json").write_text(json.dumps(result, indent=1) + "\n")
