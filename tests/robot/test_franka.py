@@ -71,7 +71,11 @@ def test_the_loop_drives_the_arm_under_the_safety_layer_and_holds_when_the_strea
     assert loop.safety.counts["workspace"] == 5 and loop.stats.refused == 5
     assert np.linalg.norm(still - np.add(start, [0.0, 0.1, 0.0])) < 0.01  # it went where the stream said, no further
     assert np.linalg.norm(still - held_at) < 0.002  # and holds there
-    errors = [np.linalg.norm(cmd - measured) for cmd, measured in driver.log[20:100]]
-    # it follows the moving command (10 cm/s) within 3 cm: franky re-plans a jerk-limited motion every 50 ms, so the
-    # arm trails by 0.15 to 0.3 s, more on a loaded machine; an arm that stopped would trail by up to 10 cm
-    assert np.median(errors) < 0.03
+    commands = np.array([cmd for cmd, _ in driver.log[:100]])
+    measured = np.array([m for _, m in driver.log[20:100]])
+    # it follows the moving command (10 cm/s) as it comes, not after it: franky re-plans a jerk-limited motion every
+    # 50 ms, so the arm trails by 0.15 to 0.3 s, more on a loaded machine (0.48 s once, on a slow spell: a bound of
+    # 3 cm flaked there, 0.36 s in the run after); an arm that stood still during the stream would not have moved
+    lag = [20 + k - int(np.argmin(np.linalg.norm(commands - m, axis=1))) for k, m in enumerate(measured)]
+    assert np.linalg.norm(measured[-1] - measured[0]) > 0.04  # moved while the commands moved (8 cm)
+    assert np.median(lag) / 100 < 0.6, lag
