@@ -152,6 +152,9 @@ services:
       FUNCANON_SIM_TARGET: sim:50052
       FUNCANON_RATE_HZ: ${FUNCANON_RATE_HZ:-100}
       FUNCANON_WATCHDOG_MS: ${FUNCANON_WATCHDOG_MS:-200}
+      FUNCANON_FRANKA_HOST: ${FUNCANON_FRANKA_HOST:-172.16.0.2}  # the robot's control box ("driver": "franka")
+      FUNCANON_FRANKA_REALTIME_IGNORE: ${FUNCANON_FRANKA_REALTIME_IGNORE:-false}  # true only for franky-sim
+      FUNCANON_FRANKA_DYNAMICS_FACTOR: ${FUNCANON_FRANKA_DYNAMICS_FACTOR:-0.1}  # of the Panda's limits
     ports: ["8005:8005"]
     depends_on:
       decomposer: { condition: service_healthy }

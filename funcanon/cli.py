@@ -379,20 +379,40 @@ def bench_tables(
     out: Annotated[Path, typer.Option(help="where the tables go")] = Path("bench/results"),
     work: Annotated[Path, typer.Option(help="data sets and checkpoints (made where missing)")] = Path("bench/work"),
     quick: Annotated[bool, typer.Option(help="small data sets, short training, 3 episodes per cell")] = False,
+    methods: Annotated[str, typer.Option(help="comma-separated")] = "funcanon,geom-only,no-func-frame,monolithic",
+    levels: Annotated[str, typer.Option(help="comma-separated")] = "pose,instance,category",
+    episodes: Annotated[int | None, typer.Option(min=1, help="episodes per seed and cell (else the budget's)")] = None,
+    seeds: Annotated[int | None, typer.Option(min=1, help="seeds per cell (else the budget's)")] = None,
+    ckpt: Annotated[list[str] | None, typer.Option(help="METHOD=PATH: use this checkpoint for METHOD (repeatable)")
+                    ] = None,
+    robustness: Annotated[bool, typer.Option(help="the tracker-noise and depth-tracker rows")] = True,
     workers: Annotated[int, typer.Option(min=1, help="processes")] = 2,
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
-    """Table I, Table II and the robustness rows, as Markdown, JSON and a bar chart."""
+    """Table I, Table II and the robustness rows, as Markdown, JSON and a bar chart; all of them, or the methods
+    and levels asked for."""
+    import shlex
     import subprocess
 
-    from funcanon.bench.tables import build, markdown, write
+    from funcanon.bench.tables import Budget, Plan, build, markdown, write
 
     def log(message: str) -> None:
         typer.echo(message, err=True)
 
-    result = build(work, quick, workers, log)
+    given = {}
+    for item in ckpt or []:
+        method, sep, path = item.partition("=")
+        if not sep or not path:
+            fail(f"--ckpt takes METHOD=PATH, got '{item}'")
+        given[method.strip()] = Path(path)
+    try:
+        plan = Plan(Budget.of(quick), tuple(_split_names(methods) or []), tuple(_split_names(levels) or []),
+                    robustness, given).with_episodes(episodes, seeds)
+    except ValueError as e:
+        fail(str(e))
+    result = build(work, plan, workers, log)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    write(result, out, "funcanon bench tables" + (" --quick" if quick else ""), commit or "unknown")
+    write(result, out, shlex.join(["funcanon", *sys.argv[1:]]), commit or "unknown")
     typer.echo(json.dumps(result) if as_json else markdown(result))
 
 

@@ -1,7 +1,11 @@
-"""Real servers on loopback for tests: a uvicorn app in a thread, on a free port."""
+"""Real servers on loopback for tests: a uvicorn app in a thread, on a free port; franky-sim (a MuJoCo Panda that
+speaks libfranka's network protocol) in a process."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -58,3 +62,27 @@ def assert_no_server_errors(url: str, mode: schemathesis.GenerationMode, max_exa
 
         check()
 
+
+
+def franky_sim_address(salt: int = 0) -> str:
+    """A loopback address of this test process's own for franky-sim (libfranka's ports are fixed)."""
+    return f"127.0.{(os.getpid() + salt) % 200 + 20}.{os.getpid() % 250 + 2}"
+
+
+@contextmanager
+def franky_sim(address: str) -> Iterator[str]:
+    """franky-sim listening on `address`; yields it once the server says it is ready."""
+    server = subprocess.Popen([sys.executable, "-m", "franky_sim.run_server", "--simulator", "mujoco",
+                               "--hostname", address], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert server.stdout is not None
+    deadline = time.monotonic() + 120
+    for line in server.stdout:
+        if "Connect to the server" in line or time.monotonic() > deadline:
+            break
+    try:
+        if server.poll() is not None:
+            raise RuntimeError("franky-sim did not start")
+        yield address
+    finally:
+        server.terminate()
+        server.wait(20)

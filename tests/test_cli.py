@@ -33,7 +33,10 @@ def test_decompose_with_scene() -> None:
 @pytest.mark.parametrize(
     "args",
     [("decompose", ""), ("decompose", "hello there"), ("decompose", "pick up the cup", "--backend", "magic"),
-     ("decompose", "pick up the banana", "--scene", "cup,bowl")],
+     ("decompose", "pick up the banana", "--scene", "cup,bowl"), ("bench", "tables", "--methods", "magic"),
+     ("bench", "tables", "--levels", "easy"), ("bench", "tables", "--ckpt", "funcanon"),
+     ("bench", "tables", "--methods", "funcanon", "--ckpt", "funcanon=/no/such/model.pt"),
+     ("bench", "tables", "--methods", "funcanon", "--ckpt", "monolithic=/no/such/model.pt")],
 )
 def test_bad_input_exits_2_with_one_line(args: tuple[str, ...]) -> None:
     p = run(*args)

@@ -185,18 +185,49 @@ def test_training_is_deterministic_and_resumes_to_the_same_weights(tiny_data: Pa
 
 
 def test_tables_render_as_markdown_and_a_chart(tmp_path: Path) -> None:
-    from funcanon.bench.tables import LEVELS, METHODS, markdown, write
+    from funcanon.bench.tables import LEVELS, METHODS, Budget, markdown, write
     from funcanon.sim.tasks import TASKS
 
     cell = {"episodes": 3, "success_rate_mean": 0.5, "success_rate_std": 0.1, "subtask_success_rate": [1.0, 0.5]}
-    result = {"quick": True, "date": "today", "table1": {f"{m}/{t}/{lv}": cell for m in METHODS for t in TASKS
-                                                         for lv in LEVELS},
+    result = {"quick": True, "date": "today", "budget": Budget.of(True).__dict__,
+              "table1": {f"{m}/{t}/{lv}": cell for m in METHODS for t in TASKS for lv in LEVELS},
               "table2": {m: cell for m in METHODS},
               "robustness": {f"{t}/{k}": cell for t in TASKS for k in ("clean", "noise_5mm_3deg", "depth")}}
     md = markdown(result)
-    assert "| funcanon | 50% ± 10% |" in md and "| monolithic | 100% | 50% | 50% |" in md
+    assert "| funcanon | 50% ± 10% |" in md and "| monolithic | 100% | 50% | 50% |" in md and "not run" not in md
     write(result, tmp_path, "funcanon bench tables --quick", "abc123")
     assert (tmp_path / "tables.png").stat().st_size > 1000 and "abc123" in (tmp_path / "tables.md").read_text()
+
+
+def test_tables_of_some_methods_and_levels_say_what_was_not_run(tmp_path: Path) -> None:
+    from funcanon.bench.tables import TABLE2, Budget, markdown, write
+
+    cell = {"episodes": 2, "success_rate_mean": 0.25, "success_rate_std": 0.0, "subtask_success_rate": [1.0, 0.25]}
+    result = {"quick": False, "date": "today", "budget": Budget.of(False).__dict__,
+              "table1": {f"{m}/{t}/category": cell for m in ("funcanon", "no-func-frame")
+                         for t in ("put_in", "pour", "water")},
+              "table2": {m: cell for m in ("funcanon", "no-func-frame")}, "robustness": {}}
+    assert TABLE2 == "pour/category"  # the paper's Table II is Pick, Pour (L2)
+    md = markdown(result)
+    assert "| no-func-frame | not run | not run | 25% ± 0% |" in md and "geom-only" not in md
+    assert "| no-func-frame | 100% | 25% | 25% |" in md and "## Robustness (FunCanon, pose level)\n\nnot run" in md
+    write(result, tmp_path, "funcanon bench tables --levels category", "abc123")
+    assert (tmp_path / "tables.png").stat().st_size > 1000
+
+
+def test_a_tables_plan_refuses_what_it_cannot_run(tmp_path: Path) -> None:
+    from funcanon.bench.tables import Budget, Plan
+
+    ckpt = tmp_path / "model.pt"
+    ckpt.write_bytes(b"x")
+    plan = Plan(Budget.of(False), ("funcanon",), ("category",), False, {"funcanon": ckpt}).with_episodes(16, 1)
+    assert (plan.budget.episodes, plan.budget.seeds, plan.budget.train_steps) == (16, 1, 3000)
+    for methods, levels, given, needle in [
+            (("magic",), ("pose",), {}, "unknown method"), (("funcanon",), (), {}, "unknown level"),
+            (("funcanon",), ("pose",), {"monolithic": ckpt}, "does not measure"),
+            (("funcanon",), ("pose",), {"funcanon": tmp_path / "no.pt"}, "no checkpoint")]:
+        with pytest.raises(ValueError, match=needle):
+            Plan(Budget.of(False), methods, levels, True, given)
 
 
 def test_policy_fit_compares_sampled_chunks_with_the_recorded_ones(tiny_data: Path) -> None:

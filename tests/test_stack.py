@@ -13,22 +13,28 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 import yaml
 
+from services.gateway.runner import TERMINAL
 from services.stack import COMPOSE, Service, down, load, status, up
+from tests.servers import franky_sim, franky_sim_address
 
 OFFSET = 11000 + os.getpid() % 2000  # the compose ports + OFFSET stay under 65536
 POUR = {"instruction": "pour water from the kettle into the cup", "sim": {"seed": 5}}  # the sim sets the scene up
 # the fault tests interrupt a step under way: on the mug the default policy's grasp runs for seconds, where on the
 # kettle it can fail within one, before the e-stop, the cancel or the kill lands
 LONG_POUR = {"instruction": "pour water from the mug into the bowl", "sim": {"seed": 5}}
+ARM = franky_sim_address(salt=1)  # where the stack's gateway finds the Franka (franky-sim, started when needed)
 
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, list[Service], Path]]:
     state = tmp_path_factory.mktemp("stack")
-    services = load(port_offset=OFFSET, scale={"policy-worker": 2})
+    services = load(port_offset=OFFSET, scale={"policy-worker": 2},
+                    environ={**os.environ, "FUNCANON_FRANKA_HOST": ARM, "FUNCANON_FRANKA_REALTIME_IGNORE": "true",
+                             "FUNCANON_FRANKA_DYNAMICS_FACTOR": "0.3"})
     up(services, state, log=lambda _: None)
     gateway = next(s for s in services if s.name == "gateway")
     yield f"http://127.0.0.1:{gateway.ports[0]}", services, state
@@ -43,7 +49,7 @@ def run_task(url: str, body: dict[str, Any], timeout_s: float = 150, during: Any
     fired = False
     while time.monotonic() - t0 < timeout_s:
         task = httpx.get(f"{url}/tasks/{task_id}", timeout=10).json()
-        if task["status"] in ("succeeded", "failed", "cancelled"):
+        if task["status"] in TERMINAL:
             return dict(task)
         if during is not None and not fired and task["step"] is not None:  # the first step is under way
             time.sleep(1.0)
@@ -108,7 +114,9 @@ def test_bad_requests_get_a_reason(stack: tuple[str, list[Service], Path]) -> No
     url, _, _ = stack
     for body, code, needle in [({"instruction": ""}, 422, "instruction"),
                                ({"instruction": "pour", "driver": "magic"}, 422, "driver"),
-                               ({**POUR, "driver": "franka"}, 422, "franka"),
+                               ({**POUR, "driver": "franka"}, 422, "scene"),  # a real arm needs the poses
+                               ({**POUR, "driver": "franka", "scene": [{"name": "kettle", "category": "kettle",
+                                                                       "mesh_key": "0" * 64}]}, 422, "pose"),
                                ({**POUR, "sim": {"level": "galaxy"}}, 422, "level")]:
         r = httpx.post(url + "/tasks", json=body, timeout=10)
         assert r.status_code == code and needle in r.text, (body, r.text)
@@ -134,6 +142,51 @@ def test_cancel_ends_the_task(stack: tuple[str, list[Service], Path]) -> None:
     url, _, _ = stack
     task = run_task(url, LONG_POUR, during=lambda task_id: httpx.post(f"{url}/tasks/{task_id}/cancel", timeout=10))
     assert task["status"] == "cancelled"
+
+
+def _registered_scene(url: str) -> list[dict[str, Any]]:
+    """A kettle and a cup on a (virtual) table in front of the arm, their meshes given to the stack's aligner."""
+    import hashlib
+
+    from funcanon.objects.families import make_object
+
+    scene = []
+    for name, seed, xy in (("kettle", 8, (0.5, -0.12)), ("cup", 0, (0.55, 0.18))):
+        data = make_object(name, seed).mesh.export(file_type="obj").encode()
+        r = httpx.post(url + "/align", data={"action": "grasp", "role": "passive", "category": name},
+                       files={"file": (f"{name}.obj", data)}, timeout=120)
+        assert r.status_code == 200, r.text
+        scene.append({"name": name, "category": name, "mesh_key": hashlib.sha256(data).hexdigest(),
+                      "pose": {"position": [*xy, 0.12], "quat_xyzw": [0, 0, 0, 1]}})
+    return scene
+
+
+def test_a_task_on_the_franka_driver_drives_the_arm_over_libfranka(stack: tuple[str, list[Service], Path]) -> None:
+    """The real-robot path: the plan, the aligner's frames of the user's meshes at their registered poses, the
+    policy's chunks, and the arm (franky-sim, over libfranka's protocol) driven under the safety layer. franky-sim
+    has no objects, so the gripper closes on nothing and the grasp must be found empty; with no arm at the
+    address the task fails at once, saying so."""
+    url, services, _ = stack
+    aligner = next(s for s in services if s.name == "aligner")
+    body = {"instruction": "pour water from the kettle into the cup", "driver": "franka",
+            "scene": _registered_scene(f"http://127.0.0.1:{aligner.ports[0]}")}
+    task = run_task(url, body)
+    assert task["status"] == "failed" and f"could not connect to the Franka at {ARM}" in task["failure"]
+    with franky_sim(ARM):
+        task = run_task(url, body)
+    assert [(s["action"], s["object"]) for s in task["plan"]] == [("grasp", "kettle"), ("pour", "cup")]
+    assert task["status"] == "failed" and task["failure"] in (
+        "step 1: the grasp of the kettle did not hold", "step 1 (grasp) ran past its 20 s limit"), task["failure"]
+    loop = next(e for e in task["events"] if e["event"] == "loop")
+    assert loop["commands"] > 100 and loop["command_rate_hz"] > 50 and not loop["safety"].get("invalid")
+    if task["failure"].endswith("did not hold"):  # the step ran to its end: the hand went toward the kettle
+        done = next(e for e in task["events"] if e["event"] == "step_done")
+        kettle = np.array(body["scene"][0]["pose"]["position"])
+        assert done["chunks"] >= 1
+        # by 5 cm or more (0.43 -> 0.31 m in the runs seen: franky-sim's arm, at 0.3 of the Panda's dynamics, is
+        # far slower than the sim's, and the policy's grasp ends its step before the hand is down at the handle)
+        assert np.linalg.norm(np.subtract(done["hand_from"], kettle)) - np.linalg.norm(
+            np.subtract(done["hand_to"], kettle)) > 0.05, done
 
 
 def test_a_policy_worker_killed_mid_task_never_leaves_it_running(stack: tuple[str, list[Service], Path]) -> None:

@@ -1,6 +1,7 @@
 """The paper's tables in sim (issue 6): Table I (success per task and level, FunCanon against the baselines),
-Table II (Sub1-SR, Sub2-SR and SR of water at category level for FunCanon and its ablations), and robustness
-(tracker noise of 5 mm / 3 deg, the depth tracker). Each method is a policy trained on its own data set:
+Table II (Sub1-SR, Sub2-SR and SR of pour at category level for FunCanon and its ablations: the paper's Pick, Pour
+(L2)), and robustness (tracker noise of 5 mm / 3 deg, the depth tracker). Each method is a policy trained on its
+own data set:
 
 | method          | data set                         |
 | funcanon        | functional frames, AVO steps     |
@@ -8,7 +9,9 @@ Table II (Sub1-SR, Sub2-SR and SR of water at category level for FunCanon and it
 | no-func-frame   | raw frames (SPOT-style)          |
 | monolithic      | functional frames, one step      |
 
-Data sets and checkpoints are built when missing (`funcanon datagen`, `funcanon train`) under `work`.
+Data sets and checkpoints are built when missing (`funcanon datagen`, `funcanon train`) under `work`, unless a
+checkpoint is given for the method. A run may measure some methods and levels only; the cells it leaves out are
+absent from its result and say "not run" in its Markdown.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -27,6 +30,7 @@ from funcanon.datagen import Settings, generate
 from funcanon.sim.tasks import TASKS, subtask_rates
 
 LEVELS = ("pose", "instance", "category")
+TABLE2 = "pour/category"  # the paper's Table II: Pick, Pour (L2) under category-level substitutions
 METHODS = {"funcanon": ("functional", False), "geom-only": ("geom-only", False),
            "no-func-frame": ("raw", False), "monolithic": ("functional", True)}
 
@@ -42,6 +46,35 @@ class Budget:
     @classmethod
     def of(cls, quick: bool) -> Budget:
         return cls(6, 1, 600, 3, 1) if quick else cls(48, 1, 3000, 25, 3)  # full: the default checkpoint's recipe
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What one run measures: the budget, the methods and levels, whether the robustness rows, and checkpoints
+    given per method (used as they are instead of being built)."""
+
+    budget: Budget
+    methods: tuple[str, ...] = tuple(METHODS)
+    levels: tuple[str, ...] = LEVELS
+    robustness: bool = True
+    checkpoints: dict[str, Path] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name, known, given in (("method", METHODS, self.methods), ("level", LEVELS, self.levels)):
+            unknown = [g for g in given if g not in known]
+            if unknown or not given:
+                raise ValueError(f"unknown {name} '{','.join(unknown)}': choose from {', '.join(known)}")
+        extra = [m for m in self.checkpoints if m not in self.methods]
+        if extra:
+            raise ValueError(f"a checkpoint is given for {', '.join(extra)}, which this run does not measure")
+        missing = [f"{m}: {p}" for m, p in self.checkpoints.items() if not Path(p).is_file()]
+        if missing:
+            raise ValueError(f"no checkpoint at {', '.join(missing)}")
+
+    def with_episodes(self, episodes: int | None, seeds: int | None) -> Plan:
+        """The plan with the budget's episodes per seed and seeds replaced where given."""
+        b = self.budget
+        return replace(self, budget=replace(b, episodes=episodes or b.episodes, seeds=seeds or b.seeds))
 
 
 def checkpoint(method: str, work: Path, budget: Budget, seed: int = 0,
@@ -81,14 +114,16 @@ def cell(rows: list[dict[str, Any]], seeds: int) -> dict[str, Any]:
             "subtask_success_rate": subtask_rates([r["subtask_success"] for r in rows])}
 
 
-def build(work: Path, quick: bool, workers: int = 2, log: Callable[[str], None] = print) -> dict[str, Any]:
-    budget = Budget.of(quick)
-    ckpts = {m: checkpoint(m, work, budget, log=log) for m in METHODS}
+def build(work: Path, plan: Plan, workers: int = 2, log: Callable[[str], None] = print) -> dict[str, Any]:
+    budget, methods, levels = plan.budget, plan.methods, plan.levels
+    ckpts = {m: plan.checkpoints.get(m) or checkpoint(m, work, budget, log=log) for m in methods}
     seeds = [1000 * s + k for s in range(budget.seeds) for k in range(budget.episodes)]
-    jobs = [(ckpts[m], m, t, lv, sd, "ground_truth", 0.0, 0.0) for m in METHODS for t in TASKS for lv in LEVELS
+    jobs = [(ckpts[m], m, t, lv, sd, "ground_truth", 0.0, 0.0) for m in methods for t in TASKS for lv in levels
             for sd in seeds]
-    jobs += [(ckpts["funcanon"], "funcanon", t, "pose", sd, tr, nm, nd) for t in TASKS for sd in seeds
-             for tr, nm, nd in (("ground_truth", 0.005, 3.0), ("depth", 0.0, 0.0))]
+    robust_rows = plan.robustness and "funcanon" in methods
+    if robust_rows:
+        jobs += [(ckpts["funcanon"], "funcanon", t, "pose", sd, tr, nm, nd) for t in TASKS for sd in seeds
+                 for tr, nm, nd in (("ground_truth", 0.005, 3.0), ("depth", 0.0, 0.0))]
     log(f"{len(jobs)} episodes ...")
     t0 = time.perf_counter()
     with get_context("spawn").Pool(workers) as pool:
@@ -96,39 +131,52 @@ def build(work: Path, quick: bool, workers: int = 2, log: Callable[[str], None] 
     clean = [r for r in rows if r["tracker"] == "ground_truth" and r["noise_m"] == 0.0]
     table1 = {f"{m}/{t}/{lv}": cell([r for r in clean if (r["method"], r["task"], r["level"]) == (m, t, lv)],
                                     budget.seeds)
-              for m in METHODS for t in TASKS for lv in LEVELS}
-    table2 = {m: table1[f"{m}/water/category"] for m in METHODS}
+              for m in methods for t in TASKS for lv in levels}
+    table2 = {m: table1[f"{m}/{TABLE2}"] for m in methods if f"{m}/{TABLE2}" in table1}
     robust = {}
-    for t in TASKS:
-        robust[f"{t}/clean"] = table1[f"funcanon/{t}/pose"]
+    for t in TASKS if robust_rows else ():
+        if f"funcanon/{t}/pose" in table1:
+            robust[f"{t}/clean"] = table1[f"funcanon/{t}/pose"]
         robust[f"{t}/noise_5mm_3deg"] = cell([r for r in rows if r["task"] == t and r["noise_m"] > 0], budget.seeds)
         robust[f"{t}/depth"] = cell([r for r in rows if r["task"] == t and r["tracker"] == "depth"], budget.seeds)
-    return {"bench": "tables", "quick": quick, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-            "budget": budget.__dict__, "seconds": round(time.perf_counter() - t0, 1), "table1": table1,
-            "table2": table2, "robustness": robust,
+    return {"bench": "tables", "quick": budget == Budget.of(True),
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "budget": budget.__dict__,
+            "checkpoints": {m: str(p) for m, p in ckpts.items()}, "seconds": round(time.perf_counter() - t0, 1),
+            "table1": table1, "table2": table2, "robustness": robust,
             "failures": sorted({r["failure"] for r in rows if r["failure"]})}
 
 
+def _rate(c: dict[str, Any] | None, std: bool = True) -> str:
+    if c is None:
+        return "not run"
+    return f"{c['success_rate_mean']:.0%}" + (f" ± {c['success_rate_std']:.0%}" if std else "")
+
+
 def markdown(result: dict[str, Any]) -> str:
-    t1, lines = result["table1"], [f"# The paper's tables in sim ({result['date']}, quick={result['quick']})", ""]
+    t1, b = result["table1"], result["budget"]
+    lines = [f"# The paper's tables in sim ({result['date']}, quick={result['quick']})", "",
+             f"{b['episodes']} episodes x {b['seeds']} seeds per cell; data sets of {b['base_demos']} base "
+             f"demonstrations per task and {b['per_demo']} transfer per level, {b['train_steps']} training steps.", ""]
     lines += ["## Table I: success rate (mean ± std over seeds)", "",
               "| method | " + " | ".join(f"{t} {lv}" for t in TASKS for lv in LEVELS) + " |",
               "|---|" + "---|" * (len(TASKS) * len(LEVELS))]
-    for m in METHODS:
-        lines.append(f"| {m} | " + " | ".join(
-            f"{t1[f'{m}/{t}/{lv}']['success_rate_mean']:.0%} ± {t1[f'{m}/{t}/{lv}']['success_rate_std']:.0%}"
-            for t in TASKS for lv in LEVELS) + " |")
-    lines += ["", "## Table II: water at category level", "", "| method | Sub1-SR | Sub2-SR | SR |",
+    methods = [m for m in METHODS if any(k.startswith(f"{m}/") for k in t1)]
+    for m in methods:
+        lines.append(f"| {m} | " + " | ".join(_rate(t1.get(f"{m}/{t}/{lv}")) for t in TASKS for lv in LEVELS) + " |")
+    lines += ["", "## Table II: pour (Pick, Pour) at category level", "", "| method | Sub1-SR | Sub2-SR | SR |",
               "|---|---|---|---|"]
-    for m, c in result["table2"].items():
-        lines.append(f"| {m} | {c['subtask_success_rate'][0]:.0%} | {c['subtask_success_rate'][1]:.0%} | "
-                     f"{c['success_rate_mean']:.0%} |")
-    lines += ["", "## Robustness (FunCanon, pose level)", "", "| task | clean | 5 mm / 3° noise | depth tracker |",
-              "|---|---|---|---|"]
+    for m in methods:
+        c = result["table2"].get(m)
+        subs = [f"{s:.0%}" for s in c["subtask_success_rate"]] if c else ["not run"] * 2
+        lines.append(f"| {m} | {subs[0]} | {subs[1]} | {_rate(c, std=False)} |")
     rb = result["robustness"]
-    for t in TASKS:
-        lines.append(f"| {t} | " + " | ".join(f"{rb[f'{t}/{k}']['success_rate_mean']:.0%}"
-                                               for k in ("clean", "noise_5mm_3deg", "depth")) + " |")
+    lines += ["", "## Robustness (FunCanon, pose level)", ""]
+    if rb:
+        lines += ["| task | clean | 5 mm / 3° noise | depth tracker |", "|---|---|---|---|"]
+        lines += [f"| {t} | " + " | ".join(_rate(rb.get(f"{t}/{k}"), std=False)
+                                          for k in ("clean", "noise_5mm_3deg", "depth")) + " |" for t in TASKS]
+    else:
+        lines.append("not run")
     return "\n".join(lines) + "\n"
 
 
@@ -142,7 +190,10 @@ def chart(result: dict[str, Any], path: Path) -> None:
     cells = [f"{t}\n{lv}" for t in TASKS for lv in LEVELS]
     width = 0.8 / len(METHODS)
     for k, m in enumerate(METHODS):
-        vals = [result["table1"][f"{m}/{t}/{lv}"]["success_rate_mean"] for t in TASKS for lv in LEVELS]
+        cells_of = [result["table1"].get(f"{m}/{t}/{lv}") for t in TASKS for lv in LEVELS]
+        if not any(cells_of):
+            continue
+        vals = [c["success_rate_mean"] if c else np.nan for c in cells_of]  # a cell not run draws no bar
         ax.bar(np.arange(len(cells)) + k * width, vals, width, label=m)
     ax.set_xticks(np.arange(len(cells)) + 0.4 - width / 2, cells, fontsize=8)
     ax.set_ylabel("success rate")

@@ -35,6 +35,7 @@ class FrankaDriver:
         self.gripper_device = franky.Gripper(host) if gripper else None
         self.grasp_width_m, self.grasp_force_n = grasp_width_m, grasp_force_n
         self._closed: bool | None = None
+        self._grasping: object | None = None  # franky's future of the grasp in flight
         self.update_s = update_s
         self._sent: tuple[np.ndarray, np.ndarray] | None = None
         self._sent_at = 0.0
@@ -64,9 +65,20 @@ class FrankaDriver:
             return
         self._closed = closed
         if closed:
-            self.gripper_device.grasp_async(self.grasp_width_m, 0.05, self.grasp_force_n, epsilon_outer=0.08)
+            self._grasping = self.gripper_device.grasp_async(self.grasp_width_m, 0.05, self.grasp_force_n,
+                                                             epsilon_outer=0.08)
         else:
+            self._grasping = None
             self.gripper_device.open_async(0.05)
+
+    def holding(self, timeout_s: float = 3.0, empty_width_m: float = 0.002) -> bool:
+        """Whether the closed gripper holds something: it finished closing (waited for up to `timeout_s`) with the
+        fingers stopped at least `empty_width_m` apart (closed on nothing, they meet)."""
+        if self.gripper_device is None or not self._closed:
+            return False
+        if self._grasping is not None:
+            self._grasping.wait(timeout_s)  # type: ignore[attr-defined]
+        return float(self.gripper_device.width) >= empty_width_m
 
     def tick(self) -> None:
         """A real arm needs nothing per cycle."""

@@ -1,11 +1,13 @@
-"""Gateway service: POST /tasks runs an instruction on a robot (the sim) over the other services; GET /tasks/{id}
-and its server-sent event stream follow it; POST /tasks/{id}/cancel, POST /estop and POST /estop/reset stop it.
+"""Gateway service: POST /tasks runs an instruction on a robot (the sim, or a Franka) over the other services;
+GET /tasks/{id} and its server-sent event stream follow it; POST /tasks/{id}/cancel, POST /estop and POST
+/estop/reset stop it.
 Transport only: the task is services.gateway.runner, the control loop and safety layer funcanon.robot."""
 
 from __future__ import annotations
 
 import asyncio
 import json
+import math
 import threading
 from collections.abc import AsyncIterator
 from typing import Any, Literal
@@ -13,17 +15,39 @@ from typing import Any, Literal
 from fastapi import FastAPI, HTTPException
 from fastapi.responses import StreamingResponse
 from prometheus_client import Gauge
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, field_validator
 
 from services.common.app import create_service_app
 from services.gateway.runner import TERMINAL, Runner, Task
 from services.gateway.settings import GatewaySettings
 
 
+class ObjectPose(BaseModel):
+    position: list[float] = Field(min_length=3, max_length=3, description="m, in the robot's base frame")
+    quat_xyzw: list[float] = Field(min_length=4, max_length=4)
+
+    @field_validator("position", "quat_xyzw")
+    @classmethod
+    def finite(cls, v: list[float]) -> list[float]:
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError("must be finite numbers")
+        return v
+
+    @field_validator("quat_xyzw")
+    @classmethod
+    def unit(cls, v: list[float]) -> list[float]:
+        norm = math.sqrt(sum(x * x for x in v))
+        if norm < 1e-6:
+            raise ValueError("a quaternion of length 0 is no rotation")
+        return [x / norm for x in v]
+
+
 class SceneObject(BaseModel):
     name: str = Field(min_length=1, max_length=80)
     category: str = Field(min_length=1, max_length=80)
-    mesh_key: str = Field(pattern=r"^[0-9a-f]{64}$", description="the aligner's key of the object's mesh")
+    mesh_key: str = Field(pattern=r"^[0-9a-f]{64}$", description="the SHA-256 of the mesh file, the key the "
+                                                                 "aligner stores it under once POST /align had it")
+    pose: ObjectPose | None = Field(None, description="where the object stands, registered once (franka driver)")
 
 
 class SimOptions(BaseModel):
@@ -34,8 +58,8 @@ class SimOptions(BaseModel):
 
 class TaskRequest(BaseModel):
     instruction: str = Field(min_length=1, max_length=2000)
-    scene: list[SceneObject] | None = Field(None, description="the objects in front of a real robot; the sim driver "
-                                                              "brings its own scene")
+    scene: list[SceneObject] | None = Field(None, max_length=20, description="the objects in front of a real robot, "
+                                            "each with its pose; the sim driver brings its own scene")
     driver: Literal["sim", "franka"] = "sim"
     sim: SimOptions = SimOptions(task=None, level="pose", seed=0)
 
@@ -64,13 +88,17 @@ def create_app(settings: GatewaySettings | None = None) -> FastAPI:
     def create(req: TaskRequest) -> dict[str, Any]:
         """Start a task; answers its id at once (follow it with GET /tasks/{id})."""
         if req.driver == "franka":
-            raise HTTPException(422, "tasks on the franka driver need a pose tracker for the scene's objects, which "
-                                     "is not built yet: use the sim driver (funcanon.robot.franka drives the arm)")
+            if not req.scene or any(o.pose is None for o in req.scene):
+                raise HTTPException(422, "the franka driver needs the scene: every object with its name, category, "
+                                         "mesh_key and pose in the robot's base frame (nothing tracks them)")
+            if len({o.name for o in req.scene}) != len(req.scene):
+                raise HTTPException(422, "the scene's object names must differ")
         if estopped.is_set():
             raise HTTPException(409, "the e-stop is engaged: POST /estop/reset first")
         if len(running()) >= settings.max_tasks:
             raise HTTPException(409, f"a task is already running on the robot ({running()[0].id})")
-        task = Task(req.instruction, req.driver, req.sim.model_dump())
+        task = Task(req.instruction, req.driver, req.sim.model_dump(),
+                    [o.model_dump() for o in req.scene or []] if req.driver == "franka" else [])
         tasks[task.id] = task
         runner = runners[task.id] = Runner(task, settings, estopped)
         runner.start()

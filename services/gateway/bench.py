@@ -16,6 +16,7 @@ import numpy as np
 from funcanon.robot.control import Command, ControlLoop
 from funcanon.robot.safety import SafetyLayer
 from services.gateway.drivers import SimDriver
+from services.gateway.runner import TERMINAL
 from services.stack import down, load, up
 
 POUR = {"instruction": "pour water from the kettle into the cup", "sim": {"seed": 5}}  # issue 8's end-to-end task
@@ -28,7 +29,7 @@ def _task(url: str, body: dict[str, Any], during: Callable[[str], object] | None
     fired = False
     while time.monotonic() - t0 < timeout_s:
         task = httpx.get(f"{url}/tasks/{task_id}", timeout=10).json()
-        if task["status"] in ("succeeded", "failed", "cancelled"):
+        if task["status"] in TERMINAL:
             return task, time.monotonic() - t0
         if during is not None and not fired and task["step"] is not None:
             time.sleep(1.0)

@@ -1,40 +1,74 @@
-"""Drivers the gateway's tasks command. `sim`: a session of the sim service over gRPC, stepped in real time, one
-control cycle per `tick`. The real arm's driver is funcanon.robot.franka.FrankaDriver; tasks cannot run on it yet
-(POST /tasks answers 422), for want of a pose tracker for real objects."""
+"""Drivers the gateway's tasks command, each with the scene it sees. `sim`: a session of the sim service over gRPC,
+stepped in real time, one control cycle per `tick`; the sim knows where its objects are and checks the task.
+`franka`: a real Panda through funcanon.robot.franka.FrankaDriver, the objects' poses registered in the request
+(funcanon.robot.scene: nothing tracks them), and no check of the outcome."""
 
 from __future__ import annotations
 
 import contextlib
+from dataclasses import dataclass
 
 import grpc
 import numpy as np
 
+from funcanon.robot.franka import FrankaDriver
+from funcanon.robot.scene import RegisteredScene
+from funcanon.transfer import matrix
 from services.common.grpc_setup import KEEPALIVE
 from services.gen.funcanon.v1 import sim_pb2, sim_pb2_grpc
 
 PHYSICS_HZ = 240.0
-DRIVERS = ("sim",)
+
+
+@dataclass(frozen=True)
+class SceneItem:
+    """An object of the task's scene, as the aligner and the policy service know it."""
+
+    name: str
+    category: str
+    mesh_key: str
+
+
+@dataclass(frozen=True)
+class Observation:
+    """The hand and the objects (4 x 4 poses in the driver's frame) and what is held (None: nothing)."""
+
+    ee: np.ndarray
+    objects: dict[str, np.ndarray]
+    held: str | None
+
+
+def _pose(p: sim_pb2.Pose) -> np.ndarray:
+    return matrix(np.array(p.position), np.array(p.quaternion))
 
 
 class SimDriver:
     """One sim session: `tick` steps the physics by one control period (2 or 3 steps of 1/240 s at 100 Hz)."""
+
+    checks_success = True
 
     def __init__(self, target: str, task: str, level: str = "pose", seed: int = 0, rate_hz: float = 100.0,
                  categories: dict[str, str] | None = None, timeout_s: float = 30.0) -> None:
         self.channel = grpc.insecure_channel(target, options=KEEPALIVE)
         self.stub = sim_pb2_grpc.SimServiceStub(self.channel)
         self.timeout = timeout_s
-        self.first = self.stub.Reset(sim_pb2.ResetRequest(task=task, level=level, seed=seed,
-                                                          categories=categories or {}), timeout=60)
-        self.session = self.first.session_id
+        first = self.stub.Reset(sim_pb2.ResetRequest(task=task, level=level, seed=seed, categories=categories or {}),
+                                timeout=60)
+        self.session = first.session_id
+        self.scene = [SceneItem(o.name, o.category, o.mesh_key) for o in first.objects]
         self.per_tick, self._owed = PHYSICS_HZ / rate_hz, 0.0
         self._target: sim_pb2.Pose | None = None
 
-    def observe(self) -> sim_pb2.Observation:
-        return self.stub.Observe(sim_pb2.SessionRequest(session_id=self.session), timeout=self.timeout)
+    def observe(self) -> Observation:
+        o = self.stub.Observe(sim_pb2.SessionRequest(session_id=self.session), timeout=self.timeout)
+        return Observation(_pose(o.ee), {s.name: _pose(s.pose) for s in o.objects}, o.held or None)
+
+    def observe_grasp(self, name: str) -> Observation:
+        """What the sim sees once the gripper closed for a grasp of `name` (the physics says what it holds)."""
+        return self.observe()
 
     def pose(self) -> tuple[np.ndarray, np.ndarray]:
-        ee = self.observe().ee
+        ee = self.stub.Observe(sim_pb2.SessionRequest(session_id=self.session), timeout=self.timeout).ee
         return np.array(ee.position), np.array(ee.quaternion)
 
     def command(self, position: np.ndarray, quat: np.ndarray) -> None:
@@ -66,3 +100,46 @@ class SimDriver:
         with contextlib.suppress(grpc.RpcError):
             self.stub.Close(sim_pb2.SessionRequest(session_id=self.session), timeout=5)
         self.channel.close()
+
+
+class FrankaTaskDriver:
+    """A real arm and a registered scene: an object the gripper closes on (the fingers stop apart) moves with the
+    hand until it opens. No sensor checks the task, so `success` says nothing."""
+
+    checks_success = False
+
+    def __init__(self, arm: FrankaDriver, scene: list[SceneItem], poses: dict[str, np.ndarray]) -> None:
+        self.arm, self.scene, self.objects = arm, scene, RegisteredScene(poses)
+
+    def _ee(self) -> np.ndarray:
+        return matrix(*self.arm.pose())
+
+    def observe(self) -> Observation:
+        ee = self._ee()
+        return Observation(ee, {n: self.objects.pose(n, ee) for n in self.objects.names}, self.objects.held)
+
+    def observe_grasp(self, name: str) -> Observation:
+        """Once the gripper closed for a grasp of `name`: held if the fingers stopped on something."""
+        if self.objects.held is None and self.arm.holding():
+            self.objects.grasp(name, self._ee())
+        return self.observe()
+
+    def pose(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.arm.pose()
+
+    def command(self, position: np.ndarray, quat: np.ndarray) -> None:
+        self.arm.command(position, quat)
+
+    def gripper(self, closed: bool) -> None:
+        if not closed:
+            self.objects.release(self._ee())
+        self.arm.gripper(closed)
+
+    def tick(self) -> None:
+        self.arm.tick()
+
+    def success(self) -> tuple[list[bool], str]:
+        return [], "no sensor checks the outcome on the franka driver"
+
+    def close(self) -> None:
+        self.arm.close()

@@ -20,18 +20,19 @@ import numpy as np
 
 from funcanon.policy.chunking import ChunkFollower
 from funcanon.robot.control import ControlLoop, StreamClosed, chunk_targets, interpolate, relative_pose
+from funcanon.robot.franka import FrankaDriver
 from funcanon.robot.safety import Limits, SafetyLayer
 from funcanon.schemas import GRIPPER
 from funcanon.sim.tasks import scene_categories
 from funcanon.transfer import matrix
 from services.common.grpc_setup import KEEPALIVE
-from services.gateway.drivers import SimDriver
+from services.gateway.drivers import FrankaTaskDriver, SceneItem, SimDriver
 from services.gateway.settings import GatewaySettings
-from services.gen.funcanon.v1 import policy_pb2, policy_pb2_grpc, sim_pb2
+from services.gen.funcanon.v1 import policy_pb2, policy_pb2_grpc
 
 log = logging.getLogger("funcanon.gateway")
 TASK_OF_VERB = {"pour": "pour", "water": "water", "place": "put_in", "insert": "put_in"}  # the sim task a plan needs
-TERMINAL = ("succeeded", "failed", "cancelled")
+TERMINAL = ("succeeded", "completed", "failed", "cancelled")  # completed: ran to its end, no sensor checked it
 POLICY_HZ = 10.0  # the rate of a chunk's poses
 OBS_HORIZON = 2
 CARRIED_OUT = 8  # poses of each chunk carried out before the next is asked for
@@ -46,6 +47,7 @@ class Task:
     instruction: str
     driver: str
     sim: dict[str, Any]
+    scene: list[dict[str, Any]] = field(default_factory=list)  # the franka driver's objects, with their poses
     id: str = field(default_factory=lambda: uuid.uuid4().hex[:16])
     status: str = "queued"
     step: int | None = None
@@ -68,10 +70,6 @@ class Task:
                 "subtask_success": self.subtask_success, "events": self.events}
 
 
-def _pose(p: sim_pb2.Pose) -> np.ndarray:
-    return matrix(np.array(p.position), np.array(p.quaternion))
-
-
 class Runner:
     """Runs one task in its own thread. `loop` is the task's control loop while it runs (the e-stop reaches it)."""
 
@@ -91,19 +89,34 @@ class Runner:
         self.task.status, self.task.failure = status, failure
         self.task.event("status", status=status, failure=failure)
 
+    def _driver(self) -> SimDriver | FrankaTaskDriver:
+        """The task's robot and scene: a sim session with the scene the instruction names, or the real arm."""
+        if self.task.driver == "franka":
+            try:
+                arm = FrankaDriver(self.s.franka_host, self.s.franka_realtime_ignore, self.s.franka_dynamics_factor)
+            except Exception as e:  # franky's network and control errors have no common base
+                raise TaskFailed(f"could not connect to the Franka at {self.s.franka_host}: {e}") from None
+            items = [SceneItem(o["name"], o["category"], o["mesh_key"]) for o in self.task.scene]
+            return FrankaTaskDriver(arm, items, {o["name"]: matrix(np.array(o["pose"]["position"]),
+                                                                   np.array(o["pose"]["quat_xyzw"]))
+                                                 for o in self.task.scene})
+        plan = self._decompose(None)
+        task_name = self.task.sim.get("task") or TASK_OF_VERB.get(plan[-1]["action"])
+        if task_name is None:
+            raise TaskFailed(f"the sim has no task for the verb '{plan[-1]['action']}'")
+        return SimDriver(self.s.sim_target, task_name, self.task.sim.get("level", "pose"),
+                         int(self.task.sim.get("seed", 0)), self.s.rate_hz, scene_categories(task_name, plan))
+
     def run(self) -> None:
-        driver: SimDriver | None = None
+        driver: SimDriver | FrankaTaskDriver | None = None
         outcome: tuple[str, str | None] = ("failed", "internal error: the task ended without an outcome")
         try:
             self._set("running")
-            plan = self._decompose(None)
-            task_name = self.task.sim.get("task") or TASK_OF_VERB.get(plan[-1]["action"])
-            if task_name is None:
-                raise TaskFailed(f"the sim has no task for the verb '{plan[-1]['action']}'")
-            driver = SimDriver(self.s.sim_target, task_name, self.task.sim.get("level", "pose"),
-                               int(self.task.sim.get("seed", 0)), self.s.rate_hz, scene_categories(task_name, plan))
-            scene = {o.name: o for o in driver.first.objects}
-            self.task.plan = plan = self._decompose([o.category for o in scene.values()])
+            driver = self._driver()
+            scene = {o.name: o for o in driver.scene}
+            # the sim names its objects by category; a real scene's names are the user's
+            words = [o.category for o in driver.scene] if isinstance(driver, SimDriver) else list(scene)
+            self.task.plan = plan = self._decompose(words)
             self.task.event("plan", steps=plan, scene={n: o.category for n, o in scene.items()})
             self.loop = ControlLoop(driver, SafetyLayer(self._limits()), self.s.rate_hz, self.s.watchdog_ms)
             self.loop.start()
@@ -115,7 +128,13 @@ class Runner:
             self._hold_gripper(self.loop.last_command_closed(), 1.0)  # let the liquid or the object settle
             self.task.subtask_success, why = driver.success()
             ok = bool(self.task.subtask_success and self.task.subtask_success[-1])
-            outcome = ("succeeded", None) if ok else ("failed", f"the task's success check failed in the sim: {why}")
+            if not driver.checks_success:
+                outcome = ("completed", None)
+                self.task.event("unchecked", reason=why)
+            elif ok:
+                outcome = ("succeeded", None)
+            else:
+                outcome = ("failed", f"the task's success check failed in the sim: {why}")
         except (TaskFailed, StreamClosed) as e:
             outcome = ("cancelled" if self.task.cancel.is_set() else "failed", str(e))
         except grpc.RpcError as e:
@@ -142,8 +161,10 @@ class Runner:
 
     def _limits(self) -> Limits:
         s = self.s
-        return Limits(s.workspace_min, s.workspace_max, s.max_velocity, s.max_acceleration,
-                      s.max_rotational_velocity, s.max_rotational_acceleration)
+        box = (s.franka_workspace_min, s.franka_workspace_max) if self.task.driver == "franka" else \
+            (s.workspace_min, s.workspace_max)
+        return Limits(*box, s.max_velocity, s.max_acceleration, s.max_rotational_velocity,
+                      s.max_rotational_acceleration)
 
     def _decompose(self, scene: list[str] | None) -> list[dict[str, Any]]:
         r = self.http.post(f"{self.s.decomposer_url}/decompose",
@@ -152,7 +173,7 @@ class Runner:
             raise TaskFailed(f"the decomposer refused the instruction: {r.json().get('detail', r.text)}")
         return list(r.json()["steps"])
 
-    def _frame(self, obj: sim_pb2.ObjectState, verb: str, role: str) -> np.ndarray:
+    def _frame(self, obj: SceneItem, verb: str, role: str) -> np.ndarray:
         r = self.http.post(f"{self.s.aligner_url}/align", data={"mesh_key": obj.mesh_key, "action": verb,
                                                                  "role": role, "category": obj.category})
         if r.status_code != 200:
@@ -183,7 +204,7 @@ class Runner:
         self._wait_idle()
         self.loop.end_stream()
 
-    def _step(self, step: dict[str, Any], driver: SimDriver, scene: dict[str, sim_pb2.ObjectState],
+    def _step(self, step: dict[str, Any], driver: SimDriver | FrankaTaskDriver, scene: dict[str, SceneItem],
               grasp: np.ndarray | None) -> np.ndarray | None:
         """One plan step closed loop; returns the grasp transform (measured when a grasp closes)."""
         assert self.loop is not None
@@ -216,13 +237,13 @@ class Runner:
 
         def observe() -> np.ndarray:  # the object's frame in the world; the relative pose goes into the history
             state = driver.observe()
-            objects = {o.name: o for o in state.objects}
-            o_world = _pose(objects[obj_name].pose) @ o_frame
-            a_world = _pose(state.ee) if actor is None else _pose(objects[actor_name].pose) @ a_frame
+            o_world = state.objects[obj_name] @ o_frame
+            a_world = state.ee if actor is None else state.objects[actor_name] @ a_frame
             history.append(relative_pose(o_world, a_world))
             return o_world
 
         t0, k = time.monotonic(), 0
+        hand_from = driver.observe().ee[:3, 3]
         follower = ChunkFollower(CARRIED_OUT)
         latencies: list[float] = []
         o_world = observe()
@@ -267,14 +288,14 @@ class Runner:
         self.loop.end_stream()
         self.task.event("step_done", step=step["step"], chunks=k, leaps=follower.leaps,
                         seconds=round(time.monotonic() - t0, 2), chunk_ms_p50=round(float(np.median(latencies)), 1),
-                        chunk_ms_max=round(max(latencies), 1))
+                        chunk_ms_max=round(max(latencies), 1), hand_from=np.round(hand_from, 3).tolist(),
+                        hand_to=np.round(driver.observe().ee[:3, 3], 3).tolist())  # m, in the driver's frame
         if verb == "grasp":  # a grasp ends closed, as a place ends open
             self._hold_gripper(True, 0.4)
-            state = driver.observe()
+            state = driver.observe_grasp(obj_name)
             if state.held != obj_name:
                 raise TaskFailed(f"step {step['step']}: the grasp of the {obj.category} did not hold")
-            held = {o.name: o for o in state.objects}[obj_name]
-            return np.asarray(np.linalg.inv(_pose(held.pose)) @ _pose(state.ee))
+            return np.asarray(np.linalg.inv(state.objects[obj_name]) @ state.ee)
         if verb in ("place", "insert", "stack"):
             self._hold_gripper(False, 0.3)
         return grasp

@@ -1,4 +1,5 @@
-"""Gateway settings (FUNCANON_ prefix): where the other services are, the control rate and the safety limits."""
+"""Gateway settings (FUNCANON_ prefix): where the other services are, the control rate, the safety limits and the
+real arm."""
 
 from __future__ import annotations
 
@@ -17,9 +18,14 @@ class GatewaySettings(ServiceSettings):
     step_limit_s: float = 20.0  # wall-clock limit of one plan step
     lead_s: float = 0.4  # ask for the next chunk when this much of the current one is left
     max_tasks: int = 1  # tasks running at once (one robot)
-    workspace_min: tuple[float, float, float] = (-0.30, -0.55, 0.0)
+    workspace_min: tuple[float, float, float] = (-0.30, -0.55, 0.0)  # m, the sim's world frame
     workspace_max: tuple[float, float, float] = (0.45, 0.55, 0.75)
     max_velocity: float = 1.7  # m/s (libfranka's Panda limits)
     max_acceleration: float = 13.0
     max_rotational_velocity: float = 2.5
     max_rotational_acceleration: float = 25.0
+    franka_host: str = "172.16.0.2"  # the robot's control box (tasks with "driver": "franka")
+    franka_realtime_ignore: bool = False  # libfranka's RealtimeConfig.Ignore: simulators and test benches only
+    franka_dynamics_factor: float = 0.1  # franky's share of the Panda's velocity, acceleration and jerk limits
+    franka_workspace_min: tuple[float, float, float] = (0.25, -0.55, 0.0)  # m, the robot's base frame (the sim's
+    franka_workspace_max: tuple[float, float, float] = (1.0, 0.55, 0.75)  # box: its Panda stands at x = -0.55)

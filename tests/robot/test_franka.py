@@ -6,8 +6,6 @@ the stream stops."""
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 
@@ -17,6 +15,7 @@ import pytest
 from funcanon.robot.control import Command, ControlLoop
 from funcanon.robot.franka import FrankaDriver
 from funcanon.robot.safety import Limits, SafetyLayer
+from tests.servers import franky_sim, franky_sim_address
 
 
 class Recording(FrankaDriver):
@@ -33,18 +32,8 @@ class Recording(FrankaDriver):
 
 @pytest.fixture(scope="module")
 def host() -> Iterator[str]:
-    address = f"127.0.{os.getpid() % 200 + 20}.{os.getpid() % 250 + 2}"  # a loopback address of its own
-    server = subprocess.Popen([sys.executable, "-m", "franky_sim.run_server", "--simulator", "mujoco",
-                               "--hostname", address], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    assert server.stdout is not None
-    deadline = time.monotonic() + 120
-    for line in server.stdout:
-        if "Connect to the server" in line or time.monotonic() > deadline:
-            break
-    assert server.poll() is None, "franky-sim did not start"
-    yield address
-    server.terminate()
-    server.wait(20)
+    with franky_sim(franky_sim_address()) as address:
+        yield address
 
 
 def test_the_loop_drives_the_arm_under_the_safety_layer_and_holds_when_the_stream_stops(host: str) -> None:
