@@ -151,13 +151,14 @@ def _registered_scene(url: str) -> list[dict[str, Any]]:
     from funcanon.objects.families import make_object
 
     scene = []
-    for name, seed, xy in (("kettle", 8, (0.5, -0.12)), ("cup", 0, (0.55, 0.18))):
+    # where the sim's objects stand seen from its Panda's base (on the table top, 0.40-0.75 m out, 0.3 m aside)
+    for name, seed, xy in (("kettle", 8, (0.65, -0.12)), ("cup", 0, (0.6, 0.2))):
         data = make_object(name, seed).mesh.export(file_type="obj").encode()
         r = httpx.post(url + "/align", data={"action": "grasp", "role": "passive", "category": name},
                        files={"file": (f"{name}.obj", data)}, timeout=120)
         assert r.status_code == 200, r.text
         scene.append({"name": name, "category": name, "mesh_key": hashlib.sha256(data).hexdigest(),
-                      "pose": {"position": [*xy, 0.12], "quat_xyzw": [0, 0, 0, 1]}})
+                      "pose": {"position": [*xy, 0.0], "quat_xyzw": [0, 0, 0, 1]}})
     return scene
 
 
@@ -183,10 +184,10 @@ def test_a_task_on_the_franka_driver_drives_the_arm_over_libfranka(stack: tuple[
         done = next(e for e in task["events"] if e["event"] == "step_done")
         kettle = np.array(body["scene"][0]["pose"]["position"])
         assert done["chunks"] >= 1
-        # by 5 cm or more (0.43 -> 0.31 m in the runs seen: franky-sim's arm, at 0.3 of the Panda's dynamics, is
-        # far slower than the sim's, and the policy's grasp ends its step before the hand is down at the handle)
+        # by 10 cm or more (0.54 -> 0.29 m in the runs seen: the grasp ends its step with the hand some 15 cm above
+        # the handle, franky-sim's arm at 0.3 of the Panda's dynamics being slower than the sim's)
         assert np.linalg.norm(np.subtract(done["hand_from"], kettle)) - np.linalg.norm(
-            np.subtract(done["hand_to"], kettle)) > 0.05, done
+            np.subtract(done["hand_to"], kettle)) > 0.1, done
 
 
 def test_a_policy_worker_killed_mid_task_never_leaves_it_running(stack: tuple[str, list[Service], Path]) -> None:

@@ -99,18 +99,25 @@ def _c_handle(rng: np.random.Generator, attach_r: float, z_lo: float, z_hi: floa
     return tube(path, thick, "handle", aspect=aspect), params
 
 
-def _spout(rng: np.random.Generator, body: Part, attach_r: float, z0: float, length: float, elev: float, r0: float,
-           r1: float, wall: float) -> tuple[Part, dict[str, float | str]]:
-    """A hollow tapered spout leaving the body at height z0 on the -x side, rising at `elev` rad; the body's wall
-    is pierced where the spout's bore passes through it, so liquid can run out through the spout."""
+def _spout(rng: np.random.Generator, body: dict[str, float | str], attach_r: float, z0: float, length: float,
+           elev: float, r0: float, r1: float, wall: float) -> tuple[Part, dict[str, float | str]]:
+    """A hollow tapered spout leaving the body (made from its `params`) at height z0 on the -x side, rising at
+    `elev` rad; the body's wall is pierced where the spout's bore passes through it, and only there, so liquid
+    can run out through the spout and nowhere else."""
     s = np.linspace(0, 1, 12)
     start = np.array([-(attach_r - 0.4 * r0), 0.0, z0])  # from just inside the wall
     direction = np.array([-np.cos(elev), 0.0, np.sin(elev)])
     path = start + (length + 0.4 * r0) * s[:, None] * direction
     radii = r0 + (r1 - r0) * s
     part = tube(path, radii, "spout", inner=np.maximum(radii - wall, 0.3 * radii))
-    through = start + np.linspace(0.0, 1.4 * r0, 6)[:, None] * direction
-    part = combine([pierce(body, through), part])
+    # the bore where it crosses the wall: its axis and a ring just inside the tube's outer radius around it
+    axis = start + np.linspace(0.0, 1.4 * r0, 6)[:, None] * direction
+    side, up = np.array([0.0, 1.0, 0.0]), np.cross(direction, [0.0, 1.0, 0.0])
+    ring = [0.9 * r0 * (np.cos(a) * side + np.sin(a) * up) for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)]
+    through = np.concatenate([axis, *[axis + v for v in ring]])
+    rise = 1.4 * r0 * np.sin(elev)
+    walls = _vessel_body(body, pierced=(z0 - 1.1 * r0, z0 + rise + 1.1 * r0))
+    part = combine([pierce(walls, through), part])
     return part, {"spout_length": length, "spout_angle": elev, "spout_height": z0, "spout_r0": r0, "spout_r1": r1}
 
 
@@ -130,12 +137,19 @@ SOLID = {"grasp/passive": ["body"], "place/active": ["base"], "stack/active": ["
          "push/passive": ["body"]}
 
 
+def _vessel_body(params: dict[str, float | str], pierced: tuple[float, float] | None = None) -> Part:
+    """The open vessel of `_vessel_with`'s parameters, its wall ready to be pierced between `pierced` heights."""
+    p = {k: float(v) for k, v in params.items() if k in ("radius_bottom", "radius_top", "height", "wall", "bulge")}
+    profile = _cylinder_profile(p["radius_bottom"], p["radius_top"], p["height"], p["bulge"])
+    return vessel(profile, p["wall"], rim_band=0.1 * p["height"], pierced=pierced)
+
+
 def _vessel_with(rng: np.random.Generator, r_bottom: float, r_top: float, h: float, bulge: float = 0.0
                  ) -> tuple[Part, dict[str, float | str], float]:
     wall = _u(rng, 0.0025, 0.006)
-    profile = _cylinder_profile(r_bottom, r_top, h, bulge)
-    part = vessel(profile, wall, rim_band=0.1 * h)
-    return part, {"radius_bottom": r_bottom, "radius_top": r_top, "height": h, "wall": wall, "bulge": bulge}, wall
+    params: dict[str, float | str] = {"radius_bottom": r_bottom, "radius_top": r_top, "height": h, "wall": wall,
+                                      "bulge": bulge}
+    return _vessel_body(params), params, wall
 
 
 @family("mug", HANDLED)
@@ -167,21 +181,22 @@ def teacup(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
 @family("pitcher", SPOUTED)
 def pitcher(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
     r, h = _u(rng, 0.045, 0.065), _u(rng, 0.16, 0.24)
-    body, params, wall = _vessel_with(rng, r, r * _u(rng, 0.9, 1.05), h)
+    _, params, wall = _vessel_with(rng, r, r * _u(rng, 0.9, 1.05), h)
     handle, hp = _c_handle(rng, r, h * _u(rng, 0.3, 0.45), h * _u(rng, 0.8, 0.9), r, reach=(0.35, 0.5))
     r_lip = r * _u(rng, 0.25, 0.35)
-    spouted, sp = _spout(rng, body, r, h * 0.9, r * _u(rng, 0.35, 0.6), _u(rng, 0.3, 0.6), r_lip, r_lip * 0.8, wall)
+    spouted, sp = _spout(rng, params, r, h * 0.9, r * _u(rng, 0.35, 0.6), _u(rng, 0.3, 0.6), r_lip, r_lip * 0.8,
+                         wall)
     return combine([spouted, handle]), {**params, **hp, **sp}
 
 
 def _spouted_vessel(rng: np.random.Generator, r_bottom: float, r_top: float, h: float, bulge: float,
                     spout_len: tuple[float, float], spout_h: tuple[float, float], spout_angle: tuple[float, float],
                     spout_r: tuple[float, float], handle_z: tuple[float, float]) -> tuple[Part, dict[str, float | str]]:
-    body, params, wall = _vessel_with(rng, r_bottom, r_top, h, bulge)
+    _, params, wall = _vessel_with(rng, r_bottom, r_top, h, bulge)
     z_s = h * _u(rng, *spout_h)
     r_at = float(np.interp(z_s, [0, h], [r_bottom, r_top])) + bulge * float(np.sin(np.pi * z_s / h))
     r0 = _u(rng, *spout_r)
-    spouted, sp = _spout(rng, body, r_at, z_s, h * _u(rng, *spout_len), _u(rng, *spout_angle), r0,
+    spouted, sp = _spout(rng, params, r_at, z_s, h * _u(rng, *spout_len), _u(rng, *spout_angle), r0,
                          r0 * _u(rng, 0.45, 0.7), min(wall, 0.3 * r0))
     z_lo, z_hi = h * handle_z[0], h * handle_z[1]
     r_h = float(np.interp((z_lo + z_hi) / 2, [0, h], [r_bottom, r_top])) + bulge * 0.9

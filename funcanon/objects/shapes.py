@@ -8,12 +8,14 @@ are kept as point sets; their hulls are built only when asked for.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from typing import cast
 
 import numpy as np
 import trimesh
+
+PIERCED_SECTORS = 72  # a wall band that a hole goes through: 5 degree pieces (6 mm at a 7 cm radius)
 
 PART_LABELS: tuple[str, ...] = ("body", "handle", "spout", "rim", "interior", "base", "top", "shelf", "stem")
 
@@ -71,11 +73,12 @@ def _hull(points: np.ndarray) -> trimesh.Trimesh | None:
 
 
 def revolve(profile: Sequence[tuple[float, float]], seg_labels: Sequence[str], sections: int = 48,
-            solids: Sequence[np.ndarray] = (), solid_sectors: int = 16) -> Part:
+            solids: Sequence[np.ndarray] = (), solid_sectors: int | Sequence[int] = 16) -> Part:
     """Surface of revolution about z of a polyline of (r, z) points; segment i gets seg_labels[i].
 
     A closed vessel starts and ends on the axis (r = 0). `solids` are convex (r, z) cross-sections of the
-    solid (wall bands, the floor); each is revolved in `solid_sectors` convex pieces for the physics engine.
+    solid (wall bands, the floor); each is revolved in `solid_sectors` convex pieces for the physics engine (one
+    count for all, or one per solid).
     """
     prof = np.asarray(profile, dtype=float)
     n = len(prof)
@@ -104,13 +107,14 @@ def revolve(profile: Sequence[tuple[float, float]], seg_labels: Sequence[str], s
     mesh = trimesh.Trimesh(np.array(verts), np.array(faces), process=False)
     mesh.fix_normals()
     convex = []
-    for section in solids:
+    counts = [solid_sectors] * len(solids) if isinstance(solid_sectors, int) else list(solid_sectors)
+    for section, sectors in zip(solids, counts, strict=True):
         sec = np.asarray(section, dtype=float)
         if _holds_axis(sec):  # a convex section along the axis revolves into one convex solid (a floor disc)
             convex.append(np.array([(r * np.cos(t), r * np.sin(t), z) for r, z in sec for t in theta]))
             continue
-        for j in range(solid_sectors):
-            t0, t1 = 2 * np.pi * j / solid_sectors, 2 * np.pi * (j + 1.05) / solid_sectors
+        for j in range(sectors):
+            t0, t1 = 2 * np.pi * j / sectors, 2 * np.pi * (j + 1.05) / sectors
             convex.append(np.array([(r * np.cos(t), r * np.sin(t), z) for r, z in section
                                     for t in (t0, (t0 + t1) / 2, t1)]))
     return Part(mesh, np.array(labels), convex)
@@ -123,13 +127,16 @@ def _holds_axis(section: np.ndarray) -> bool:
                 and np.any((section[:, 0] < 1e-9) & (z >= z.max() - 1e-12)))
 
 
-def _straight_runs(r_out: np.ndarray, r_in: np.ndarray, zs: np.ndarray, start: int, tolerance: float) -> list[int]:
+def _straight_runs(r_out: np.ndarray, r_in: np.ndarray, zs: np.ndarray, start: int, tolerance: float,
+                   forced: Collection[int] = ()) -> list[int]:
     """Indices from `start` that cut a wall profile into runs along which both sides stay within `tolerance` (m)
-    of a straight line: each run is one convex band (fewer collision pieces, the same wall to 0.5 mm)."""
+    of a straight line: each run is one convex band (fewer collision pieces, the same wall to 0.5 mm). A run
+    always ends at a `forced` index."""
     cuts, k = [start], start
     while k < len(zs) - 1:
         m = k + 1
-        while m + 1 < len(zs) and all(_off_line(side, zs, k, m + 1) <= tolerance for side in (r_out, r_in)):
+        while m + 1 < len(zs) and m not in forced and all(_off_line(side, zs, k, m + 1) <= tolerance
+                                                          for side in (r_out, r_in)):
             m += 1
         cuts.append(m)
         k = m
@@ -144,17 +151,21 @@ def _off_line(r: np.ndarray, z: np.ndarray, a: int, b: int) -> float:
     return float(np.abs(rel[:, 0] * d[1] - rel[:, 1] * d[0]).max() / max(np.linalg.norm(d), 1e-12))
 
 
-def vessel(outer: Sequence[tuple[float, float]], thickness: float, rim_band: float, sections: int = 48) -> Part:
+def vessel(outer: Sequence[tuple[float, float]], thickness: float, rim_band: float, sections: int = 48,
+           pierced: tuple[float, float] | None = None) -> Part:
     """A hollow open vessel from its outer wall profile [(r, z)] (bottom to top, first point at z = 0).
 
     Faces are labelled base (outer bottom), body (outer wall), rim (the top of the wall and a band of
     `rim_band` below it, inside and out) and interior (inner wall and floor). Convex pieces: the floor
-    and the wall, band by band and sector by sector.
+    and the wall, band by band and sector by sector. `pierced` (z from, to) is where a hole will be cut (a
+    spout's bore, `pierce`): the wall is cut at those heights and revolved in narrow sectors between them, so
+    the hole takes out little more than the bore, not a sector of the wall from floor to rim.
     """
     out = np.asarray(outer, dtype=float)
     h = out[-1, 1]
     z_band = h - rim_band
-    zs = np.unique(np.concatenate([out[:, 1], [z_band, thickness]]))
+    hole = [] if pierced is None else [float(np.clip(z, thickness, h)) for z in pierced]
+    zs = np.unique(np.concatenate([out[:, 1], [z_band, thickness], hole]))
     zs = zs[(zs >= 0) & (zs <= h)]
     r_out = np.interp(zs, out[:, 1], out[:, 0])
     r_in = np.maximum(r_out - thickness, thickness)
@@ -173,10 +184,13 @@ def vessel(outer: Sequence[tuple[float, float]], thickness: float, rim_band: flo
     labels.append("interior")
     solids = [np.array([(0, 0), (r_out[0], 0), (r_in[np.searchsorted(zs, thickness)], thickness), (0, thickness)])]
     first = int(np.searchsorted(zs, thickness, side="right")) - 1  # the band the floor's top lies in
-    cuts = _straight_runs(r_out, r_in, zs, max(first, 0), tolerance=5e-4)
+    forced = {int(np.searchsorted(zs, z)) for z in hole}
+    cuts = _straight_runs(r_out, r_in, zs, max(first, 0), tolerance=5e-4, forced=forced)
+    sectors = [16]  # the floor's
     for k, m in itertools.pairwise(cuts):
         solids.append(np.array([(r_out[k], zs[k]), (r_out[m], zs[m]), (r_in[m], zs[m]), (r_in[k], zs[k])]))
-    return revolve(prof, labels, sections, solids)
+        sectors.append(PIERCED_SECTORS if hole and hole[0] - 1e-9 <= zs[k] < hole[1] - 1e-9 else 16)
+    return revolve(prof, labels, sections, solids, sectors)
 
 
 def _frames(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -61,3 +61,26 @@ def test_handle_direction_follows_the_yaw_convention() -> None:
 def test_unknown_category() -> None:
     with pytest.raises(ValueError, match="unknown category 'spaceship'"):
         make_object("spaceship")
+
+
+@pytest.mark.parametrize("category", ["kettle", "teapot", "watering can", "pitcher"])
+def test_a_spouted_vessel_is_open_at_its_spout_and_walled_everywhere_else(category: str) -> None:
+    """The bore through the wall is open; the wall below it, on the spout's side, holds the liquid."""
+    from scipy.spatial import Delaunay
+
+    o = make_object(category, 0)
+    p = {k: float(v) for k, v in o.params.items() if not isinstance(v, str)}
+    hulls = [Delaunay(h.vertices) for h in o.part.convex_meshes()]
+    spout = o.mesh.vertices[np.unique(o.mesh.faces[o.labels == "spout"].reshape(-1))]
+    d = spout[:, :2].mean(0) - np.asarray(o.axis_xy)
+    d /= np.linalg.norm(d)
+
+    def in_wall(z: float) -> bool:
+        h = p["height"]
+        r = p["radius_bottom"] + (p["radius_top"] - p["radius_bottom"]) * z / h + p["bulge"] * np.sin(np.pi * z / h)
+        q = np.array([*(np.asarray(o.axis_xy) + (r - p["wall"] / 2) * d), z])
+        return any(hull.find_simplex(q[None])[0] >= 0 for hull in hulls)
+
+    below = np.linspace(p["wall"] + 0.004, p["spout_height"] - 1.3 * p["spout_r0"], 5)
+    assert all(in_wall(z) for z in below), [round(z, 3) for z in below if not in_wall(z)]
+    assert not in_wall(p["spout_height"] + 0.3 * p["spout_r0"])

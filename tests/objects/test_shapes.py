@@ -30,6 +30,25 @@ def test_pierce_opens_the_wall_where_the_points_are() -> None:
     assert opened.mesh is body.mesh  # the visual mesh is unchanged
 
 
+def test_a_wall_made_to_be_pierced_loses_only_the_hole() -> None:
+    """A bug fixed: a straight wall is one band from floor to rim, so piercing it for a spout took out a sector of
+    wall 22 degrees wide and as tall as the vessel, and the liquid ran out at the floor (kettles, watering cans)."""
+    from scipy.spatial import Delaunay
+
+    body = vessel([(0.05, 0.0), (0.05, 0.12)], thickness=0.004, rim_band=0.012, pierced=(0.05, 0.07))
+    hole = np.array([[-0.048, 0.0, 0.06], [-0.052, 0.0, 0.06]])
+    opened = pierce(body, hole)
+
+    def walled(points: np.ndarray, part: object) -> np.ndarray:
+        hulls = [Delaunay(c) for c in part.convex]  # type: ignore[attr-defined]
+        return np.array([any(h.find_simplex(q[None])[0] >= 0 for h in hulls) for q in points])
+
+    above_below = np.array([[-0.048, 0.0, z] for z in (0.01, 0.03, 0.045, 0.075, 0.09, 0.11)])
+    beside = np.array([[-0.048 * np.cos(a), 0.048 * np.sin(a), 0.06] for a in (-0.3, 0.3)])
+    assert walled(above_below, opened).all() and walled(beside, opened).all()
+    assert not walled(hole, opened).any() and 1 <= len(body.convex) - len(opened.convex) <= 2
+
+
 def test_a_straight_wall_is_one_band_and_a_curved_one_follows_its_curve() -> None:
     from scipy.spatial import Delaunay
 
