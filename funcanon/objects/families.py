@@ -144,12 +144,16 @@ def _vessel_body(params: dict[str, float | str], pierced: tuple[float, float] | 
     return vessel(profile, p["wall"], rim_band=0.1 * p["height"], pierced=pierced)
 
 
+def _vessel_params(rng: np.random.Generator, r_bottom: float, r_top: float, h: float, bulge: float = 0.0
+                   ) -> dict[str, float | str]:
+    return {"radius_bottom": r_bottom, "radius_top": r_top, "height": h, "wall": _u(rng, 0.0025, 0.006),
+            "bulge": bulge}
+
+
 def _vessel_with(rng: np.random.Generator, r_bottom: float, r_top: float, h: float, bulge: float = 0.0
                  ) -> tuple[Part, dict[str, float | str], float]:
-    wall = _u(rng, 0.0025, 0.006)
-    params: dict[str, float | str] = {"radius_bottom": r_bottom, "radius_top": r_top, "height": h, "wall": wall,
-                                      "bulge": bulge}
-    return _vessel_body(params), params, wall
+    params = _vessel_params(rng, r_bottom, r_top, h, bulge)
+    return _vessel_body(params), params, float(params["wall"])
 
 
 @family("mug", HANDLED)
@@ -181,7 +185,8 @@ def teacup(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
 @family("pitcher", SPOUTED)
 def pitcher(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
     r, h = _u(rng, 0.045, 0.065), _u(rng, 0.16, 0.24)
-    _, params, wall = _vessel_with(rng, r, r * _u(rng, 0.9, 1.05), h)
+    params = _vessel_params(rng, r, r * _u(rng, 0.9, 1.05), h)  # the spout makes the body, pierced
+    wall = float(params["wall"])
     handle, hp = _c_handle(rng, r, h * _u(rng, 0.3, 0.45), h * _u(rng, 0.8, 0.9), r, reach=(0.35, 0.5))
     r_lip = r * _u(rng, 0.25, 0.35)
     spouted, sp = _spout(rng, params, r, h * 0.9, r * _u(rng, 0.35, 0.6), _u(rng, 0.3, 0.6), r_lip, r_lip * 0.8,
@@ -192,7 +197,8 @@ def pitcher(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
 def _spouted_vessel(rng: np.random.Generator, r_bottom: float, r_top: float, h: float, bulge: float,
                     spout_len: tuple[float, float], spout_h: tuple[float, float], spout_angle: tuple[float, float],
                     spout_r: tuple[float, float], handle_z: tuple[float, float]) -> tuple[Part, dict[str, float | str]]:
-    _, params, wall = _vessel_with(rng, r_bottom, r_top, h, bulge)
+    params = _vessel_params(rng, r_bottom, r_top, h, bulge)  # the spout makes the body, pierced
+    wall = float(params["wall"])
     z_s = h * _u(rng, *spout_h)
     r_at = float(np.interp(z_s, [0, h], [r_bottom, r_top])) + bulge * float(np.sin(np.pi * z_s / h))
     r0 = _u(rng, *spout_r)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import os
 import time
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +36,7 @@ class FrankaDriver:
         self.gripper_device = franky.Gripper(host) if gripper else None
         self.grasp_width_m, self.grasp_force_n = grasp_width_m, grasp_force_n
         self._closed: bool | None = None
-        self._grasping: object | None = None  # franky's future of the grasp in flight
+        self._grasping: Any = None  # franky's BoolFuture of the grasp in flight
         self.update_s = update_s
         self._sent: tuple[np.ndarray, np.ndarray] | None = None
         self._sent_at = 0.0
@@ -77,7 +78,7 @@ class FrankaDriver:
         if self.gripper_device is None or not self._closed:
             return False
         if self._grasping is not None:
-            self._grasping.wait(timeout_s)  # type: ignore[attr-defined]
+            self._grasping.wait(timeout_s)
         return float(self.gripper_device.width) >= empty_width_m
 
     def tick(self) -> None:
