@@ -3,7 +3,8 @@
 The chunk math is the executor's: a chunk's poses are the actor's functional frame in the object's, so the TCP
 target is O_world · pose · A_frame⁻¹ · grasp (the grasp transform measured when the grasp closed). The loop runs
 at `rate_hz`, sends every command through the safety layer, holds the last pose when nothing new is queued,
-and, when nothing fresh came for `watchdog_ms`, holds and closes the stream: it never goes silent."""
+and, when nothing fresh came for `watchdog_ms` or the e-stop is engaged, holds the pose the robot measures (not
+the last one sent, which a real arm may not have reached) and closes the stream: it never goes silent."""
 
 from __future__ import annotations
 
@@ -28,6 +29,7 @@ class Driver(Protocol):
     def command(self, position: np.ndarray, quat: np.ndarray) -> None: ...
     def gripper(self, closed: bool) -> None: ...
     def tick(self) -> None: ...  # one control cycle passes (a sim steps its physics; a real arm needs nothing)
+    def hold(self) -> tuple[np.ndarray, np.ndarray]: ...  # stop at the measured pose now; returns it
 
 
 def from_rot6d(v: np.ndarray) -> np.ndarray:
@@ -186,27 +188,38 @@ class ControlLoop:
         if self.closed_reason is None:
             self.closed_reason = reason
 
-    def _next(self, now: float) -> tuple[Command | None, bool]:
-        """The command for this cycle and whether it is a hold."""
+    def _next(self, now: float) -> tuple[Command | None, str | None]:
+        """The command for this cycle, or None and why it holds: "pose" (the last pose sent, nothing queued),
+        "estop" or "watchdog" (stop where the robot is)."""
         with self.lock:
             if self._estop_at is not None:
-                self.stats.estop_ms = (now - self._estop_at) * 1000
-                self._estop_at = None
-                return None, True
+                return None, "estop"
             if self.queue:
                 self._fresh = now  # a queued command is as fresh as the stream that sent it
-                return self.queue.popleft(), False
+                return self.queue.popleft(), None
             if self._streaming and self.closed_reason is None and now - self._fresh > self.watchdog_s:
-                self.stats.watchdog_hold_ms = (now - self._fresh - self.watchdog_s) * 1000
                 self._close(f"watchdog: no fresh command for {self.watchdog_s * 1000:.0f} ms, holding the pose")
-            return None, True
+                return None, "watchdog"
+            return None, "pose"
+
+    def _stop_here(self, why: str) -> None:
+        """Hold the pose the robot measures from now on (a real arm lags the commands sent), and put the latency
+        from the e-stop or the watchdog's deadline to the hold in the stats."""
+        p, q = self.driver.hold()
+        self._hold = Command(np.asarray(p, float), np.asarray(q, float), bool(self._gripper))
+        now = time.monotonic()
+        with self.lock:
+            if why == "estop" and self._estop_at is not None:
+                self.stats.estop_ms, self._estop_at = (now - self._estop_at) * 1000, None
+            elif why == "watchdog":
+                self.stats.watchdog_hold_ms = (now - self._fresh - self.watchdog_s) * 1000
 
     def _run(self) -> None:
         self.stats.started = next_t = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()
             self.stats.late_ms.append(max(0.0, (now - next_t) * 1000))
-            cmd, hold = self._next(now)
+            cmd, held = self._next(now)
             if cmd is not None:
                 verdict = self.safety.check(cmd.position, cmd.quat)
                 if verdict.ok:
@@ -214,15 +227,18 @@ class ControlLoop:
                     self.stats.commands_from_stream += 1
                 else:
                     self.stats.refused += 1
-                    hold = True
-            if hold:
+                    held = "pose"
+            if held is not None:
                 self.stats.holds += 1
             sent = self._hold
             assert sent is not None
-            if not hold and sent.closed != self._gripper:
-                self.driver.gripper(sent.closed)
-                self._gripper = sent.closed
-            self.driver.command(sent.position, sent.quat)
+            if held in ("estop", "watchdog"):
+                self._stop_here(held)
+            else:
+                if held is None and sent.closed != self._gripper:
+                    self.driver.gripper(sent.closed)
+                    self._gripper = sent.closed
+                self.driver.command(sent.position, sent.quat)
             self.driver.tick()
             self.stats.cycles += 1
             next_t += self.period
@@ -233,7 +249,6 @@ class ControlLoop:
             else:  # behind: start the schedule again rather than burst (catching up cost 9 ms of p99 jitter
                 next_t = time.monotonic()  # and gained no rate, measured with bench gateway)
         if self._estop_at is not None:  # stopped before the cycle that holds: hold now, never skip it
-            self.stats.estop_ms = (time.monotonic() - self._estop_at) * 1000
-            self.driver.command(self._hold.position, self._hold.quat)  # type: ignore[union-attr]
+            self._stop_here("estop")
             self.driver.tick()
         self.stats.stopped = time.monotonic()

@@ -57,6 +57,16 @@ class FrankaDriver:
                 > np.radians(0.5)
             if not moved or now - self._sent_at < self.update_s:
                 return
+        self._move(p, q, now)
+
+    def hold(self) -> tuple[np.ndarray, np.ndarray]:
+        """Stop where the arm is: the measured pose replaces the motion in flight at once (no wait for
+        `update_s`), so the arm brakes within its dynamics limits instead of finishing the last target."""
+        p, q = self.pose()
+        self._move(p, q, time.monotonic())
+        return p, q
+
+    def _move(self, p: np.ndarray, q: np.ndarray, now: float) -> None:
         f = self._franky
         self.robot.move(f.CartesianMotion(f.Affine(p, q), f.ReferenceType.Absolute), asynchronous=True)
         self._sent, self._sent_at = (p, q), now

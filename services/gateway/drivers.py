@@ -75,6 +75,12 @@ class SimDriver:
         """Kept for the next tick, which sends it with the physics steps in one call."""
         self._target = sim_pb2.Pose(position=[float(v) for v in position], quaternion=[float(v) for v in quat])
 
+    def hold(self) -> tuple[np.ndarray, np.ndarray]:
+        """Stop at the pose the sim measures: the target of the next tick."""
+        p, q = self.pose()
+        self.command(p, q)
+        return p, q
+
     def gripper(self, closed: bool) -> None:
         self.stub.CommandGripper(sim_pb2.CommandGripperRequest(session_id=self.session, closed=closed),
                                  timeout=self.timeout)
@@ -129,6 +135,9 @@ class FrankaTaskDriver:
 
     def command(self, position: np.ndarray, quat: np.ndarray) -> None:
         self.arm.command(position, quat)
+
+    def hold(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.arm.hold()
 
     def gripper(self, closed: bool) -> None:
         if not closed:

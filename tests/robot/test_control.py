@@ -17,19 +17,27 @@ DOWN = np.array([1.0, 0.0, 0.0, 0.0])
 
 
 class Recorder:
-    """A driver that keeps every command with its time."""
+    """A driver that keeps every command with its time; its arm reaches a command `lag` cycles after it."""
 
-    def __init__(self) -> None:
+    def __init__(self, lag: int = 0) -> None:
         self.sent: list[tuple[float, np.ndarray]] = []
         self.grippers: list[bool] = []
+        self.lag = lag
         self.lock = threading.Lock()
 
     def pose(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.array([0.0, 0.0, 0.3]), DOWN
+        with self.lock:
+            reached = [np.array([0.0, 0.0, 0.3])] + [p for _, p in self.sent]
+            return reached[max(0, len(reached) - 1 - self.lag)].copy(), DOWN
 
     def command(self, position: np.ndarray, quat: np.ndarray) -> None:
         with self.lock:
             self.sent.append((time.monotonic(), np.array(position)))
+
+    def hold(self) -> tuple[np.ndarray, np.ndarray]:
+        p, q = self.pose()
+        self.command(p, q)
+        return p, q
 
     def gripper(self, closed: bool) -> None:
         self.grippers.append(closed)
@@ -101,6 +109,27 @@ def test_the_estop_holds_within_a_cycle_and_refuses_what_follows() -> None:
     assert all(np.allclose(p, after[0]) for p in after)  # holding
     assert np.linalg.norm(after[0] - stopped_at) <= 0.002  # at most one more cycle of motion
     assert loop.safety.estopped
+
+
+def test_the_estop_holds_where_a_lagging_arm_is_not_where_it_was_last_sent() -> None:
+    """A real arm trails its commands (franky re-plans toward each target); stopping at the last target sent
+    would let it travel on by the lag. The hold is the measured pose (DESIGN.md: "a hold must send the current
+    pose")."""
+    driver = Recorder(lag=20)  # 20 cycles behind: 2 cm at 1 mm a cycle
+    loop = ControlLoop(driver, SafetyLayer(), rate_hz=100).start()
+    try:
+        loop.push([Command(np.array([0.0, 0.001 * k, 0.3]), DOWN, False) for k in range(1, 200)])
+        time.sleep(0.3)
+        with driver.lock:
+            last_target = driver.sent[-1][1].copy()
+        loop.estop()
+        time.sleep(0.1)
+    finally:
+        loop.stop()
+    held = [p for _, p in driver.sent[-5:]]
+    assert all(np.allclose(p, held[0]) for p in held)
+    assert 0.017 <= last_target[1] - held[0][1] <= 0.022  # where the arm was: the lag behind, within a cycle
+    assert np.allclose(loop.last_sent()[:3, 3], held[0])
 
 
 def test_the_estop_does_not_wait_for_the_next_scheduled_cycle() -> None:

@@ -51,15 +51,15 @@ def test_the_loop_drives_the_arm_under_the_safety_layer_and_holds_when_the_strea
         assert loop.closed_reason is None or loop.closed_reason.startswith("watchdog")
         time.sleep(0.5)  # the stream has stopped: the watchdog holds
         assert loop.closed_reason is not None and loop.closed_reason.startswith("watchdog")
-        held_at = driver.pose()[0]
+        held_at = loop.last_sent()[:3, 3]  # the pose measured when the watchdog fired
         time.sleep(0.5)
         still = driver.pose()[0]
     finally:
         loop.stop()
         driver.close()
     assert loop.safety.counts["workspace"] == 5 and loop.stats.refused == 5
-    assert np.linalg.norm(still - np.add(start, [0.0, 0.1, 0.0])) < 0.01  # it went where the stream said, no further
-    assert np.linalg.norm(still - held_at) < 0.002  # and holds there
+    assert np.linalg.norm(still - held_at) < 0.005  # it holds where the watchdog stopped it (braking within limits)
+    assert still[1] - start[1] < 0.105 and abs(still[0] - start[0]) < 0.005  # never further than the stream went
     commands = np.array([cmd for cmd, _ in driver.log[:100]])
     measured = np.array([m for _, m in driver.log[20:100]])
     # it follows the moving command (10 cm/s) as it comes, not after it: franky re-plans a jerk-limited motion every
@@ -68,3 +68,26 @@ def test_the_loop_drives_the_arm_under_the_safety_layer_and_holds_when_the_strea
     lag = [20 + k - int(np.argmin(np.linalg.norm(commands - m, axis=1))) for k, m in enumerate(measured)]
     assert np.linalg.norm(measured[-1] - measured[0]) > 0.04  # moved while the commands moved (8 cm)
     assert np.median(lag) / 100 < 0.6, lag
+
+
+def test_the_estop_stops_the_arm_where_it_is_not_at_the_target_it_trails(host: str) -> None:
+    """The arm trails a command moving at 15 cm/s by 3 to 5 cm here; the e-stop holds the measured pose, so the arm
+    stops where it was (within 0.3 mm in four runs) rather than travelling on to the last target sent (4.8 cm on,
+    with the hold at the last pose sent, before the fix)."""
+    driver = Recording(host, realtime_ignore=True, dynamics_factor=0.2)
+    start, quat = driver.pose()
+    limits = Limits(workspace_min=tuple(start - 0.2), workspace_max=tuple(start + 0.2))  # type: ignore[arg-type]
+    loop = ControlLoop(driver, SafetyLayer(limits), rate_hz=100).start()
+    try:
+        loop.push([Command(np.add(start, [0.0, -0.15 * k / 100, 0.0]), quat, False) for k in range(1, 101)])
+        time.sleep(0.5)
+        last_target = driver.log[-1][0]  # the stream's latest command
+        loop.estop()
+        at_estop = driver.pose()[0]
+        time.sleep(1.0)
+        still = driver.pose()[0]
+    finally:
+        loop.stop()
+        driver.close()
+    assert np.linalg.norm(last_target - at_estop) > 0.015, (last_target, at_estop)  # it trailed
+    assert np.linalg.norm(still - at_estop) < 0.005, (still, at_estop)  # and stopped there, braking within limits
