@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import os
 import signal
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -17,7 +16,7 @@ import numpy as np
 import pytest
 import yaml
 
-from services.gateway.runner import TERMINAL
+from services.gateway import bench
 from services.stack import COMPOSE, Service, down, load, status, up
 from tests.servers import franky_sim, franky_sim_address
 
@@ -41,22 +40,8 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, list[
     down(state, log=lambda _: None)
 
 
-def run_task(url: str, body: dict[str, Any], timeout_s: float = 150, during: Any = None) -> dict[str, Any]:
-    r = httpx.post(url + "/tasks", json=body, timeout=10)
-    assert r.status_code == 202, r.text
-    task_id = r.json()["id"]
-    t0 = time.monotonic()
-    fired = False
-    while time.monotonic() - t0 < timeout_s:
-        task = httpx.get(f"{url}/tasks/{task_id}", timeout=10).json()
-        if task["status"] in TERMINAL:
-            return dict(task)
-        if during is not None and not fired and task["step"] is not None:  # the first step is under way
-            time.sleep(1.0)
-            during(task_id)
-            fired = True
-        time.sleep(0.3)
-    raise AssertionError(f"task {task_id} still {task['status']} after {timeout_s} s")
+def run_task(url: str, body: dict[str, Any], during: Any = None) -> dict[str, Any]:
+    return bench.run_task(url, body, during, timeout_s=150)[0]
 
 
 def test_the_launcher_follows_the_compose_file() -> None:

@@ -90,7 +90,7 @@ class LoopStats:
     commands_from_stream: int = 0
     holds: int = 0
     refused: int = 0
-    late_ms: list[float] = field(default_factory=list)  # each cycle's start after its scheduled time
+    sent_at: list[float] = field(default_factory=list)  # when each cycle's command went to the driver
     watchdog_hold_ms: float | None = None  # from the watchdog's deadline to the hold command sent
     estop_ms: float | None = None  # from the e-stop to the hold command sent
     started: float = 0.0
@@ -99,6 +99,11 @@ class LoopStats:
     @property
     def command_rate_hz(self) -> float:
         return self.cycles / max(self.stopped - self.started, 1e-9)
+
+    def jitter_ms(self, period_s: float) -> np.ndarray:
+        """How far each interval between consecutive commands is from the period (ms): a late cycle counts,
+        and so does the wait it causes before the next one."""
+        return np.abs(np.diff(self.sent_at) - period_s) * 1000
 
 
 class ControlLoop:
@@ -218,7 +223,6 @@ class ControlLoop:
         self.stats.started = next_t = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()
-            self.stats.late_ms.append(max(0.0, (now - next_t) * 1000))
             cmd, held = self._next(now)
             if cmd is not None:
                 verdict = self.safety.check(cmd.position, cmd.quat)
@@ -239,6 +243,7 @@ class ControlLoop:
                     self.driver.gripper(sent.closed)
                     self._gripper = sent.closed
                 self.driver.command(sent.position, sent.quat)
+            self.stats.sent_at.append(time.monotonic())
             self.driver.tick()
             self.stats.cycles += 1
             next_t += self.period

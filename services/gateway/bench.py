@@ -22,8 +22,10 @@ from services.stack import down, load, up
 POUR = {"instruction": "pour water from the kettle into the cup", "sim": {"seed": 5}}  # issue 8's end-to-end task
 
 
-def _task(url: str, body: dict[str, Any], during: Callable[[str], object] | None = None,
-          timeout_s: float = 180) -> tuple[dict[str, Any], float]:
+def run_task(url: str, body: dict[str, Any], during: Callable[[str], object] | None = None,
+             timeout_s: float = 180) -> tuple[dict[str, Any], float]:
+    """Post a task to the gateway at `url` and poll it to its end: the final task and the seconds it took.
+    `during(task_id)` runs once, a second after the first step began (an e-stop, a cancel, a killed worker)."""
     t0 = time.monotonic()
     task_id = httpx.post(url + "/tasks", json=body, timeout=10).raise_for_status().json()["id"]
     fired = False
@@ -76,7 +78,7 @@ def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = pr
             gw = by_name["gateway"].env
             tasks = []
             for k in range(runs):
-                task, seconds = _task(url, POUR)
+                task, seconds = run_task(url, POUR)
                 loop = _loop_event(task)
                 tasks.append({"status": task["status"], "failure": task["failure"], "seconds": round(seconds, 2),
                               "command_rate_hz": loop["command_rate_hz"], "jitter_p99_ms": loop["jitter_p99_ms"],
@@ -85,7 +87,7 @@ def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = pr
                                                if e["event"] == "step_done"]})
                 log(f"pour {k + 1}/{runs}: {task['status']} in {seconds:.1f} s ({task['failure'] or 'ok'}); "
                     f"{loop['command_rate_hz']} Hz, jitter p99 {loop['jitter_p99_ms']} ms")
-            stopped, _ = _task(url, POUR, during=lambda _: httpx.post(url + "/estop", timeout=10))
+            stopped, _ = run_task(url, POUR, during=lambda _: httpx.post(url + "/estop", timeout=10))
             httpx.post(url + "/estop/reset", timeout=10)
             estop_ms = _loop_event(stopped)["estop_ms"]
             log(f"e-stop: held after {estop_ms} ms ({stopped['failure']})")

@@ -148,9 +148,10 @@ class Runner:
             if self.loop is not None:
                 self.loop.stop()
                 st = self.loop.stats
+                jitter = st.jitter_ms(self.loop.period)
                 self.task.event("loop", commands=st.cycles, refused=st.refused, holds=st.holds,
                                 command_rate_hz=round(st.command_rate_hz, 1),
-                                jitter_p99_ms=round(float(np.percentile(st.late_ms, 99)), 3) if st.late_ms else None,
+                                jitter_p99_ms=round(float(np.percentile(jitter, 99)), 3) if len(jitter) else None,
                                 estop_ms=st.estop_ms, watchdog_hold_ms=st.watchdog_hold_ms,
                                 safety=dict(self.loop.safety.counts))
             if driver is not None:

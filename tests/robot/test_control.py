@@ -144,3 +144,23 @@ def test_the_estop_does_not_wait_for_the_next_scheduled_cycle() -> None:
             loop.stop()
         latencies.append(loop.stats.estop_ms)
     assert all(ms is not None and ms < 10 for ms in latencies), latencies  # waiting out the period took up to 50
+
+
+def test_jitter_counts_a_slow_cycle() -> None:
+    """A cycle whose driver call overran the period delays the next command; the jitter is measured between the
+    commands sent, so it shows (a schedule that starts again after a late cycle would hide it from the lateness
+    of cycle starts, which the loop measured before)."""
+
+    class Slow(Recorder):
+        ticks = 0
+
+        def tick(self) -> None:
+            self.ticks += 1
+            if self.ticks == 10:
+                time.sleep(0.03)
+
+    loop = ControlLoop(Slow(), SafetyLayer(), rate_hz=100).start()
+    time.sleep(0.3)
+    loop.stop()
+    jitter = loop.stats.jitter_ms(loop.period)
+    assert len(jitter) == loop.stats.cycles - 1 and jitter.max() >= 15  # the 30 ms cycle: 20 ms off the period
