@@ -394,10 +394,10 @@ def bench_tables(
     import shlex
     import subprocess
 
-    from funcanon.bench.tables import Budget, Plan, build, markdown, write
+    from rich.console import Console
+    from rich.progress import Progress
 
-    def log(message: str) -> None:
-        typer.echo(message, err=True)
+    from funcanon.bench.tables import Budget, Plan, build, markdown, write
 
     given = {}
     for item in ckpt or []:
@@ -410,7 +410,10 @@ def bench_tables(
                     robustness, given).with_episodes(episodes, seeds)
     except ValueError as e:
         fail(str(e))
-    result = build(work, plan, workers, log)
+    with Progress(transient=True, console=Console(stderr=True)) as bar:
+        job = bar.add_task("tables", total=None)
+        result = build(work, plan, workers, bar.console.print,
+                       lambda what, done, total: bar.update(job, description=what, completed=done, total=total))
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     write(result, out, shlex.join(["funcanon", *sys.argv[1:]]), commit or "unknown")
     typer.echo(json.dumps(result) if as_json else markdown(result))

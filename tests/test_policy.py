@@ -215,6 +215,17 @@ def test_tables_of_some_methods_and_levels_say_what_was_not_run(tmp_path: Path) 
     assert (tmp_path / "tables.png").stat().st_size > 1000
 
 
+def test_a_table_cell_is_the_mean_and_spread_over_seeds_with_the_reasons_for_failing() -> None:
+    from funcanon.bench.tables import cell
+
+    rows = [{"seed": sd, "success": ok, "subtask_success": [True, ok], "failure": why}
+            for sd, ok, why in [(0, True, None), (1, False, "step 2: too little water"), (1000, True, None),
+                                (1001, True, None)]]
+    c = cell(rows, seeds=2)
+    assert (c["episodes"], c["success_rate_mean"], c["success_rate_std"]) == (4, 0.75, 0.25)
+    assert c["subtask_success_rate"] == [1.0, 0.75] and c["failures"] == ["step 2: too little water"]
+
+
 def test_a_tables_plan_refuses_what_it_cannot_run(tmp_path: Path) -> None:
     from funcanon.bench.tables import Budget, Plan
 

@@ -77,9 +77,16 @@ class Plan:
         return replace(self, budget=replace(b, episodes=episodes or b.episodes, seeds=seeds or b.seeds))
 
 
-def checkpoint(method: str, work: Path, budget: Budget, seed: int = 0,
-               log: Callable[[str], None] = print) -> Path:
-    """The method's policy, trained on its data set; both are made where missing."""
+Progress = Callable[[str, int, int], None]  # (what is under way, done, total)
+
+
+def _quiet(what: str, done: int, total: int) -> None:
+    """No progress shown."""
+
+
+def checkpoint(method: str, work: Path, budget: Budget, seed: int = 0, log: Callable[[str], None] = print,
+               progress: Progress = _quiet) -> Path:
+    """The method's policy, trained on its data set; both are made where missing (and resumed where begun)."""
     from funcanon.policy.train import train
 
     variant, monolithic = METHODS[method]
@@ -87,9 +94,11 @@ def checkpoint(method: str, work: Path, budget: Budget, seed: int = 0,
     ckpt = work / "ckpt" / method / "model.pt"
     if not ckpt.exists():
         log(f"{method}: data set ({variant} frames{', monolithic' if monolithic else ''}) ...")
-        generate(Settings(list(TASKS), budget.base_demos, budget.per_demo, "train", variant, monolithic, seed), data)
+        generate(Settings(list(TASKS), budget.base_demos, budget.per_demo, "train", variant, monolithic, seed), data,
+                 progress=lambda done, total: progress(f"{method}: data set", done, total))
         log(f"{method}: training {budget.train_steps} steps ...")
-        train(data, ckpt.parent, budget.train_steps, seed)
+        train(data, ckpt.parent, budget.train_steps, seed,
+              progress=lambda step, total, _loss: progress(f"{method}: training", step, total))
     return ckpt
 
 
@@ -107,16 +116,21 @@ def episode(args: tuple[Path, str, str, str, int, str, float, float]) -> dict[st
 
 
 def cell(rows: list[dict[str, Any]], seeds: int) -> dict[str, Any]:
-    """A table cell from its episodes' rows: success rate mean and std over the seeds (episode seed // 1000)."""
+    """A table cell from its episodes' rows: success rate mean and std over the seeds (episode seed // 1000), and
+    the reasons its episodes failed."""
     rates = [np.mean([r["success"] for r in rows if r["seed"] // 1000 == s]) for s in range(seeds)]
     return {"episodes": len(rows), "success_rate_mean": round(float(np.mean(rates)), 3),
             "success_rate_std": round(float(np.std(rates)), 3),
-            "subtask_success_rate": subtask_rates([r["subtask_success"] for r in rows])}
+            "subtask_success_rate": subtask_rates([r["subtask_success"] for r in rows]),
+            "failures": sorted({r["failure"] for r in rows if r["failure"]})}
 
 
-def build(work: Path, plan: Plan, workers: int = 2, log: Callable[[str], None] = print) -> dict[str, Any]:
+def build(work: Path, plan: Plan, workers: int = 2, log: Callable[[str], None] = print,
+          progress: Progress = _quiet) -> dict[str, Any]:
+    """Run the plan: the checkpoints it needs (made where missing), then every episode, two at a time by default;
+    returns the tables as one dict (`markdown` and `write` turn it into the files)."""
     budget, methods, levels = plan.budget, plan.methods, plan.levels
-    ckpts = {m: plan.checkpoints.get(m) or checkpoint(m, work, budget, log=log) for m in methods}
+    ckpts = {m: plan.checkpoints.get(m) or checkpoint(m, work, budget, log=log, progress=progress) for m in methods}
     seeds = [1000 * s + k for s in range(budget.seeds) for k in range(budget.episodes)]
     jobs = [(ckpts[m], m, t, lv, sd, "ground_truth", 0.0, 0.0) for m in methods for t in TASKS for lv in levels
             for sd in seeds]
@@ -126,8 +140,11 @@ def build(work: Path, plan: Plan, workers: int = 2, log: Callable[[str], None] =
                  for tr, nm, nd in (("ground_truth", 0.005, 3.0), ("depth", 0.0, 0.0))]
     log(f"{len(jobs)} episodes ...")
     t0 = time.perf_counter()
+    rows = []
     with get_context("spawn").Pool(workers) as pool:
-        rows = pool.map(episode, jobs, chunksize=1)
+        for row in pool.imap(episode, jobs, chunksize=1):
+            rows.append(row)
+            progress("episodes", len(rows), len(jobs))
     clean = [r for r in rows if r["tracker"] == "ground_truth" and r["noise_m"] == 0.0]
     table1 = {f"{m}/{t}/{lv}": cell([r for r in clean if (r["method"], r["task"], r["level"]) == (m, t, lv)],
                                     budget.seeds)
@@ -142,8 +159,7 @@ def build(work: Path, plan: Plan, workers: int = 2, log: Callable[[str], None] =
     return {"bench": "tables", "quick": budget == Budget.of(True),
             "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "budget": budget.__dict__,
             "checkpoints": {m: str(p) for m, p in ckpts.items()}, "seconds": round(time.perf_counter() - t0, 1),
-            "table1": table1, "table2": table2, "robustness": robust,
-            "failures": sorted({r["failure"] for r in rows if r["failure"]})}
+            "table1": table1, "table2": table2, "robustness": robust}
 
 
 def _rate(c: dict[str, Any] | None, std: bool = True) -> str:

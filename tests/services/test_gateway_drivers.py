@@ -27,7 +27,7 @@ def test_the_sim_driver_under_the_loop_lands_every_step_in_order_and_holds_where
         first = driver.stub.Observe(sim_pb2.SessionRequest(session_id=driver.session), timeout=10).step
         start, quat = driver.pose()
         loop = ControlLoop(driver, SafetyLayer(), rate_hz=100).start()
-        loop.push([Command(start + [0.0, 0.05 * k / 50, 0.0], quat, False) for k in range(1, 51)])  # 5 cm in 0.5 s
+        loop.push([Command(np.add(start, [0.0, 0.05 * k / 50, 0.0]), quat, False) for k in range(1, 51)])  # 5 cm, 0.5 s
         time.sleep(1.2)
         loop.estop()
         loop.stop()
@@ -38,7 +38,7 @@ def test_the_sim_driver_under_the_loop_lands_every_step_in_order_and_holds_where
         server.stop(grace=1).wait()
         pool.close_all()
     assert obs.step - first == int((loop.stats.cycles + 1) * driver.per_tick)  # every tick's physics steps, once
-    assert np.linalg.norm(np.array(obs.ee.position) - (start + [0.0, 0.05, 0.0])) < 0.01
+    assert np.linalg.norm(np.array(obs.ee.position) - np.add(start, [0.0, 0.05, 0.0])) < 0.01
     assert np.linalg.norm(loop.last_sent()[:3, 3] - obs.ee.position) < 0.002  # held where the sim measured it
 
 
