@@ -43,10 +43,8 @@ def _pose(p: sim_pb2.Pose) -> np.ndarray:
 
 
 class SimDriver:
-    """One sim session: `tick` steps the physics by one control period (2 or 3 steps of 1/240 s at 100 Hz). The
-    call goes out without waiting for its answer, which the next cycle's call waits for first: the loop's thread
-    does not stand still while the sim computes, and a slow physics step costs the rate only when it runs past
-    the following cycle too. Every call the loop makes waits for the one before, so they keep their order."""
+    """One sim session: `tick` steps the physics by one control period (2 or 3 steps of 1/240 s at 100 Hz). (Sending
+    each call without waiting for its answer was tried on 12-17 and measured no better: 65 against 71 Hz.)"""
 
     checks_success = True
 
@@ -61,13 +59,6 @@ class SimDriver:
         self.scene = [SceneItem(o.name, o.category, o.mesh_key) for o in first.objects]
         self.per_tick, self._owed = PHYSICS_HZ / rate_hz, 0.0
         self._target: sim_pb2.Pose | None = None
-        self._pending: grpc.Future | None = None  # the last cycle's call, answered or not
-
-    def _settle(self) -> None:
-        """Wait for the last cycle's call (raising its error, if it failed)."""
-        pending, self._pending = self._pending, None
-        if pending is not None:
-            pending.result()
 
     def observe(self) -> Observation:
         o = self.stub.Observe(sim_pb2.SessionRequest(session_id=self.session), timeout=self.timeout)
@@ -78,7 +69,6 @@ class SimDriver:
         return self.observe()
 
     def pose(self) -> tuple[np.ndarray, np.ndarray]:
-        self._settle()
         ee = self.stub.Observe(sim_pb2.SessionRequest(session_id=self.session), timeout=self.timeout).ee
         return np.array(ee.position), np.array(ee.quaternion)
 
@@ -93,7 +83,6 @@ class SimDriver:
         return p, q
 
     def gripper(self, closed: bool) -> None:
-        self._settle()
         self.stub.CommandGripper(sim_pb2.CommandGripperRequest(session_id=self.session, closed=closed),
                                  timeout=self.timeout)
 
@@ -101,14 +90,13 @@ class SimDriver:
         self._owed += self.per_tick
         steps = int(self._owed)
         target, self._target = self._target, None
-        self._settle()
         if steps:
             self._owed -= steps
-            self._pending = self.stub.Step.future(
-                sim_pb2.StepRequest(session_id=self.session, steps=steps, target=target), timeout=self.timeout)
+            self.stub.Step(sim_pb2.StepRequest(session_id=self.session, steps=steps, target=target),
+                           timeout=self.timeout)
         elif target is not None:
-            self._pending = self.stub.CommandPose.future(
-                sim_pb2.CommandPoseRequest(session_id=self.session, target=target), timeout=self.timeout)
+            self.stub.CommandPose(sim_pb2.CommandPoseRequest(session_id=self.session, target=target),
+                                  timeout=self.timeout)
 
     def success(self) -> tuple[list[bool], str]:
         """[sub-task 1, task success], and why the task's check fails (empty when it succeeds)."""
@@ -116,8 +104,6 @@ class SimDriver:
         return list(r.subtask_success), r.shortfall
 
     def close(self) -> None:
-        with contextlib.suppress(grpc.RpcError):
-            self._settle()
         with contextlib.suppress(grpc.RpcError):
             self.stub.Close(sim_pb2.SessionRequest(session_id=self.session), timeout=5)
         self.channel.close()
