@@ -120,45 +120,67 @@ def _replica_env(svc: Service, k: int, state: Path) -> tuple[dict[str, str], Ser
     return env, Service(svc.name, svc.command, env, svc.ports, check, svc.depends_on, svc.image_only)
 
 
+def _start(svc: Service, state: Path, record: dict[str, Any]) -> list[tuple[Service, dict[str, str]]]:
+    """Launch one service's processes (Redis only when none answers); returns the healthchecks to wait for."""
+    if svc.image_only:
+        if not redis_ping(f"redis://127.0.0.1:{svc.ports[0]}/0"):
+            binary = shutil.which(svc.command[0] if svc.command else "redis-server")
+            if binary is None:
+                raise StackError(f"{svc.name}: {svc.command[0]} is not installed (scripts/ensure-redis.sh)")
+            with open(record["log"], "ab") as out:
+                p = subprocess.Popen([binary, *svc.command[1:], "--bind", "127.0.0.1", "--port", str(svc.ports[0])],
+                                     stdout=out, stderr=subprocess.STDOUT)
+            record["pids"].append(p.pid)
+        return [(svc, svc.env)]
+    checks = []
+    for k in range(svc.replicas):
+        env, check = _replica_env(svc, k, state)
+        with open(state / f"{svc.name}-{k}.log" if svc.replicas > 1 else record["log"], "ab") as out:
+            p = subprocess.Popen(_python(svc.command), env={**os.environ, **env}, cwd=ROOT, stdout=out,
+                                 stderr=subprocess.STDOUT, start_new_session=True)
+        record["pids"].append(p.pid)
+        checks.append((check, env))
+    return checks
+
+
 def up(services: list[Service], state: Path = STATE, timeout_s: float = 180.0,
        log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Start every service in order, each once its dependencies are healthy; returns the state written to
-    `state/stack.json`. A service that exits or stays unhealthy stops the stack and raises StackError."""
+    """Start every service as soon as its dependencies are healthy (compose's `condition: service_healthy`), so
+    services with none between them start side by side; returns the state written to `state/stack.json`. A
+    service that exits or stays unhealthy for `timeout_s` stops the stack and raises StackError."""
     state.mkdir(parents=True, exist_ok=True)
     started: dict[str, Any] = {"services": {}}
+    waiting: dict[str, tuple[list[tuple[Service, dict[str, str]]], float]] = {}  # name -> checks left, deadline
+    healthy: set[str] = set()
     try:
-        for svc in services:
-            record: dict[str, Any] = {"pids": [], "ports": svc.ports, "log": str(state / f"{svc.name}.log")}
-            started["services"][svc.name] = record
-            if svc.image_only:
-                if not redis_ping(f"redis://127.0.0.1:{svc.ports[0]}/0"):
-                    binary = shutil.which(svc.command[0] if svc.command else "redis-server")
-                    if binary is None:
-                        raise StackError(f"{svc.name}: {svc.command[0]} is not installed (scripts/ensure-redis.sh)")
-                    with open(record["log"], "ab") as out:
-                        p = subprocess.Popen([binary, *svc.command[1:], "--bind", "127.0.0.1", "--port",
-                                              str(svc.ports[0])], stdout=out, stderr=subprocess.STDOUT)
-                    record["pids"].append(p.pid)
-                checks = [(svc, svc.env)]
-            else:
-                checks = []
-                for k in range(svc.replicas):
-                    env, check = _replica_env(svc, k, state)
-                    with open(state / f"{svc.name}-{k}.log" if svc.replicas > 1 else record["log"], "ab") as out:
-                        p = subprocess.Popen(_python(svc.command), env={**os.environ, **env}, cwd=ROOT, stdout=out,
-                                             stderr=subprocess.STDOUT, start_new_session=True)
-                    record["pids"].append(p.pid)
-                    checks.append((check, env))
-            deadline = time.monotonic() + timeout_s
-            for check, env in checks:
-                while not _healthy(check, env):
-                    dead = [pid for pid in record["pids"] if not _alive(pid)]
-                    if dead or time.monotonic() > deadline:
-                        why = "exited" if dead else f"is not healthy after {timeout_s:.0f} s"
-                        raise StackError(f"{svc.name} {why}: see {record['log']}")
-                    time.sleep(0.2)
-            log(f"{svc.name}: healthy (ports {', '.join(map(str, svc.ports)) or 'none'}, pids {record['pids']})")
-            (state / "stack.json").write_text(json.dumps(started, indent=1))
+        while len(healthy) < len(services):
+            ready = [svc for svc in services
+                     if svc.name not in started["services"] and all(d in healthy for d in svc.depends_on)]
+            if not ready and not waiting:
+                missing = {d for svc in services for d in svc.depends_on} - {svc.name for svc in services}
+                raise StackError(f"depends_on names services that are not in the stack: {', '.join(sorted(missing))}")
+            for svc in ready:
+                record: dict[str, Any] = {"pids": [], "ports": svc.ports, "log": str(state / f"{svc.name}.log")}
+                started["services"][svc.name] = record
+                checks = _start(svc, state, record)
+                (state / "stack.json").write_text(json.dumps(started, indent=1))  # `down` can stop it from now
+                waiting[svc.name] = (checks, time.monotonic() + timeout_s)
+            for name, (checks, deadline) in list(waiting.items()):
+                record = started["services"][name]
+                checks = [(check, env) for check, env in checks if not _healthy(check, env)]
+                if not checks:
+                    del waiting[name]
+                    healthy.add(name)
+                    log(f"{name}: healthy (ports {', '.join(map(str, record['ports'])) or 'none'}, "
+                        f"pids {record['pids']})")
+                    continue
+                dead = [pid for pid in record["pids"] if not _alive(pid)]
+                if dead or time.monotonic() > deadline:
+                    why = "exited" if dead else f"is not healthy after {timeout_s:.0f} s"
+                    raise StackError(f"{name} {why}: see {record['log']}")
+                waiting[name] = (checks, deadline)
+            if waiting:
+                time.sleep(0.5)  # each healthcheck is a process of its own: no faster than compose needs
     except BaseException:
         down(state, log=lambda _: None)
         raise

@@ -12,8 +12,8 @@ import pytest
 CLI = str(Path(sys.executable).parent / "funcanon")
 
 
-def run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([CLI, *args], capture_output=True, text=True, timeout=120)
+def run(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([CLI, *args], capture_output=True, text=True, timeout=timeout)
 
 
 def test_decompose_prints_the_plan() -> None:
@@ -47,7 +47,7 @@ def test_bad_input_exits_2_with_one_line(args: tuple[str, ...]) -> None:
 
 
 def test_demo_runs() -> None:
-    p = run("demo")
+    p = run("demo", timeout=900)  # about a minute here; CI's machine has taken over two
     assert p.returncode == 0, p.stderr
     assert "grasp(robot gripper, teapot)" in p.stdout
     assert "FuncDiffuser, closed loop" in p.stdout and "pour, seed 5:" in p.stdout  # the policy ran in the sim

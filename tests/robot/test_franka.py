@@ -71,9 +71,9 @@ def test_the_loop_drives_the_arm_under_the_safety_layer_and_holds_when_the_strea
 
 
 def test_the_estop_stops_the_arm_where_it_is_not_at_the_target_it_trails(host: str) -> None:
-    """The arm trails a command moving at 15 cm/s by 3 to 5 cm here; the e-stop holds the measured pose, so the arm
-    stops where it was (within 0.3 mm in four runs) rather than travelling on to the last target sent (4.8 cm on,
-    with the hold at the last pose sent, before the fix)."""
+    """The arm trails a command moving at 15 cm/s by 1.3 to 5 cm here (less on a quiet machine); the e-stop holds
+    the measured pose, so the arm stops where it was (within 0.3 mm in four runs) rather than travelling on to the
+    last target sent (4.8 cm on, with the hold at the last pose sent, before the fix)."""
     driver = Recording(host, realtime_ignore=True, dynamics_factor=0.2)
     start, quat = driver.pose()
     limits = Limits(workspace_min=tuple(start - 0.2), workspace_max=tuple(start + 0.2))  # type: ignore[arg-type]
@@ -89,5 +89,6 @@ def test_the_estop_stops_the_arm_where_it_is_not_at_the_target_it_trails(host: s
     finally:
         loop.stop()
         driver.close()
-    assert np.linalg.norm(last_target - at_estop) > 0.015, (last_target, at_estop)  # it trailed
+    assert np.linalg.norm(last_target - at_estop) > 0.008, (last_target, at_estop)  # it trailed, by more than the 5 mm
+    # allowed below: an arm that went on to the last target would fail the next line
     assert np.linalg.norm(still - at_estop) < 0.005, (still, at_estop)  # and stopped there, braking within limits
