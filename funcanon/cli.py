@@ -389,17 +389,19 @@ def bench_tables(
                     ] = None,
     robustness: Annotated[bool, typer.Option(help="the tracker-noise and depth-tracker rows")] = True,
     workers: Annotated[int, typer.Option(min=1, help="processes")] = 2,
+    add: Annotated[bool, typer.Option(help="add this run's methods to the tables already in --out (same budget)")
+                   ] = False,
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
     """Table I, Table II and the robustness rows, as Markdown, JSON and a bar chart; all of them, or the methods
-    and levels asked for."""
+    and levels asked for (with --add, into the tables of earlier runs)."""
     import shlex
     import subprocess
 
     from rich.console import Console
     from rich.progress import Progress
 
-    from funcanon.bench.tables import Budget, Plan, build, markdown, write
+    from funcanon.bench.tables import Budget, Plan, build, existing, markdown, write
 
     given = {}
     for item in ckpt or []:
@@ -412,13 +414,17 @@ def bench_tables(
                     robustness, given).with_episodes(episodes, seeds)
     except ValueError as e:
         fail(str(e))
+    earlier = existing(out) if add else None
+    if earlier is not None and earlier["budget"] != plan.budget.__dict__:  # before hours of work, not after
+        fail(f"--add: the tables in {out} were made with another budget ({earlier['budget']})")
     with Progress(transient=True, console=Console(stderr=True)) as bar:
         job = bar.add_task("tables", total=None)
         result = build(work, plan, workers, bar.console.print,
                        lambda what, done, total: bar.update(job, description=what, completed=done, total=total))
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    write(result, out, shlex.join(["funcanon", *sys.argv[1:]]), commit or "unknown")
-    typer.echo(json.dumps(result) if as_json else markdown(result))
+    write(result, out, shlex.join(["funcanon", *sys.argv[1:]]), commit or "unknown", add=add)
+    shown = existing(out) if add else result  # with --add: the whole table, this run's cells among the earlier
+    typer.echo(json.dumps(shown) if as_json else markdown(shown or result))
 
 
 @bench_app.command("serve")

@@ -125,3 +125,12 @@ def test_align_bad_input_exits_2(tmp_path: Path, args: tuple[str, ...]) -> None:
     target = bad if args[3] == "passive" and len(args) == 4 else good
     p = run("align", str(target), *args, "--json")
     assert p.returncode == 2 and p.stderr.startswith("error: ") and "Traceback" not in p.stderr
+
+
+def test_bench_tables_add_refuses_tables_of_another_budget_before_running(tmp_path: Path) -> None:
+    (tmp_path / "tables.json").write_text(json.dumps({"budget": {"base_demos": 6, "per_demo": 1, "train_steps": 600,
+                                                                 "episodes": 3, "seeds": 1}}))
+    p = run("bench", "tables", "--methods", "funcanon", "--levels", "category", "--add", "--out", str(tmp_path),
+            "--work", str(tmp_path / "work"))
+    assert p.returncode == 2 and "another budget" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "work").exists()  # refused before any data set or training began

@@ -4,6 +4,7 @@ checkpoints (resume, determinism, refusals)."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -256,3 +257,26 @@ def test_policy_fit_compares_sampled_chunks_with_the_recorded_ones(tiny_data: Pa
         assert 0 < row["rotation_deg_p50"] <= 180 and 0 <= row["hold_still_deg_p50"] <= 180
     # an untrained policy samples noise: further from the recorded chunk than holding still
     assert result["grasp"]["position_mm_p50"] > result["grasp"]["hold_still_mm_p50"]
+
+
+def test_a_run_adds_its_methods_to_the_tables_of_an_earlier_run_of_the_same_budget(tmp_path: Path) -> None:
+    from funcanon.bench.tables import Budget, existing, markdown, merge, write
+
+    def run(method: str, rate: float, budget: Budget) -> dict[str, Any]:
+        cell = {"episodes": 10, "success_rate_mean": rate, "success_rate_std": 0.0,
+                "subtask_success_rate": [1.0, rate]}
+        return {"quick": False, "date": "today", "budget": budget.__dict__, "seconds": 100.0,
+                "checkpoints": {method: f"{method}.pt"}, "table1": {f"{method}/pour/category": cell},
+                "table2": {method: cell}, "robustness": {}}
+
+    full = Budget.of(False)
+    write(run("funcanon", 0.5, full), tmp_path, "funcanon bench tables --methods funcanon", "aaa111")
+    write(run("monolithic", 0.2, full), tmp_path, "funcanon bench tables --methods monolithic", "bbb222", add=True)
+    both = existing(tmp_path)
+    assert both is not None and set(both["table2"]) == {"funcanon", "monolithic"} and both["seconds"] == 200.0
+    assert [r["commit"] for r in both["runs"]] == ["aaa111", "bbb222"] and both["commit"] == "bbb222"
+    assert "| monolithic | 100% | 20% | 20% |" in markdown(both) and "| funcanon | 100% | 50% | 50% |" in markdown(both)
+    write(run("monolithic", 0.3, full), tmp_path, "again", "ccc333", add=True)  # a method run again replaces its cells
+    assert existing(tmp_path)["table2"]["monolithic"]["success_rate_mean"] == 0.3  # type: ignore[index]
+    with pytest.raises(ValueError, match="another budget"):
+        merge(both, run("geom-only", 0.4, Budget.of(True)))

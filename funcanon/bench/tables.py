@@ -220,9 +220,34 @@ def chart(result: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
-def write(result: dict[str, Any], out: Path, command: str, commit: str) -> None:
+def merge(earlier: dict[str, Any], run: dict[str, Any]) -> dict[str, Any]:
+    """`run`'s cells added to an earlier result of the same budget, replacing the earlier cells of the methods it
+    measured, so baselines can be run one at a time into one table; `runs` lists every run's command and commit."""
+    if earlier["budget"] != run["budget"]:
+        raise ValueError(f"the tables there were made with another budget ({earlier['budget']}): add only runs of "
+                         "the same episodes, seeds and training recipe, or write them to another --out")
+    merged = {**earlier, **{k: run[k] for k in ("date", "command", "commit")}}
+    for key in ("checkpoints", "table1", "table2", "robustness"):
+        merged[key] = {**earlier[key], **run[key]}
+    merged["seconds"] = round(earlier["seconds"] + run["seconds"], 1)
+    before = earlier.get("runs") or [{k: earlier.get(k) for k in ("command", "commit", "date", "seconds")}]
+    merged["runs"] = [*before, {k: run[k] for k in ("command", "commit", "date", "seconds")}]
+    merged.pop("failures", None)  # a field of older results: the reasons are kept per cell now
+    return merged
+
+
+def existing(out: Path) -> dict[str, Any] | None:
+    """The tables already written in `out`, if any."""
+    path = out / "tables.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def write(result: dict[str, Any], out: Path, command: str, commit: str, add: bool = False) -> None:
+    """tables.json, tables.md and tables.png in `out`; with `add`, the run joins the tables already there."""
     out.mkdir(parents=True, exist_ok=True)
     result = {**result, "command": command, "commit": commit}
+    if add and (earlier := existing(out)) is not None:
+        result = merge(earlier, result)
     (out / "tables.json").write_text(json.dumps(result, indent=1) + "\n")
     (out / "tables.md").write_text(markdown(result) + f"\n`{command}` at commit {commit}\n")
     chart(result, out / "tables.png")
