@@ -202,10 +202,18 @@ class ControlLoop:
             if self.queue:
                 self._fresh = now  # a queued command is as fresh as the stream that sent it
                 return self.queue.popleft(), None
-            if self._streaming and self.closed_reason is None and now - self._fresh > self.watchdog_s:
+            if self._streaming and self.closed_reason is None and now - self._fresh >= self.watchdog_s:
                 self._close(f"watchdog: no fresh command for {self.watchdog_s * 1000:.0f} ms, holding the pose")
                 return None, "watchdog"
             return None, "pose"
+
+    def _watchdog_deadline(self) -> float:
+        """When the watchdog fires if nothing fresh comes (inf while it does not watch: no stream, or commands
+        queued, which are fresh as they go out)."""
+        with self.lock:
+            if self._streaming and self.closed_reason is None and not self.queue:
+                return self._fresh + self.watchdog_s
+            return float("inf")
 
     def _stop_here(self, why: str) -> None:
         """Hold the pose the robot measures from now on (a real arm lags the commands sent), and put the latency
@@ -247,10 +255,14 @@ class ControlLoop:
             self.driver.tick()
             self.stats.cycles += 1
             next_t += self.period
-            delay = next_t - time.monotonic()
+            now = time.monotonic()
+            deadline = self._watchdog_deadline()
+            delay = min(next_t, deadline) - now
             if delay > 0:
                 self._wake.wait(delay)
                 self._wake.clear()
+                if deadline < next_t and time.monotonic() >= deadline:  # woken for the watchdog: hold now, and
+                    next_t = deadline  # the schedule goes on from here
             else:  # behind: start the schedule again rather than burst (catching up cost 9 ms of p99 jitter
                 next_t = time.monotonic()  # and gained no rate, measured with bench gateway)
         if self._estop_at is not None:  # stopped before the cycle that holds: hold now, never skip it

@@ -164,3 +164,18 @@ def test_jitter_counts_a_slow_cycle() -> None:
     loop.stop()
     jitter = loop.stats.jitter_ms(loop.period)
     assert len(jitter) == loop.stats.cycles - 1 and jitter.max() >= 15  # the 30 ms cycle: 20 ms off the period
+
+
+def test_the_watchdog_does_not_wait_for_the_next_scheduled_cycle() -> None:
+    """At 4 Hz cycles are 250 ms apart; a stream that goes quiet is held at the watchdog's deadline (100 ms after
+    the last command), not at the first cycle after it (up to a period later)."""
+    driver = Recorder()
+    loop = ControlLoop(driver, SafetyLayer(), rate_hz=4, watchdog_ms=100).start()
+    try:
+        p, q = driver.pose()
+        loop.push([Command(p, q, False)])
+        time.sleep(0.7)
+    finally:
+        loop.stop()
+    assert loop.closed_reason is not None and loop.closed_reason.startswith("watchdog")
+    assert loop.stats.watchdog_hold_ms is not None and loop.stats.watchdog_hold_ms < 50, loop.stats.watchdog_hold_ms
