@@ -51,13 +51,15 @@ def combine(parts: Sequence[Part]) -> Part:
 def pierce(part: Part, points: np.ndarray) -> Part:
     """The part without the convex pieces that contain any of `points`: a hole in a wall for the physics (where
     a spout's bore passes through it); the visual mesh is unchanged."""
-    from scipy.spatial import Delaunay
+    from scipy.spatial import ConvexHull, QhullError
 
     keep = []
     for piece in part.convex:
-        try:
-            inside = bool((Delaunay(piece).find_simplex(points) >= 0).any())
-        except Exception:  # a flat piece holds nothing
+        try:  # inside a convex piece: on the inner side of every face of its hull (a Delaunay point location
+            # gives the same answer 250 times slower: 10 s a kettle)
+            faces = ConvexHull(piece).equations
+            inside = bool(((points @ faces[:, :3].T + faces[:, 3]) <= 1e-9).all(axis=1).any())
+        except (QhullError, ValueError):  # a flat piece holds nothing
             inside = False
         if not inside:
             keep.append(piece)
