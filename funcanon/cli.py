@@ -422,9 +422,9 @@ def bench_tables(
         result = build(work, plan, workers, bar.console.print,
                        lambda what, done, total: bar.update(job, description=what, completed=done, total=total))
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    write(result, out, shlex.join(["funcanon", *sys.argv[1:]]), commit or "unknown", add=add)
-    shown = existing(out) if add else result  # with --add: the whole table, this run's cells among the earlier
-    typer.echo(json.dumps(shown) if as_json else markdown(shown or result))
+    written = write(result, out, shlex.join(["funcanon", *sys.argv[1:]]), commit or "unknown", earlier)
+    shown = written if earlier is not None else result  # with --add: the whole table, this run's cells among them
+    typer.echo(json.dumps(shown) if as_json else markdown(shown))
 
 
 @bench_app.command("serve")

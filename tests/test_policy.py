@@ -271,12 +271,13 @@ def test_a_run_adds_its_methods_to_the_tables_of_an_earlier_run_of_the_same_budg
 
     full = Budget.of(False)
     write(run("funcanon", 0.5, full), tmp_path, "funcanon bench tables --methods funcanon", "aaa111")
-    write(run("monolithic", 0.2, full), tmp_path, "funcanon bench tables --methods monolithic", "bbb222", add=True)
+    write(run("monolithic", 0.2, full), tmp_path, "funcanon bench tables --methods monolithic", "bbb222",
+          existing(tmp_path))
     both = existing(tmp_path)
     assert both is not None and set(both["table2"]) == {"funcanon", "monolithic"} and both["seconds"] == 200.0
     assert [r["commit"] for r in both["runs"]] == ["aaa111", "bbb222"] and both["commit"] == "bbb222"
     assert "| monolithic | 100% | 20% | 20% |" in markdown(both) and "| funcanon | 100% | 50% | 50% |" in markdown(both)
-    write(run("monolithic", 0.3, full), tmp_path, "again", "ccc333", add=True)  # a method run again replaces its cells
+    write(run("monolithic", 0.3, full), tmp_path, "again", "ccc333", both)  # a method run again replaces its cells
     assert existing(tmp_path)["table2"]["monolithic"]["success_rate_mean"] == 0.3  # type: ignore[index]
     with pytest.raises(ValueError, match="another budget"):
         merge(both, run("geom-only", 0.4, Budget.of(True)))

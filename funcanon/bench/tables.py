@@ -242,12 +242,15 @@ def existing(out: Path) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
-def write(result: dict[str, Any], out: Path, command: str, commit: str, add: bool = False) -> None:
-    """tables.json, tables.md and tables.png in `out`; with `add`, the run joins the tables already there."""
+def write(result: dict[str, Any], out: Path, command: str, commit: str, earlier: dict[str, Any] | None = None
+          ) -> dict[str, Any]:
+    """tables.json, tables.md and tables.png in `out`, the run joining the `earlier` tables where given (see
+    `merge`); returns what was written."""
     out.mkdir(parents=True, exist_ok=True)
     result = {**result, "command": command, "commit": commit}
-    if add and (earlier := existing(out)) is not None:
+    if earlier is not None:
         result = merge(earlier, result)
     (out / "tables.json").write_text(json.dumps(result, indent=1) + "\n")
     (out / "tables.md").write_text(markdown(result) + f"\n`{command}` at commit {commit}\n")
     chart(result, out / "tables.png")
+    return result

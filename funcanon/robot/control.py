@@ -202,18 +202,17 @@ class ControlLoop:
             if self.queue:
                 self._fresh = now  # a queued command is as fresh as the stream that sent it
                 return self.queue.popleft(), None
-            if self._streaming and self.closed_reason is None and now - self._fresh >= self.watchdog_s:
+            if now >= self._deadline():
                 self._close(f"watchdog: no fresh command for {self.watchdog_s * 1000:.0f} ms, holding the pose")
                 return None, "watchdog"
             return None, "pose"
 
-    def _watchdog_deadline(self) -> float:
+    def _deadline(self) -> float:
         """When the watchdog fires if nothing fresh comes (inf while it does not watch: no stream, or commands
-        queued, which are fresh as they go out)."""
-        with self.lock:
-            if self._streaming and self.closed_reason is None and not self.queue:
-                return self._fresh + self.watchdog_s
-            return float("inf")
+        queued, which are fresh as they go out); the caller holds the lock."""
+        if self._streaming and self.closed_reason is None and not self.queue:
+            return self._fresh + self.watchdog_s
+        return float("inf")
 
     def _stop_here(self, why: str) -> None:
         """Hold the pose the robot measures from now on (a real arm lags the commands sent), and put the latency
@@ -256,7 +255,8 @@ class ControlLoop:
             self.stats.cycles += 1
             next_t += self.period
             now = time.monotonic()
-            deadline = self._watchdog_deadline()
+            with self.lock:
+                deadline = self._deadline()
             delay = min(next_t, deadline) - now
             if delay > 0:
                 self._wake.wait(delay)
