@@ -34,6 +34,14 @@ def test_a_failed_episode_says_why(model) -> None:  # type: ignore[no-untyped-de
     assert not r.success and r.failure is not None and "limit" in r.failure
 
 
+def test_categories_name_the_scene_as_the_sim_service_does(model) -> None:  # type: ignore[no-untyped-def]
+    # the stack's pour: a kettle and a cup, which the pose level's scene (a mug and a bowl) does not hold
+    r = run_policy_episode(model, "pour", "pose", seed=5, categories={"actor": "kettle", "target": "cup"},
+                           step_limit_s=0.5)
+    assert r.instances == {"actor": ("kettle", 0), "target": ("cup", 0)}
+    assert [(s["action"], s["object"]) for s in r.steps] == [("grasp", "kettle")] and "limit" in str(r.failure)
+
+
 def test_monolithic_runs_the_task_as_one_step(model) -> None:  # type: ignore[no-untyped-def]
     r = run_policy_episode(model, "put_in", "pose", seed=0, monolithic=True, step_limit_s=2.0)
     assert [s["action"] for s in r.steps] == ["place"] and len(r.subtask_success) == 2

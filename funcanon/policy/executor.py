@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -132,13 +133,14 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
                        tracker: str = "ground_truth", noise_m: float = 0.0, noise_deg: float = 0.0,
                        variant: str = "functional", record: str | Path | None = None,
                        replace: dict[str, ProceduralObject] | None = None, step_limit_s: float = 15.0,
-                       monolithic: bool = False) -> ExecutionResult:
-    """One episode of `task` driven by the policy in closed loop. `replace` puts a user's objects in place of
+                       monolithic: bool = False, categories: Mapping[str, str] | None = None) -> ExecutionResult:
+    """One episode of `task` driven by the policy in closed loop. `categories` (role -> category) names the
+    scene's categories as the sim service does (tasks.sample_scene); `replace` puts a user's objects in place of
     the scene's (by role); `variant` picks the frames the policy was trained in; `monolithic` runs the task as
     one step (for a policy trained on `funcanon datagen --monolithic`)."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    scene = sample_scene(task, level, split, rng)
+    scene = sample_scene(task, level, split, rng, categories)
     if replace:
         scene = Scene(task, {**scene.objects, **replace})
     instances = {r: (o.category, o.seed) for r, o in scene.objects.items()}

@@ -1,0 +1,92 @@
+"""The stack's end-to-end task in one process: "pour water from the kettle into the cup" on the scene the sim
+service sets up for the gateway (pose level, test split, the kettle and the cup named: their instance 0), run
+closed loop by `funcanon.policy.executor` with each checkpoint given, on episode seeds 0 to N-1. It tells the
+policy's share of the gateway's end-to-end result (bench/results/gateway.json) from the services'.
+
+Run: .venv/bin/python bench/stack_scene.py [--ckpt PATH ...] [--episodes 10] [--workers 2]
+     writes bench/results/stack_scene.json and .md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.common import mapped  # noqa: E402
+from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
+
+CATEGORIES = {"actor": "kettle", "target": "cup"}
+STEP_LIMIT_S = 20.0  # the gateway's (services/gateway/settings.py)
+
+
+def episode(job: tuple[str, int]) -> dict[str, Any]:
+    import torch
+
+    from funcanon.policy.executor import run_policy_episode
+    from funcanon.policy.train import load_policy
+
+    torch.set_num_threads(1)
+    ckpt, seed = job
+    r = run_policy_episode(load_policy(Path(ckpt)), "pour", "pose", seed, "test", categories=CATEGORIES,
+                           step_limit_s=STEP_LIMIT_S)
+    return {"ckpt": ckpt, "seed": seed, "success": r.success, "subtask_success": r.subtask_success,
+            "failure": r.failure, "instances": r.instances, "steps": r.steps}
+
+
+def _name(path: Path) -> str:
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--ckpt", type=Path, action="append", help="a checkpoint (repeat for several; default: the "
+                                                               "project's default)")
+    ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+    ckpts = [p.resolve() for p in (args.ckpt or [DEFAULT_CKPT])]
+    missing = [str(p) for p in ckpts if not p.is_file()]
+    if missing:
+        sys.exit(f"no checkpoint at {', '.join(missing)}")
+    t0 = time.perf_counter()
+    jobs = [(str(c), s) for c in ckpts for s in range(args.episodes)]
+    with get_context("spawn").Pool(args.workers) as pool:
+        runs = mapped(pool, episode, jobs, "kettle -> cup episodes")
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
+    rows = []
+    for c in ckpts:
+        mine = [r for r in runs if r["ckpt"] == str(c)]
+        rows.append({"checkpoint": _name(c), "episodes": len(mine), "successes": sum(r["success"] for r in mine),
+                     "grasped": sum(r["subtask_success"][0] for r in mine),
+                     "failures": sorted({r["failure"] for r in mine if r["failure"]})})
+    out = {"bench": "stack_scene", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+           "code": commit.stdout.strip(), "seconds": round(time.perf_counter() - t0, 1),
+           "task": "pour water from the kettle into the cup", "categories": CATEGORIES,
+           "step_limit_s": STEP_LIMIT_S, "command": f"bench/stack_scene.py --episodes {args.episodes} "
+           + " ".join(f"--ckpt {_name(c)}" for c in ckpts), "rows": rows,
+           "episodes": [{**r, "ckpt": _name(Path(r["ckpt"]))} for r in runs]}
+    results = ROOT / "bench" / "results"
+    results.mkdir(parents=True, exist_ok=True)
+    (results / "stack_scene.json").write_text(json.dumps(out, indent=1) + "\n")
+    lines = [f"# The stack's pour in one process ({out['date']}, code {out['code']})", "",
+             f"`{out['command']}`: kettle 0 -> cup 0, pose level, episode seeds 0-{args.episodes - 1}, "
+             f"{STEP_LIMIT_S:.0f} s a step.", "", "| checkpoint | success | grasp held | failures |",
+             "|---|---|---|---|"]
+    lines += [f"| {r['checkpoint']} | {r['successes']} of {r['episodes']} | {r['grasped']} of {r['episodes']} | "
+              f"{'; '.join(r['failures']) or '-'} |" for r in rows]
+    (results / "stack_scene.md").write_text("\n".join(lines) + "\n")
+    for r in rows:
+        print(f"{r['checkpoint']}: {r['successes']} of {r['episodes']} (grasp held {r['grasped']})")
+
+
+if __name__ == "__main__":
+    main()
