@@ -10,6 +10,7 @@ Run: .venv/bin/python bench/stack_scene.py [--ckpt PATH ...] [--episodes 10] [--
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import subprocess
 import sys
@@ -65,7 +66,8 @@ def main() -> None:
     rows = []
     for c in ckpts:
         mine = [r for r in runs if r["ckpt"] == str(c)]
-        rows.append({"checkpoint": _name(c), "episodes": len(mine), "successes": sum(r["success"] for r in mine),
+        rows.append({"checkpoint": _name(c), "sha256": hashlib.sha256(c.read_bytes()).hexdigest(),
+                     "episodes": len(mine), "successes": sum(r["success"] for r in mine),
                      "grasped": sum(r["subtask_success"][0] for r in mine),
                      "failures": sorted({r["failure"] for r in mine if r["failure"]})})
     out = {"bench": "stack_scene", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),

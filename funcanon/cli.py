@@ -230,8 +230,6 @@ def datagen(
     tasks: Annotated[str, typer.Option(help="comma-separated tasks")] = "put_in,pour,water",
     base_demos: Annotated[int, typer.Option(min=1, help="expert demonstrations per task, on base instances")] = 10,
     per_demo: Annotated[int, typer.Option(min=0, help="transfers per base demonstration and level")] = 2,
-    expert_demos: Annotated[int, typer.Option(
-        min=0, help="expert demonstrations per task on the category level's scenes (no transfer)")] = 0,
     split: Annotated[str, typer.Option(help="target instances from this split (train for training data)")] = "train",
     frames: Annotated[str, typer.Option(help="functional, raw or geom-only")] = "functional",
     monolithic: Annotated[bool, typer.Option(help="store each task as one trajectory (no AVO steps)")] = False,
@@ -248,8 +246,7 @@ def datagen(
 
     from funcanon.datagen import Settings, generate, summary, validate
 
-    settings = Settings(_split_names(tasks) or [], base_demos, per_demo, split, frames, monolithic, seed,
-                        expert_demos=expert_demos)
+    settings = Settings(_split_names(tasks) or [], base_demos, per_demo, split, frames, monolithic, seed)
     try:
         validate(settings)
     except ValueError as e:

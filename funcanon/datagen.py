@@ -1,8 +1,6 @@
 """The augmented training set (the paper's component C at scale): expert demonstrations on base instances,
 segmented into AVO steps, transferred through frames to training instances and categories, validated by
-open-loop replay in the sim, and written as one npz file per episode with an index. Optionally also the
-expert's own demonstrations on the category level's training scenes (`expert_demos`, level `expert`): where a
-transfer seldom validates (a mug's pour replayed on a kettle), the policy still sees the category.
+open-loop replay in the sim, and written as one npz file per episode with an index.
 
 Layout of an output directory (documented in the README):
 - `index.json`: settings and one entry per job (episode file, its SHA-256, success, instances);
@@ -61,7 +59,6 @@ from funcanon.transfer import (
 )
 
 TRANSFER_LEVELS = ("instance", "category")
-EXPERT_LEVEL = "expert"  # the expert on the category level's training scenes, no transfer
 MESH_POINTS = 1024
 FORMAT_VERSION = 1
 
@@ -213,8 +210,7 @@ def intact(path: Path, sha: str | None) -> bool:
 
 @dataclass(frozen=True)
 class Job:
-    """One episode of the data set: a base demonstration (level `pose`), a transfer of one, or an expert
-    demonstration on a category-level scene (level `expert`)."""
+    """One episode of the data set: a base demonstration (level `pose`) or a transfer of one."""
 
     task: str
     base: int  # which base demonstration
@@ -236,17 +232,14 @@ class Settings:
     monolithic: bool
     seed: int
     form: str = "frame"
-    expert_demos: int = 0  # per task, on the category level's scenes of `split`
 
     def as_dict(self) -> dict[str, Any]:
-        """The settings an index keeps (without `expert_demos` where 0: data sets made before it resume)."""
-        kept = {k: v for k, v in self.__dict__.items() if k != "expert_demos" or v}
-        return {**kept, "format_version": FORMAT_VERSION}
+        return {**self.__dict__, "format_version": FORMAT_VERSION}
 
 
 def _seed(settings: Settings, job: Job, purpose: int) -> int:
-    words = [settings.seed, TASKS.index(job.task), job.base, ("pose", *TRANSFER_LEVELS, EXPERT_LEVEL).index(job.level),
-             job.copy, purpose]
+    words = [settings.seed, TASKS.index(job.task), job.base, ("pose", *TRANSFER_LEVELS).index(job.level), job.copy,
+             purpose]
     return int(np.random.SeedSequence(words).generate_state(1)[0])
 
 
@@ -276,37 +269,25 @@ def source_demo(settings: Settings, out: Path, task: str, base: int) -> Demonstr
 def run_job(settings: Settings, job: Job, out: Path) -> dict[str, Any]:
     """Do one job and write its episode; returns its index entry."""
     t0 = time.perf_counter()
-    entry: dict[str, Any] = {"task": job.task, "level": job.level, "base": job.base, "copy": job.copy}
-    if job.level == EXPERT_LEVEL:
-        e = run_episode(job.task, "category", _seed(settings, job, 0), split=settings.split, demo=True)
-        scene = Scene(job.task, {role: instance(*inst) for role, inst in e.instances.items()})
-        return _written(out, job, settings, entry, scene, e.demonstration, e.success, e.subtask_success, t0,
-                        "the expert failed")
     demo = source_demo(settings, out, job.task, job.base)
+    entry: dict[str, Any] = {"task": job.task, "level": job.level, "base": job.base, "copy": job.copy}
     if demo is None:
         return {**entry, "success": False, "reason": "the expert's base demonstration failed", "file": None}
-    result_demo: Demonstration | None = demo
     if job.level == "pose":
-        scene, ok, sub = base_scene(job.task), True, [True, True]
+        scene, result_demo, ok, sub = base_scene(job.task), demo, True, [True, True]
     else:
         tseed = _seed(settings, job, 1)
         scene = sample_scene(job.task, job.level, settings.split, np.random.default_rng(tseed))
         r = transfer_episode(demo, base_scene(job.task), scene, tseed, settings.frames, settings.form)
         result_demo, ok, sub = r.demonstration, r.success, r.subtask_success
         entry["residual"] = r.residual
-    return _written(out, job, settings, entry, scene, result_demo, ok, sub, t0, "the replay failed")
-
-
-def _written(out: Path, job: Job, settings: Settings, entry: dict[str, Any], scene: Scene, demo: Demonstration | None,
-             ok: bool, sub: list[bool], t0: float, reason: str) -> dict[str, Any]:
-    """The index entry of a finished job, its episode written where it succeeded."""
     entry.update(success=ok, subtask_success=sub, seconds=round(time.perf_counter() - t0, 2),
                  instances={role: [o.category, o.seed] for role, o in scene.objects.items()})
-    if not ok or demo is None:
-        return {**entry, "reason": reason, "file": None}
+    if not ok:
+        return {**entry, "reason": "the replay failed", "file": None}
     path = out / "episodes" / f"{job.key}.npz"
     entry["file"] = str(path.relative_to(out))
-    entry["sha256"] = write_npz(path, episode_arrays(demo, scene, settings.frames, settings.monolithic))
+    entry["sha256"] = write_npz(path, episode_arrays(result_demo, scene, settings.frames, settings.monolithic))
     entry["meshes"] = [[o.category, o.seed, _uses(job.task, o, scene)] for o in scene.objects.values()]
     return entry
 
@@ -342,7 +323,6 @@ def jobs(settings: Settings) -> list[Job]:
         for base in range(settings.base_demos):
             out.append(Job(task, base, "pose", 0))
             out += [Job(task, base, lv, c) for lv in TRANSFER_LEVELS for c in range(settings.per_demo)]
-        out += [Job(task, k, EXPERT_LEVEL, 0) for k in range(settings.expert_demos)]
     return out
 
 
@@ -368,8 +348,7 @@ def generate(settings: Settings, out: Path, workers: int = 2,
     if progress:
         progress(done, total)
     # the base demonstrations first: every transfer reads one
-    first = ("pose", EXPERT_LEVEL)
-    for phase in ([j for j in todo if j.level in first], [j for j in todo if j.level not in first]):
+    for phase in ([j for j in todo if j.level == "pose"], [j for j in todo if j.level != "pose"]):
         for key, entry in _map(workers, [(settings, j, out) for j in phase]):
             index["jobs"][key] = entry
             write_meshes(out, entry, settings.frames)
@@ -406,8 +385,8 @@ def validate(settings: Settings) -> None:
         raise ValueError(f"unknown frames '{settings.frames}': choose one of {', '.join(VARIANTS)}")
     if settings.split not in splits.SPLITS:
         raise ValueError(f"unknown split '{settings.split}': choose train or test")
-    if settings.base_demos < 1 or settings.per_demo < 0 or settings.expert_demos < 0:
-        raise ValueError("--base-demos must be at least 1, --per-demo and --expert-demos at least 0")
+    if settings.base_demos < 1 or settings.per_demo < 0:
+        raise ValueError("--base-demos must be at least 1 and --per-demo at least 0")
 
 
 def summary(index: dict[str, Any]) -> dict[str, Any]:

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from funcanon.datagen import Settings, base_scene, episode_arrays, generate, summary, transfer_episode
-from funcanon.sim import splits
 from funcanon.sim.tasks import run_episode, sample_scene
 
 
@@ -81,26 +80,6 @@ def test_generate_writes_resumes_and_redoes_a_corrupt_episode(tmp_path: Path) ->
     for k, p in files.items():
         if k != broken:
             assert p.stat().st_mtime_ns == stamps[k]
-
-
-def test_expert_demos_are_the_experts_own_on_category_scenes_of_the_split(tmp_path: Path) -> None:
-    settings = Settings(["put_in"], base_demos=1, per_demo=0, split="train", frames="functional", monolithic=False,
-                        seed=0, expert_demos=2)
-    index = generate(settings, tmp_path, workers=1)
-    experts = {k: e for k, e in index["jobs"].items() if e["level"] == "expert"}
-    assert sorted(experts) == ["put_in/expert/0000-00", "put_in/expert/0001-00"]
-    train = {role: {c for c, _ in splits.choices("put_in", role, "category", "train")} for role in ("object",
-                                                                                                   "receptacle")}
-    for e in experts.values():  # the split's categories (a cookie in a plant pot), never the base can and bowl
-        assert {role: c for role, (c, _) in e["instances"].items()} == {"object": "cookie", "receptacle": "plant pot"}
-        assert all(e["instances"][role][0] in cats for role, cats in train.items())
-        assert e["success"] and "residual" not in e
-        with np.load(tmp_path / e["file"]) as z:
-            assert json.loads(str(z["step0/meta"]))["object_category"] == "cookie"
-    assert summary(index)["levels"]["put_in/expert"] == {"jobs": 2, "validated": 2, "success_rate": 1.0}
-    # a data set made without them keeps its settings (it resumes): expert_demos=0 is not written
-    assert "expert_demos" not in Settings(["put_in"], 1, 0, "train", "functional", False, 0).as_dict()
-    assert index["settings"]["expert_demos"] == 2
 
 
 def test_other_settings_in_the_same_directory_are_refused(tmp_path: Path) -> None:
