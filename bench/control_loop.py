@@ -2,7 +2,8 @@
 (gRPC, the pour scene) alone, beside a busy Python thread in its own process (the gateway's event loop, turning
 chunks into commands) at Python's GIL switch interval of 5 ms and at the gateway's 0.5 ms, and with both cores
 taken by other processes (the policy worker and the sim's tracking, on a 2-core machine), at their normal
-priority and at nice 10.
+priority and at nice 10, and with the loop's thread under the real-time scheduler (SCHED_FIFO 10, the gateway's
+default).
 
 Run: .venv/bin/python bench/control_loop.py [--seconds 6] ; writes bench/results/control_loop.{json,md}
 """
@@ -16,6 +17,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -29,12 +31,14 @@ from services.common.processes import free_port  # noqa: E402
 from services.gateway.drivers import SimDriver  # noqa: E402
 
 CONDITIONS = {  # name -> (GIL switch interval s, a busy thread in the loop's process, busy processes beside it,
-    # their nice value)
-    "alone": (0.005, False, 0, 0),
-    "busy thread, switch 5 ms (Python's default)": (0.005, True, 0, 0),
-    "busy thread, switch 0.5 ms (the gateway's)": (0.0005, True, 0, 0),
-    "both cores busy, switch 0.5 ms": (0.0005, False, 2, 0),
-    "both cores busy at nice 10": (0.0005, False, 2, 10),
+    # their nice value, the loop thread's SCHED_FIFO priority or 0)
+    "alone": (0.005, False, 0, 0, 0),
+    "busy thread, switch 5 ms (Python's default)": (0.005, True, 0, 0, 0),
+    "busy thread, switch 0.5 ms (the gateway's)": (0.0005, True, 0, 0, 0),
+    "both cores busy, switch 0.5 ms": (0.0005, False, 2, 0, 0),
+    "both cores busy at nice 10": (0.0005, False, 2, 10, 0),
+    "both cores busy, loop at SCHED_FIFO 10 (the gateway's)": (0.0005, False, 2, 0, 10),
+    "both cores busy and a busy thread, loop at SCHED_FIFO 10": (0.0005, True, 2, 0, 10),
 }
 
 
@@ -43,7 +47,8 @@ def _busy(stop: threading.Event) -> None:
         sum(range(1000))
 
 
-def run(target: str, seconds: float, switch_s: float, thread: bool, hogs: int, nice: int) -> dict[str, float]:
+def run(target: str, seconds: float, switch_s: float, thread: bool, hogs: int, nice: int, priority: int
+        ) -> dict[str, Any]:
     """Hold the arm's pose at 100 Hz for `seconds` under one condition; rate and jitter between commands sent."""
     procs = [subprocess.Popen(["nice", "-n", str(nice), sys.executable, "-c", "while True: pass"])
              for _ in range(hogs)]
@@ -56,7 +61,7 @@ def run(target: str, seconds: float, switch_s: float, thread: bool, hogs: int, n
         if thread:
             busy.start()
         pos, quat = driver.pose()
-        loop = ControlLoop(driver, SafetyLayer(Limits()), rate_hz=100).start()
+        loop = ControlLoop(driver, SafetyLayer(Limits()), rate_hz=100, priority=priority).start()
         t0 = time.monotonic()
         while time.monotonic() - t0 < seconds:
             loop.push([Command(pos, quat, False)] * 20)
@@ -72,7 +77,7 @@ def run(target: str, seconds: float, switch_s: float, thread: bool, hogs: int, n
     jitter = loop.stats.jitter_ms(0.01)
     return {"command_rate_hz": round(loop.stats.command_rate_hz, 1),
             "jitter_p50_ms": round(float(np.percentile(jitter, 50)), 2),
-            "jitter_p99_ms": round(float(np.percentile(jitter, 99)), 2)}
+            "jitter_p99_ms": round(float(np.percentile(jitter, 99)), 2), "scheduling": loop.realtime}
 
 
 def main() -> None:

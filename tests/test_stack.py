@@ -88,6 +88,7 @@ def test_a_pour_runs_over_the_services_in_the_sim(stack: tuple[str, list[Service
         assert task["subtask_success"] == [True, True] and len(done) == 2
     loop = next(e for e in task["events"] if e["event"] == "loop")
     assert loop["command_rate_hz"] > 50 and loop["watchdog_hold_ms"] is None
+    assert loop["scheduling"].startswith(("SCHED_FIFO priority 10", "normal scheduling"))  # it says which it got
     # the gateway never sends a malformed command; a refusal can only be the policy's target out of the workspace
     # or out of reach, which the safety layer is there to catch (one run in about twenty has one)
     refusals = {k: v for k, v in loop["safety"].items() if k in ("invalid", "estop", "workspace", "unreachable")}

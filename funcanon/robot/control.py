@@ -8,6 +8,7 @@ the last one sent, which a real arm may not have reached) and closes the stream:
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections import deque
@@ -110,9 +111,11 @@ class ControlLoop:
     """A paced thread that owns the driver's command channel. `push` replaces what is queued; the loop sends one
     command per cycle, holding the last pose when the queue is empty."""
 
-    def __init__(self, driver: Driver, safety: SafetyLayer, rate_hz: float = 100.0, watchdog_ms: float = 200.0
-                 ) -> None:
+    def __init__(self, driver: Driver, safety: SafetyLayer, rate_hz: float = 100.0, watchdog_ms: float = 200.0,
+                 priority: int = 0) -> None:
         self.driver, self.safety = driver, safety
+        self.priority = priority  # SCHED_FIFO priority of the loop's thread (1-99), 0 for the normal scheduler
+        self.realtime: str | None = None  # once started: how the thread is scheduled, in words
         self.period, self.watchdog_s = 1.0 / rate_hz, watchdog_ms / 1000
         self.queue: deque[Command] = deque()
         self.lock = threading.Lock()
@@ -226,7 +229,21 @@ class ControlLoop:
             elif why == "watchdog":
                 self.stats.watchdog_hold_ms = (now - self._fresh - self.watchdog_s) * 1000
 
+    def _schedule(self) -> None:
+        """Put the loop's thread under the real-time scheduler where asked, as a robot's control thread is run:
+        other processes then cannot delay a cycle (both cores busy here: 98 -> 100 Hz, jitter p99 5 -> 0.3 ms,
+        bench/control_loop.py). Without the privilege (CAP_SYS_NICE) it runs on, normally scheduled."""
+        if self.priority <= 0:
+            self.realtime = "normal scheduling"
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))  # 0: the calling thread
+            self.realtime = f"SCHED_FIFO priority {self.priority}"
+        except (PermissionError, OSError) as e:
+            self.realtime = f"normal scheduling (SCHED_FIFO priority {self.priority} refused: {e.strerror or e})"
+
     def _run(self) -> None:
+        self._schedule()
         self.stats.started = next_t = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()

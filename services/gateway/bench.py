@@ -82,7 +82,7 @@ def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = pr
                 loop = _loop_event(task)
                 tasks.append({"status": task["status"], "failure": task["failure"], "seconds": round(seconds, 2),
                               "command_rate_hz": loop["command_rate_hz"], "jitter_p99_ms": loop["jitter_p99_ms"],
-                              "safety": loop["safety"],
+                              "safety": loop["safety"], "scheduling": loop.get("scheduling"),
                               "chunk_ms_p50": [e["chunk_ms_p50"] for e in task["events"]
                                                if e["event"] == "step_done"]})
                 log(f"pour {k + 1}/{runs}: {task['status']} in {seconds:.1f} s ({task['failure'] or 'ok'}); "

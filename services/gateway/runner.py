@@ -118,7 +118,8 @@ class Runner:
             words = [o.category for o in driver.scene] if isinstance(driver, SimDriver) else list(scene)
             self.task.plan = plan = self._decompose(words)
             self.task.event("plan", steps=plan, scene={n: o.category for n, o in scene.items()})
-            self.loop = ControlLoop(driver, SafetyLayer(self._limits()), self.s.rate_hz, self.s.watchdog_ms)
+            self.loop = ControlLoop(driver, SafetyLayer(self._limits()), self.s.rate_hz, self.s.watchdog_ms,
+                                    self.s.loop_priority)
             self.loop.start()
             grasp: np.ndarray | None = None
             for step in plan:
@@ -153,7 +154,7 @@ class Runner:
                                 command_rate_hz=round(st.command_rate_hz, 1),
                                 jitter_p99_ms=round(float(np.percentile(jitter, 99)), 3) if len(jitter) else None,
                                 estop_ms=st.estop_ms, watchdog_hold_ms=st.watchdog_hold_ms,
-                                safety=dict(self.loop.safety.counts))
+                                safety=dict(self.loop.safety.counts), scheduling=self.loop.realtime)
             if driver is not None:
                 driver.close()
             self.policy_channel.close()

@@ -18,6 +18,7 @@ class GatewaySettings(ServiceSettings):
     step_limit_s: float = 20.0  # wall-clock limit of one plan step
     lead_s: float = 0.4  # ask for the next chunk when this much of the current one is left
     max_tasks: int = 1  # tasks running at once (one robot)
+    loop_priority: int = 10  # SCHED_FIFO priority of the control loop's thread (needs CAP_SYS_NICE); 0: normal
     gil_switch_ms: float = 0.5  # how long another thread may hold the GIL before the control loop's turn (Python: 5)
     workspace_min: tuple[float, float, float] = (-0.30, -0.55, 0.0)  # m, the sim's world frame
     workspace_max: tuple[float, float, float] = (0.45, 0.55, 0.75)

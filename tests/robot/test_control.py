@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -179,3 +180,58 @@ def test_the_watchdog_does_not_wait_for_the_next_scheduled_cycle() -> None:
         loop.stop()
     assert loop.closed_reason is not None and loop.closed_reason.startswith("watchdog")
     assert loop.stats.watchdog_hold_ms is not None and loop.stats.watchdog_hold_ms < 50, loop.stats.watchdog_hold_ms
+
+
+def _run_briefly(loop: ControlLoop) -> ControlLoop:
+    loop.start()
+    time.sleep(0.1)
+    loop.stop()
+    return loop
+
+
+def test_the_loop_asks_for_the_real_time_scheduler_from_its_own_thread(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[tuple[str, int, int, int]] = []
+
+    def fake(pid: int, policy: int, param: os.sched_param) -> None:
+        calls.append((threading.current_thread().name, pid, policy, param.sched_priority))
+
+    monkeypatch.setattr(os, "sched_setscheduler", fake)
+    loop = _run_briefly(ControlLoop(Recorder(), SafetyLayer(), rate_hz=100, priority=10))
+    assert calls == [("control-loop", 0, os.SCHED_FIFO, 10)] and loop.realtime == "SCHED_FIFO priority 10"
+    assert loop.stats.cycles >= 5
+    calls.clear()
+    assert _run_briefly(ControlLoop(Recorder(), SafetyLayer(), priority=0)).realtime == "normal scheduling"
+    assert calls == []  # priority 0: the scheduler is left alone
+
+
+def test_a_refused_real_time_scheduler_leaves_the_loop_running_and_says_so(monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(pid: int, policy: int, param: os.sched_param) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    loop = _run_briefly(ControlLoop(Recorder(), SafetyLayer(), rate_hz=100, priority=10))
+    assert loop.stats.cycles >= 5 and loop.realtime is not None
+    assert loop.realtime.startswith("normal scheduling") and "Operation not permitted" in loop.realtime
+
+
+def test_the_loop_thread_runs_under_sched_fifo_where_the_process_may() -> None:
+    allowed: list[bool] = []
+
+    def probe() -> None:  # a throwaway thread: whether this process may use SCHED_FIFO at all
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            allowed.append(True)
+        except PermissionError:
+            allowed.append(False)
+
+    t = threading.Thread(target=probe)
+    t.start()
+    t.join()
+    if not allowed[0]:
+        pytest.skip("this process may not use SCHED_FIFO (no CAP_SYS_NICE)")
+    seen: list[int] = []
+    driver = Recorder()
+    driver.tick = lambda: seen.append(os.sched_getscheduler(0)) if not seen else None  # type: ignore[method-assign]
+    loop = _run_briefly(ControlLoop(driver, SafetyLayer(), rate_hz=100, priority=10))
+    assert seen == [os.SCHED_FIFO] and loop.realtime == "SCHED_FIFO priority 10"
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the test's own thread is left as it was
