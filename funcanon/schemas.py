@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 Verb = Literal["grasp", "place", "insert", "pour", "water", "stack", "lift", "push"]
 VERBS: tuple[str, ...] = ("grasp", "place", "insert", "pour", "water", "stack", "lift", "push")
 GRIPPER = "robot gripper"
+RELEASE_AFTER = ("place", "insert", "stack")  # the verbs whose step ends by letting go (a grasp ends closed)
 
 
 class AVOStep(BaseModel):

@@ -170,10 +170,13 @@ def test_a_task_on_the_franka_driver_drives_the_arm_over_libfranka(stack: tuple[
         done = next(e for e in task["events"] if e["event"] == "step_done")
         kettle = np.array(body["scene"][0]["pose"]["position"])
         assert done["chunks"] >= 1
-        # by 10 cm or more (0.54 -> 0.29 m in the runs seen: the grasp ends its step with the hand some 15 cm above
-        # the handle, franky-sim's arm at 0.3 of the Panda's dynamics being slower than the sim's)
+        # by 10 cm or more (franky-sim's arm at 0.3 of the Panda's dynamics trails the commands)
         assert np.linalg.norm(np.subtract(done["hand_from"], kettle)) - np.linalg.norm(
             np.subtract(done["hand_to"], kettle)) > 0.1, done
+        # and the gripper closed where the step ended, not where the trailing arm was: the gateway waits for the
+        # hand to settle on the step's last pose (within 5 mm; 0.5 s here, and 4.7 cm from the handle's pinch point
+        # in the run seen, where it closed some 15 cm above the handle before)
+        assert np.linalg.norm(np.subtract(done["hand_to"], done["target_to"])) < 0.008 and done["settle_s"] < 3, done
 
 
 def test_a_policy_worker_killed_mid_task_never_leaves_it_running(stack: tuple[str, list[Service], Path]) -> None:

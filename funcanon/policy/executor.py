@@ -22,7 +22,7 @@ from funcanon.policy.dataset import gripper_cloud, verb_embedding
 from funcanon.policy.model import FuncDiffuser, Observation
 from funcanon.policy.perception import perceive
 from funcanon.robot.control import chunk_targets, relative_pose
-from funcanon.schemas import GRIPPER, AVOStep
+from funcanon.schemas import GRIPPER, RELEASE_AFTER, AVOStep
 from funcanon.sim.camera import Camera, Recorder
 from funcanon.sim.replay import follow, grasp_transform
 from funcanon.sim.tasks import Scene, build_world, sample_scene, shortfall, succeeded
@@ -33,7 +33,6 @@ from funcanon.transfer import matrix
 INSTRUCTIONS = {"put_in": "put the {object} in the {receptacle}",
                 "pour": "pour water from the {actor} into the {target}",
                 "water": "water the {target} with the {actor}"}
-RELEASE_AFTER = ("place", "insert", "stack")  # verbs that end by letting go
 TRACKERS = ("ground_truth", "depth")
 
 

@@ -22,7 +22,7 @@ from funcanon.policy.chunking import ChunkFollower
 from funcanon.robot.control import ControlLoop, StreamClosed, chunk_targets, interpolate, relative_pose
 from funcanon.robot.franka import FrankaDriver
 from funcanon.robot.safety import Limits, SafetyLayer
-from funcanon.schemas import GRIPPER
+from funcanon.schemas import GRIPPER, RELEASE_AFTER
 from funcanon.sim.tasks import scene_categories
 from funcanon.transfer import matrix
 from services.common.grpc_setup import KEEPALIVE
@@ -198,6 +198,19 @@ class Runner:
                 raise StreamClosed(self.loop.closed_reason)
             time.sleep(0.002)
 
+    def _settle(self, driver: SimDriver | FrankaTaskDriver) -> float:
+        """Wait (at most `settle_s`) for the hand to come within `settle_mm` of the pose last sent, the loop holding
+        it: the gripper changes where the step ends, not where a trailing arm is. Returns the seconds waited."""
+        assert self.loop is not None
+        t0 = time.monotonic()
+        target = self.loop.last_sent()[:3, 3]
+        while time.monotonic() - t0 < self.s.settle_s:
+            self._check()
+            if np.linalg.norm(driver.observe().ee[:3, 3] - target) <= self.s.settle_mm / 1000:
+                break
+            time.sleep(0.02)
+        return round(time.monotonic() - t0, 2)
+
     def _hold_gripper(self, closed: bool, seconds: float) -> None:
         assert self.loop is not None
         last = self.loop.last_sent()
@@ -288,16 +301,18 @@ class Runner:
         finally:
             requests.put(None)
         self.loop.end_stream()
+        settled = self._settle(driver) if verb == "grasp" or verb in RELEASE_AFTER else None
         self.task.event("step_done", step=step["step"], chunks=k, leaps=follower.leaps,
                         seconds=round(time.monotonic() - t0, 2), chunk_ms_p50=round(float(np.median(latencies)), 1),
                         chunk_ms_max=round(max(latencies), 1), hand_from=np.round(hand_from, 3).tolist(),
-                        hand_to=np.round(driver.observe().ee[:3, 3], 3).tolist())  # m, in the driver's frame
+                        hand_to=np.round(driver.observe().ee[:3, 3], 3).tolist(),  # m, in the driver's frame
+                        target_to=np.round(self.loop.last_sent()[:3, 3], 3).tolist(), settle_s=settled)
         if verb == "grasp":  # a grasp ends closed, as a place ends open
             self._hold_gripper(True, 0.4)
             state = driver.observe_grasp(obj_name)
             if state.held != obj_name:
                 raise TaskFailed(f"step {step['step']}: the grasp of the {obj.category} did not hold")
             return np.asarray(np.linalg.inv(state.objects[obj_name]) @ state.ee)
-        if verb in ("place", "insert", "stack"):
+        if verb in RELEASE_AFTER:
             self._hold_gripper(False, 0.3)
         return grasp
