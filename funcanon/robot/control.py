@@ -231,15 +231,15 @@ class ControlLoop:
 
     def _schedule(self) -> None:
         """Put the loop's thread under the real-time scheduler where asked, as a robot's control thread is run:
-        other processes then cannot delay a cycle (both cores busy here: 98 -> 100 Hz, jitter p99 5 -> 0.3 ms,
-        bench/control_loop.py). Without the privilege (CAP_SYS_NICE) it runs on, normally scheduled."""
+        other processes then delay a cycle less (both cores busy here: 96-98 -> 99 Hz, jitter p99 4.8-5.5 -> 2.6-2.7
+        ms, bench/control_loop.py). Without the privilege (CAP_SYS_NICE) it runs on, normally scheduled."""
         if self.priority <= 0:
             self.realtime = "normal scheduling"
             return
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))  # 0: the calling thread
             self.realtime = f"SCHED_FIFO priority {self.priority}"
-        except (PermissionError, OSError) as e:
+        except OSError as e:  # EPERM without the privilege, EINVAL for a priority out of 1-99
             self.realtime = f"normal scheduling (SCHED_FIFO priority {self.priority} refused: {e.strerror or e})"
 
     def _run(self) -> None:
