@@ -36,6 +36,7 @@ TERMINAL = ("succeeded", "completed", "failed", "cancelled")  # completed: ran t
 POLICY_HZ = 10.0  # the rate of a chunk's poses
 OBS_HORIZON = 2
 CARRIED_OUT = 8  # poses of each chunk carried out before the next is asked for
+SETTLE_STILL = 6  # observations 20 ms apart within 1 mm of each other: the hand has stopped (see Runner._settle)
 
 
 class TaskFailed(RuntimeError):
@@ -199,15 +200,20 @@ class Runner:
             time.sleep(0.002)
 
     def _settle(self, driver: SimDriver | FrankaTaskDriver) -> float:
-        """Wait (at most `settle_s`) for the hand to come within `settle_mm` of the pose last sent, the loop holding
-        it: the gripper changes where the step ends, not where a trailing arm is. Returns the seconds waited."""
+        """Wait (at most `settle_s`) for the hand to come within `settle_mm` of the pose last sent, or to stop short
+        of it (a finger against the handle), the loop holding it: the gripper changes where the step ends, not
+        where a trailing arm is. Returns the seconds waited."""
         assert self.loop is not None
         t0 = time.monotonic()
         target = self.loop.last_sent()[:3, 3]
+        seen: deque[np.ndarray] = deque(maxlen=SETTLE_STILL)
         while time.monotonic() - t0 < self.s.settle_s:
             self._check()
-            if np.linalg.norm(driver.observe().ee[:3, 3] - target) <= self.s.settle_mm / 1000:
+            seen.append(driver.observe().ee[:3, 3])
+            if np.linalg.norm(seen[-1] - target) <= self.s.settle_mm / 1000:
                 break
+            if len(seen) == SETTLE_STILL and np.linalg.norm(seen[-1] - seen[0]) < 0.001:
+                break  # still for 0.1 s: blocked where it is
             time.sleep(0.02)
         return round(time.monotonic() - t0, 2)
 

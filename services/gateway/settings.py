@@ -16,7 +16,8 @@ class GatewaySettings(ServiceSettings):
     watchdog_ms: float = 200.0  # no fresh command for this long: hold the pose and end the stream
     chunk_timeout_s: float = 5.0  # a policy chunk later than this fails the step
     step_limit_s: float = 20.0  # wall-clock limit of one plan step
-    settle_mm: float = 5.0  # a grasp closes (a place opens) once the hand is this near the step's last pose ...
+    settle_mm: float = 5.0  # a grasp closes (a place opens) once the hand is this near the step's last pose, has
+    # stopped short of it ...
     settle_s: float = 3.0  # ... or after this long: a real arm trails the commands (franky re-plans each 50 ms)
     lead_s: float = 0.4  # ask for the next chunk when this much of the current one is left
     max_tasks: int = 1  # tasks running at once (one robot)
