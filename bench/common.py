@@ -35,6 +35,12 @@ def mapped(pool: Pool, fn: Callable[[Any], T], jobs: Sequence[Any], what: str) -
     return out
 
 
+def repo_path(path: Path) -> str:
+    """`path` as results name it: relative to the repository where it lies inside it."""
+    path = Path(path).resolve()
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
 def percentiles_ms(samples_s: list[float]) -> dict[str, float]:
     """p50, p99 and mean in milliseconds of latencies given in seconds."""
     ms = np.asarray(samples_s) * 1000.0

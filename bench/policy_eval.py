@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -23,6 +22,8 @@ sys.path.insert(0, str(ROOT))
 from rich.console import Console  # noqa: E402
 from rich.progress import Progress  # noqa: E402
 
+from bench.common import repo_path  # noqa: E402
+from funcanon.bench import commit  # noqa: E402
 from funcanon.bench.tables import LEVELS, Budget, Plan, build  # noqa: E402
 from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
 from funcanon.sim.tasks import TASKS  # noqa: E402
@@ -45,10 +46,8 @@ def main() -> None:
     cells = [{"task": t, "level": lv, **result["table1"][f"funcanon/{t}/{lv}"]} for t in TASKS for lv in LEVELS]
     robustness = {f"{t}_{name}": {"task": t, "level": "pose", **result["robustness"][f"{t}/{name}"]}
                   for name in ROBUSTNESS for t in TASKS}
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout
     out = {"bench": "policy_eval", "date": result["date"],
-           "checkpoint": str(args.ckpt.relative_to(ROOT) if args.ckpt.is_relative_to(ROOT) else args.ckpt),
-           "code": commit.strip(), "seconds": result["seconds"],
+           "checkpoint": repo_path(args.ckpt), "code": commit(ROOT), "seconds": result["seconds"],
            "command": f"bench/policy_eval.py --episodes {n} (= funcanon eval --task T --level L --episodes {n} "
                       f"--seeds 1 [--noise-mm 5 --noise-deg 3 | --tracker depth]: episode seeds 0-{n - 1}, test split)",
            "cells": cells, "robustness": robustness}

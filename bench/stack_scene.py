@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import subprocess
 import sys
 import time
 from multiprocessing import get_context
@@ -22,7 +21,8 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.common import mapped  # noqa: E402
+from bench.common import mapped, repo_path  # noqa: E402
+from funcanon.bench import commit  # noqa: E402
 from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
 
 CATEGORIES = {"actor": "kettle", "target": "cup"}
@@ -43,10 +43,6 @@ def episode(job: tuple[str, int]) -> dict[str, Any]:
             "failure": r.failure, "instances": r.instances, "steps": r.steps}
 
 
-def _name(path: Path) -> str:
-    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--ckpt", type=Path, action="append", help="a checkpoint (repeat for several; default: the "
@@ -62,20 +58,19 @@ def main() -> None:
     jobs = [(str(c), s) for c in ckpts for s in range(args.episodes)]
     with get_context("spawn").Pool(args.workers) as pool:
         runs = mapped(pool, episode, jobs, "kettle -> cup episodes")
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
     rows = []
     for c in ckpts:
         mine = [r for r in runs if r["ckpt"] == str(c)]
-        rows.append({"checkpoint": _name(c), "sha256": hashlib.sha256(c.read_bytes()).hexdigest(),
+        rows.append({"checkpoint": repo_path(c), "sha256": hashlib.sha256(c.read_bytes()).hexdigest(),
                      "episodes": len(mine), "successes": sum(r["success"] for r in mine),
                      "grasped": sum(r["subtask_success"][0] for r in mine),
                      "failures": sorted({r["failure"] for r in mine if r["failure"]})})
     out = {"bench": "stack_scene", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-           "code": commit.stdout.strip(), "seconds": round(time.perf_counter() - t0, 1),
+           "code": commit(ROOT), "seconds": round(time.perf_counter() - t0, 1),
            "task": "pour water from the kettle into the cup", "categories": CATEGORIES,
            "step_limit_s": STEP_LIMIT_S, "command": f"bench/stack_scene.py --episodes {args.episodes} "
-           + " ".join(f"--ckpt {_name(c)}" for c in ckpts), "rows": rows,
-           "episodes": [{**r, "ckpt": _name(Path(r["ckpt"]))} for r in runs]}
+           + " ".join(f"--ckpt {repo_path(c)}" for c in ckpts), "rows": rows,
+           "episodes": [{**r, "ckpt": repo_path(Path(r["ckpt"]))} for r in runs]}
     results = ROOT / "bench" / "results"
     results.mkdir(parents=True, exist_ok=True)
     (results / "stack_scene.json").write_text(json.dumps(out, indent=1) + "\n")

@@ -10,6 +10,7 @@ from typing import Annotated, Any, NoReturn
 import numpy as np
 import typer
 
+from funcanon.bench import commit as bench_commit
 from funcanon.policy.config import DEFAULT_CKPT
 
 app = typer.Typer(help="FunCanon: functional object canonicalization for robot manipulation.",
@@ -396,12 +397,11 @@ def bench_tables(
     """Table I, Table II and the robustness rows, as Markdown, JSON and a bar chart; all of them, or the methods
     and levels asked for (with --add, into the tables of earlier runs)."""
     import shlex
-    import subprocess
 
     from rich.console import Console
     from rich.progress import Progress
 
-    from funcanon.bench.tables import Budget, Plan, build, existing, markdown, write
+    from funcanon.bench.tables import Budget, Plan, build, check_budget, existing, markdown, write
 
     given = {}
     for item in ckpt or []:
@@ -415,14 +415,17 @@ def bench_tables(
     except ValueError as e:
         fail(str(e))
     earlier = existing(out) if add else None
-    if earlier is not None and earlier["budget"] != plan.budget.__dict__:  # before hours of work, not after
-        fail(f"--add: the tables in {out} were made with another budget ({earlier['budget']})")
+    try:
+        if earlier is not None:
+            check_budget(earlier, plan.budget.__dict__)  # before hours of work, not after
+    except ValueError as e:
+        fail(f"--add: {e}")
     with Progress(transient=True, console=Console(stderr=True)) as bar:
         job = bar.add_task("tables", total=None)
         result = build(work, plan, workers, bar.console.print,
                        lambda what, done, total: bar.update(job, description=what, completed=done, total=total))
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    written = write(result, out, shlex.join(["funcanon", *sys.argv[1:]]), commit or "unknown", earlier)
+    commit = bench_commit()
+    written = write(result, out, shlex.join(["funcanon", *sys.argv[1:]]), commit, earlier)
     shown = written if earlier is not None else result  # with --add: the whole table, this run's cells among them
     typer.echo(json.dumps(shown) if as_json else markdown(shown))
 
@@ -440,7 +443,6 @@ def bench_serve(
     """The policy service under load: throughput, latency and batch sizes per client count, batched and with
     max_batch=1. Starts a private Redis unless FUNCANON_REDIS_URL is set, the front-end and the workers."""
     import os
-    import subprocess
     import tempfile
 
     try:
@@ -460,9 +462,9 @@ def bench_serve(
         result = run(counts, duration, Path(work), ckpt or DEFAULT_CKPT, workers,
                      os.environ.get("FUNCANON_REDIS_URL"), kill, log)
     result["summary"] = summary(result)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    commit = bench_commit()
     command = f"funcanon bench serve --clients {clients} --duration {duration:g} --workers {workers}"
-    result.update(command=command, commit=commit or "unknown", cpu_count=os.cpu_count())
+    result.update(command=command, commit=commit, cpu_count=os.cpu_count())
     out.mkdir(parents=True, exist_ok=True)
     (out / "serve.json").write_text(json.dumps(result, indent=1) + "\n")
     (out / "serve.md").write_text(f"# Policy serving (`{command}`, commit {result['commit']})\n\n"
@@ -479,7 +481,6 @@ def bench_gateway(
 ) -> None:
     """The gateway on the launched stack: command rate and jitter to the driver, watchdog and e-stop latency, and
     a pour end to end over the services (wall time, success)."""
-    import subprocess
 
     from services.gateway.bench import run
     from services.stack import StackError
@@ -488,8 +489,8 @@ def bench_gateway(
         result = run(runs, port_offset, log=lambda m: typer.echo(m, err=True))
     except StackError as e:
         fail(str(e))
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    result.update(command=f"funcanon bench gateway --runs {runs}", commit=commit or "unknown")
+    commit = bench_commit()
+    result.update(command=f"funcanon bench gateway --runs {runs}", commit=commit)
     out.mkdir(parents=True, exist_ok=True)
     (out / "gateway.json").write_text(json.dumps(result, indent=1) + "\n")
     keys = ("command_rate_hz", "jitter_p99_ms", "watchdog_hold_ms", "estop_ms", "e2e_seconds", "e2e_success")

@@ -220,12 +220,17 @@ def chart(result: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
+def check_budget(earlier: dict[str, Any], budget: dict[str, Any]) -> None:
+    """ValueError unless the earlier tables were made with `budget` (what `merge` needs; the CLI asks first)."""
+    if earlier["budget"] != budget:
+        raise ValueError(f"the tables there were made with another budget ({earlier['budget']}): add only runs of "
+                         "the same episodes, seeds and training recipe, or write them to another --out")
+
+
 def merge(earlier: dict[str, Any], run: dict[str, Any]) -> dict[str, Any]:
     """`run`'s cells added to an earlier result of the same budget, replacing the earlier cells of the methods it
     measured, so baselines can be run one at a time into one table; `runs` lists every run's command and commit."""
-    if earlier["budget"] != run["budget"]:
-        raise ValueError(f"the tables there were made with another budget ({earlier['budget']}): add only runs of "
-                         "the same episodes, seeds and training recipe, or write them to another --out")
+    check_budget(earlier, run["budget"])
     merged = {**earlier, **{k: run[k] for k in ("date", "command", "commit")}}
     for key in ("checkpoints", "table1", "table2", "robustness"):
         merged[key] = {**earlier[key], **run[key]}

@@ -56,7 +56,7 @@ def pierce(part: Part, points: np.ndarray) -> Part:
     keep = []
     for piece in part.convex:
         try:  # inside a convex piece: on the inner side of every face of its hull (a Delaunay point location
-            # gives the same answer 250 times slower: 10 s a kettle)
+            # gives the same answer 250 times slower: up to 4.7 s a kettle)
             faces = ConvexHull(piece).equations
             inside = bool(((points @ faces[:, :3].T + faces[:, 3]) <= 1e-9).all(axis=1).any())
         except (QhullError, ValueError):  # a flat piece holds nothing
