@@ -3,7 +3,8 @@ segmented into AVO steps, transferred through frames to training instances and c
 open-loop replay in the sim, and written as one npz file per episode with an index.
 
 Layout of an output directory (documented in the README):
-- `index.json`: settings and one entry per job (episode file, its SHA-256, success, instances);
+- `index.json`: settings and one entry per job (episode file, its SHA-256, success, instances, a transfer's source
+  task);
 - `episodes/<task>/<level>/<job>.npz`: per step k, `step<k>/relative` (T, 9: position + rot6d of the actor's
   frame in the object's frame), `actor_world`, `object_world`, `ee` (T, 7: position + quat_xyzw),
   `gripper` (T,: opening, m), `gripper_closed` (T,), `progress` (T,), and `step<k>/meta` (JSON: verb, actor,
@@ -34,6 +35,7 @@ from funcanon.objects.families import ProceduralObject
 from funcanon.objects.mesh_io import mesh_sha256
 from funcanon.schemas import GRIPPER
 from funcanon.sim import splits
+from funcanon.sim.experts import low_spout
 from funcanon.sim.recording import record_demonstration
 from funcanon.sim.replay import approach, follow, grasp_transform, reachable
 from funcanon.sim.tasks import POUR_THRESHOLD, TASKS, Scene, build_world, instance, run_episode, sample_scene, succeeded
@@ -60,7 +62,7 @@ from funcanon.transfer import (
 
 TRANSFER_LEVELS = ("instance", "category")
 MESH_POINTS = 1024
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: a kettle's pours start from the watering's demonstrations
 
 
 @cache
@@ -90,19 +92,22 @@ def base_scene(task: str) -> Scene:
 def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, seed: int, variant: str = "functional",
                      form: str = "frame", threshold: float = POUR_THRESHOLD) -> TransferResult:
     """Transfer every AVO step of `source` (recorded on `source_scene`) onto `target`, placed at random for `seed`,
-    and replay it open loop; the result says whether the task succeeded and keeps the replay's demonstration."""
+    and replay it open loop; the result says whether the task succeeded and keeps the replay's demonstration.
+    A step whose verb is not the target task's (a watering's pour onto a pour scene) is carried from the source's
+    frames for its own verb to the target's frames for the target task's verb."""
     t0 = time.perf_counter()
     role_of = {source_scene.name(r): r for r in source_scene.objects}
     # what is replayed is what the expert commanded (the measured poses lag behind it)
     ee, command = np.asarray(source.ee), np.asarray(source.ee_command)
     closed = np.asarray(source.gripper_closed, dtype=bool)
     steps = []
+    retarget = {TASK_VERBS[source_scene.task]: TASK_VERBS[target.task]}
     for seg in segment(source):
         sl, verb, a, o = slice(seg.start, seg.end + 1), seg.step.action, seg.step.actor, seg.step.object
         src_a = None if a == GRIPPER else source_scene.objects[role_of[a]]
         src_o = source_scene.objects[role_of[o]]
         moved = None if src_a is None else held_poses(command[sl], ee[sl], source.object_poses(a)[sl])
-        steps.append(express(verb, a, o, command[sl], moved, source.object_poses(o)[sl],
+        steps.append(express(retarget.get(verb, verb), a, o, command[sl], moved, source.object_poses(o)[sl],
                              _frame(src_a, verb, "active", variant), _frame(src_o, verb, "passive", variant),
                              closed[sl]))
     rng = np.random.default_rng(seed)
@@ -266,21 +271,33 @@ def source_demo(settings: Settings, out: Path, task: str, base: int) -> Demonstr
     return r.demonstration
 
 
+def source_task(task: str, scene: Scene) -> str:
+    """Whose base demonstration a transfer onto `scene` starts from: the task's own, except that a pour by a
+    vessel with a low spout (a kettle) starts from the watering (the watering can's spout frame onto the kettle's:
+    from the mug's rim, kettle replays validated 1 of 6 onto bowls, from the watering can's 4 of 6)."""
+    if task == "pour" and low_spout(scene.objects["actor"]) and not low_spout(base_scene(task).objects["actor"]):
+        return "water"
+    return task
+
+
 def run_job(settings: Settings, job: Job, out: Path) -> dict[str, Any]:
     """Do one job and write its episode; returns its index entry."""
     t0 = time.perf_counter()
-    demo = source_demo(settings, out, job.task, job.base)
     entry: dict[str, Any] = {"task": job.task, "level": job.level, "base": job.base, "copy": job.copy}
+    tseed = _seed(settings, job, 1)
+    scene = base_scene(job.task) if job.level == "pose" else \
+        sample_scene(job.task, job.level, settings.split, np.random.default_rng(tseed))
+    source = source_task(job.task, scene)
+    demo = source_demo(settings, out, source, job.base)
     if demo is None:
-        return {**entry, "success": False, "reason": "the expert's base demonstration failed", "file": None}
+        return {**entry, "success": False, "reason": f"the expert's base demonstration of {source} failed",
+                "file": None}
     if job.level == "pose":
-        scene, result_demo, ok, sub = base_scene(job.task), demo, True, [True, True]
+        result_demo, ok, sub = demo, True, [True, True]
     else:
-        tseed = _seed(settings, job, 1)
-        scene = sample_scene(job.task, job.level, settings.split, np.random.default_rng(tseed))
-        r = transfer_episode(demo, base_scene(job.task), scene, tseed, settings.frames, settings.form)
+        r = transfer_episode(demo, base_scene(source), scene, tseed, settings.frames, settings.form)
         result_demo, ok, sub = r.demonstration, r.success, r.subtask_success
-        entry["residual"] = r.residual
+        entry.update(residual=r.residual, source=source)
     entry.update(success=ok, subtask_success=sub, seconds=round(time.perf_counter() - t0, 2),
                  instances={role: [o.category, o.seed] for role, o in scene.objects.items()})
     if not ok:

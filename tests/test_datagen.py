@@ -12,7 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from funcanon.datagen import Settings, base_scene, episode_arrays, generate, summary, transfer_episode
+from funcanon.datagen import (
+    Settings,
+    base_scene,
+    episode_arrays,
+    generate,
+    source_task,
+    summary,
+    transfer_episode,
+)
 from funcanon.sim.tasks import run_episode, sample_scene
 
 
@@ -37,6 +45,21 @@ def test_a_failed_replay_is_reported_as_failed(put_in_demo) -> None:  # type: ig
     r = transfer_episode(put_in_demo, base_scene("put_in"), scene, 100, "functional")
     assert scene.objects["object"].category == "cookie"
     assert not r.success and r.subtask_success == [False, False]
+
+
+def test_a_kettles_pour_starts_from_the_watering_cans_demonstration() -> None:
+    kettle_pour = sample_scene("pour", "category", "train", np.random.default_rng(101))
+    assert kettle_pour.objects["actor"].category == "kettle"
+    assert source_task("pour", kettle_pour) == "water"
+    assert source_task("pour", base_scene("pour")) == "pour"  # the mug pours from its own
+    assert source_task("water", sample_scene("water", "category", "train", np.random.default_rng(0))) == "water"
+    water = run_episode("water", "pose", 1000, split="train", demo=True)
+    assert water.success and water.demonstration is not None
+    r = transfer_episode(water.demonstration, base_scene("water"), kettle_pour, 101, "functional")
+    assert r.success and r.subtask_success == [True, True]
+    steps = episode_arrays(r.demonstration, kettle_pour, "functional")
+    assert [json.loads(str(steps[f"step{k}/meta"]))["verb"] for k in (0, 1)] == ["grasp", "pour"]
+    assert json.loads(str(steps["step1/meta"]))["actor"] == "kettle"
 
 
 def test_monolithic_keeps_the_task_as_one_step(put_in_demo) -> None:  # type: ignore[no-untyped-def]

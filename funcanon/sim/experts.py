@@ -146,9 +146,16 @@ def pour_lips(obj: ProceduralObject, direction: np.ndarray) -> list[tuple[np.nda
     spout = c[lab == "spout"]
     if len(spout) == 0:
         return [*lips, (rim[int(np.argmin(front))], pitch)]
-    if spout[:, 2].min() >= obj.mesh.bounds[1, 2] - 0.2 * obj.mesh.extents[2]:  # a pouring lip at the rim
+    if not low_spout(obj):  # a pouring lip at the rim
         return [*lips, (spout[int(np.argmin((spout[:, :2] - np.asarray(obj.axis_xy)) @ direction))], pitch)]
     return lips  # a spout low on the body stands in front of the rim
+
+
+def low_spout(obj: ProceduralObject) -> bool:
+    """Whether the vessel has a spout that leaves its body low down (a kettle's, a watering can's), not a pouring
+    lip at the rim."""
+    spout = obj.mesh.triangles_center[obj.labels == "spout"]
+    return len(spout) > 0 and float(spout[:, 2].min()) < obj.mesh.bounds[1, 2] - 0.2 * obj.mesh.extents[2]
 
 
 def _box_points(lo: tuple[float, float, float], hi: tuple[float, float, float], n: int = 3) -> np.ndarray:
