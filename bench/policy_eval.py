@@ -11,6 +11,7 @@ Run: .venv/bin/python bench/policy_eval.py [--ckpt PATH] [--episodes 16] [--work
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 import tempfile
@@ -47,7 +48,8 @@ def main() -> None:
     robustness = {f"{t}_{name}": {"task": t, "level": "pose", **result["robustness"][f"{t}/{name}"]}
                   for name in ROBUSTNESS for t in TASKS}
     out = {"bench": "policy_eval", "date": result["date"],
-           "checkpoint": repo_path(args.ckpt), "code": commit(ROOT), "seconds": result["seconds"],
+           "checkpoint": repo_path(args.ckpt), "sha256": hashlib.sha256(args.ckpt.read_bytes()).hexdigest(),
+           "code": commit(ROOT), "seconds": result["seconds"],
            "command": f"bench/policy_eval.py --episodes {n} (= funcanon eval --task T --level L --episodes {n} "
                       f"--seeds 1 [--noise-mm 5 --noise-deg 3 | --tracker depth]: episode seeds 0-{n - 1}, test split)",
            "cells": cells, "robustness": robustness}
