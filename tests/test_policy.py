@@ -242,6 +242,25 @@ def test_a_tables_plan_refuses_what_it_cannot_run(tmp_path: Path) -> None:
             Plan(Budget.of(False), methods, levels, True, given)
 
 
+def test_the_methods_data_sets_share_the_experts_base_demonstrations(tmp_path: Path) -> None:
+    from funcanon.bench.tables import share_files
+
+    src, dst = tmp_path / "a" / "base", tmp_path / "b" / "base"
+    share_files(src, dst)  # nothing recorded yet: nothing to share
+    assert not dst.exists()
+    src.mkdir(parents=True)
+    (src / "pour-0000.npz").write_bytes(b"demo")
+    (src / "pour-0001.failed").touch()
+    (src / ".pour-0002.123.tmp.npz").write_bytes(b"half")  # a recording under way
+    dst.mkdir(parents=True)
+    (dst / "water-0000.npz").write_bytes(b"its own")
+    share_files(src, dst)
+    assert sorted(f.name for f in dst.iterdir()) == ["pour-0000.npz", "pour-0001.failed", "water-0000.npz"]
+    assert (dst / "pour-0000.npz").read_bytes() == b"demo" and (dst / "water-0000.npz").read_bytes() == b"its own"
+    share_files(dst, src)
+    assert (src / "water-0000.npz").read_bytes() == b"its own"
+
+
 def test_policy_fit_compares_sampled_chunks_with_the_recorded_ones(tiny_data: Path) -> None:
     from bench.policy_fit import fit
 
@@ -265,17 +284,19 @@ def test_a_run_adds_its_methods_to_the_tables_of_an_earlier_run_of_the_same_budg
     def run(method: str, rate: float, budget: Budget) -> dict[str, Any]:
         cell = {"episodes": 10, "success_rate_mean": rate, "success_rate_std": 0.0,
                 "subtask_success_rate": [1.0, rate]}
-        return {"quick": False, "date": "today", "budget": budget.__dict__, "seconds": 100.0,
+        return {"quick": False, "date": "today", "budget": budget.__dict__, "seconds": 100.0, "setup_seconds": 50.0,
                 "checkpoints": {method: f"{method}.pt"}, "table1": {f"{method}/pour/category": cell},
                 "table2": {method: cell}, "robustness": {}}
 
     full = Budget.of(False)
+    assert "Made in 150 s: 50 s of data sets and training, 100 s of episodes." in markdown(run("funcanon", 0.5, full))
     write(run("funcanon", 0.5, full), tmp_path, "funcanon bench tables --methods funcanon", "aaa111")
     write(run("monolithic", 0.2, full), tmp_path, "funcanon bench tables --methods monolithic", "bbb222",
           existing(tmp_path))
     both = existing(tmp_path)
     assert both is not None and set(both["table2"]) == {"funcanon", "monolithic"} and both["seconds"] == 200.0
     assert [r["commit"] for r in both["runs"]] == ["aaa111", "bbb222"] and both["commit"] == "bbb222"
+    assert "setup_seconds" not in both and [r["setup_seconds"] for r in both["runs"]] == [50.0, 50.0]
     assert "| monolithic | 100% | 20% | 20% |" in markdown(both) and "| funcanon | 100% | 50% | 50% |" in markdown(both)
     write(run("monolithic", 0.3, full), tmp_path, "again", "ccc333", both)  # a method run again replaces its cells
     assert existing(tmp_path)["table2"]["monolithic"]["success_rate_mean"] == 0.3  # type: ignore[index]

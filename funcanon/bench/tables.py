@@ -17,6 +17,8 @@ absent from its result and say "not run" in its Markdown.
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -84,6 +86,20 @@ def _quiet(what: str, done: int, total: int) -> None:
     """No progress shown."""
 
 
+def share_files(src: Path, dst: Path) -> None:
+    """Hard-link (or copy) into `dst` the files of `src` it lacks: the experts' base demonstrations, which depend
+    on the task, the demonstration's number and the seed only, are recorded once for every method's data set."""
+    if not src.is_dir():
+        return
+    dst.mkdir(parents=True, exist_ok=True)
+    for f in src.iterdir():
+        if f.is_file() and not f.name.startswith(".") and not (dst / f.name).exists():
+            try:
+                os.link(f, dst / f.name)
+            except OSError:
+                shutil.copy2(f, dst / f.name)
+
+
 def checkpoint(method: str, work: Path, budget: Budget, seed: int = 0, log: Callable[[str], None] = print,
                progress: Progress = _quiet) -> Path:
     """The method's policy, trained on its data set; both are made where missing (and resumed where begun)."""
@@ -94,8 +110,11 @@ def checkpoint(method: str, work: Path, budget: Budget, seed: int = 0, log: Call
     ckpt = work / "ckpt" / method / "model.pt"
     if not ckpt.exists():
         log(f"{method}: data set ({variant} frames{', monolithic' if monolithic else ''}) ...")
+        shared = work / "data" / f"base-seed{seed}"
+        share_files(shared, data / "base")
         generate(Settings(list(TASKS), budget.base_demos, budget.per_demo, "train", variant, monolithic, seed), data,
                  progress=lambda done, total: progress(f"{method}: data set", done, total))
+        share_files(data / "base", shared)
         log(f"{method}: training {budget.train_steps} steps ...")
         train(data, ckpt.parent, budget.train_steps, seed,
               progress=lambda step, total, _loss: progress(f"{method}: training", step, total))
@@ -130,6 +149,7 @@ def build(work: Path, plan: Plan, workers: int = 2, log: Callable[[str], None] =
     """Run the plan: the checkpoints it needs (made where missing), then every episode, two at a time by default;
     returns the tables as one dict (`markdown` and `write` turn it into the files)."""
     budget, methods, levels = plan.budget, plan.methods, plan.levels
+    t_setup = time.perf_counter()
     ckpts = {m: plan.checkpoints.get(m) or checkpoint(m, work, budget, log=log, progress=progress) for m in methods}
     seeds = [1000 * s + k for s in range(budget.seeds) for k in range(budget.episodes)]
     jobs = [(ckpts[m], m, t, lv, sd, "ground_truth", 0.0, 0.0) for m in methods for t in TASKS for lv in levels
@@ -159,7 +179,7 @@ def build(work: Path, plan: Plan, workers: int = 2, log: Callable[[str], None] =
     return {"bench": "tables", "quick": budget == Budget.of(True),
             "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "budget": budget.__dict__,
             "checkpoints": {m: str(p) for m, p in ckpts.items()}, "seconds": round(time.perf_counter() - t0, 1),
-            "table1": table1, "table2": table2, "robustness": robust}
+            "setup_seconds": round(t0 - t_setup, 1), "table1": table1, "table2": table2, "robustness": robust}
 
 
 def _rate(c: dict[str, Any] | None, std: bool = True) -> str:
@@ -173,6 +193,9 @@ def markdown(result: dict[str, Any]) -> str:
     lines = [f"# The paper's tables in sim ({result['date']}, quick={result['quick']})", "",
              f"{b['episodes']} episodes x {b['seeds']} seeds per cell; data sets of {b['base_demos']} base "
              f"demonstrations per task and {b['per_demo']} transfer per level, {b['train_steps']} training steps.", ""]
+    if "setup_seconds" in result:  # a single run's; merged tables list their runs in tables.json
+        lines += [f"Made in {result['setup_seconds'] + result['seconds']:.0f} s: {result['setup_seconds']:.0f} s of "
+                  f"data sets and training, {result['seconds']:.0f} s of episodes.", ""]
     lines += ["## Table I: success rate (mean ± std over seeds)", "",
               "| method | " + " | ".join(f"{t} {lv}" for t in TASKS for lv in LEVELS) + " |",
               "|---|" + "---|" * (len(TASKS) * len(LEVELS))]
@@ -235,8 +258,10 @@ def merge(earlier: dict[str, Any], run: dict[str, Any]) -> dict[str, Any]:
     for key in ("checkpoints", "table1", "table2", "robustness"):
         merged[key] = {**earlier[key], **run[key]}
     merged["seconds"] = round(earlier["seconds"] + run["seconds"], 1)
-    before = earlier.get("runs") or [{k: earlier.get(k) for k in ("command", "commit", "date", "seconds")}]
-    merged["runs"] = [*before, {k: run[k] for k in ("command", "commit", "date", "seconds")}]
+    merged.pop("setup_seconds", None)
+    keys = ("command", "commit", "date", "seconds", "setup_seconds")
+    before = earlier.get("runs") or [{k: earlier[k] for k in keys if k in earlier}]
+    merged["runs"] = [*before, {k: run[k] for k in keys if k in run}]
     merged.pop("failures", None)  # a field of older results: the reasons are kept per cell now
     return merged
 
