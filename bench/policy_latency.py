@@ -21,6 +21,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.common import repo_path  # noqa: E402
 from funcanon.policy.config import PolicyConfig  # noqa: E402
 from funcanon.policy.model import FuncDiffuser, Observation  # noqa: E402
 from funcanon.policy.train import load_policy  # noqa: E402
@@ -104,7 +105,7 @@ def main() -> None:
     cold = measure(model, 1, args.repeats, cold=True)
     floor = gemm_floor(model, 4 * args.repeats)
     result = {"bench": "policy_latency", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-              "checkpoint": str(args.ckpt) if args.ckpt.exists() else "random init (same shapes)",
+              "checkpoint": repo_path(args.ckpt) if args.ckpt.exists() else "random init (same shapes)",
               "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
               "inference_steps": model.config.inference_steps, "target_p50_ms_batch1": 15,
               "unet": "frozen TorchScript (freeze_for_inference)",
