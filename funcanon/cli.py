@@ -379,8 +379,10 @@ app.add_typer(bench_app, name="bench")
 
 @bench_app.command("tables")
 def bench_tables(
-    out: Annotated[Path, typer.Option(help="where the tables go")] = Path("bench/results"),
-    work: Annotated[Path, typer.Option(help="data sets and checkpoints (made where missing)")] = Path("bench/work"),
+    out: Annotated[Path | None, typer.Option(help="where the tables go [default: bench/results, with --quick "
+                                                  "bench/results/quick]")] = None,
+    work: Annotated[Path | None, typer.Option(help="data sets and checkpoints, made where missing [default: "
+                                                   "bench/work, with --quick bench/work/quick]")] = None,
     quick: Annotated[bool, typer.Option(help="small data sets, short training, 3 episodes per cell")] = False,
     methods: Annotated[str, typer.Option(help="comma-separated")] = "funcanon,geom-only,no-func-frame,monolithic",
     levels: Annotated[str, typer.Option(help="comma-separated")] = "pose,instance,category",
@@ -401,8 +403,11 @@ def bench_tables(
     from rich.console import Console
     from rich.progress import Progress
 
-    from funcanon.bench.tables import Budget, Plan, build, check_budget, existing, markdown, write
+    from funcanon.bench.tables import Budget, Plan, build, check_budget, check_work, existing, markdown, write
 
+    # a quick run keeps its own files: its checkpoints are not the full recipe's, its tables not the committed ones
+    out = out or Path("bench/results/quick" if quick else "bench/results")
+    work = work or Path("bench/work/quick" if quick else "bench/work")
     given = {}
     for item in ckpt or []:
         method, sep, path = item.partition("=")
@@ -415,6 +420,10 @@ def bench_tables(
     except ValueError as e:
         fail(str(e))
     earlier = existing(out) if add else None
+    try:
+        check_work(work, plan)
+    except ValueError as e:
+        fail(str(e))
     try:
         if earlier is not None:
             check_budget(earlier, plan.budget.__dict__)  # before hours of work, not after

@@ -134,3 +134,16 @@ def test_bench_tables_add_refuses_tables_of_another_budget_before_running(tmp_pa
             "--work", str(tmp_path / "work"))
     assert p.returncode == 2 and "another budget" in p.stderr and len(p.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "work").exists()  # refused before any data set or training began
+
+
+def test_bench_tables_refuses_a_checkpoint_of_another_training_length(tmp_path: Path) -> None:
+    # a quick run's checkpoint where a full run would look for its own: used as it is, it would fill the full
+    # tables with a 600-step policy
+    ckpt = tmp_path / "work" / "ckpt" / "funcanon"
+    ckpt.mkdir(parents=True)
+    (ckpt / "model.pt").write_bytes(b"x")
+    (ckpt / "train.json").write_text(json.dumps({"steps": 600}))
+    p = run("bench", "tables", "--methods", "funcanon", "--levels", "pose", "--out", str(tmp_path / "out"),
+            "--work", str(tmp_path / "work"))
+    assert p.returncode == 2 and "trained for 600 steps" in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()

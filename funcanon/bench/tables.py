@@ -100,6 +100,19 @@ def share_files(src: Path, dst: Path) -> None:
                 shutil.copy2(f, dst / f.name)
 
 
+def check_work(work: Path, plan: Plan) -> None:
+    """ValueError where `work` holds a checkpoint the plan would use that was trained for another number of steps
+    (a quick run's, found by a full one): `checkpoint` uses what it finds."""
+    for method in plan.methods:
+        record = work / "ckpt" / method / "train.json"
+        if method in plan.checkpoints or not (record.parent / "model.pt").exists() or not record.exists():
+            continue
+        steps = json.loads(record.read_text()).get("steps")
+        if steps != plan.budget.train_steps:
+            raise ValueError(f"{record.parent / 'model.pt'} was trained for {steps} steps and this budget trains "
+                             f"{plan.budget.train_steps}: use another --work")
+
+
 def checkpoint(method: str, work: Path, budget: Budget, seed: int = 0, log: Callable[[str], None] = print,
                progress: Progress = _quiet) -> Path:
     """The method's policy, trained on its data set; both are made where missing (and resumed where begun)."""
@@ -148,6 +161,7 @@ def build(work: Path, plan: Plan, workers: int = 2, log: Callable[[str], None] =
           progress: Progress = _quiet) -> dict[str, Any]:
     """Run the plan: the checkpoints it needs (made where missing), then every episode, two at a time by default;
     returns the tables as one dict (`markdown` and `write` turn it into the files)."""
+    check_work(work, plan)
     budget, methods, levels = plan.budget, plan.methods, plan.levels
     t_setup = time.perf_counter()
     ckpts = {m: plan.checkpoints.get(m) or checkpoint(m, work, budget, log=log, progress=progress) for m in methods}
