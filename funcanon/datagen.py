@@ -62,7 +62,7 @@ from funcanon.transfer import (
 
 TRANSFER_LEVELS = ("instance", "category")
 MESH_POINTS = 1024
-FORMAT_VERSION = 2  # 2: a kettle's pours start from the watering's demonstrations
+FORMAT_VERSION = 2  # 2: a kettle's pours start from the water task's demonstrations
 
 
 @cache
@@ -273,8 +273,8 @@ def source_demo(settings: Settings, out: Path, task: str, base: int) -> Demonstr
 
 def source_task(task: str, scene: Scene) -> str:
     """Whose base demonstration a transfer onto `scene` starts from: the task's own, except that a pour by a
-    vessel with a low spout (a kettle) starts from the watering (the watering can's spout frame onto the kettle's:
-    from the mug's rim, kettle replays validated 1 of 6 onto bowls, from the watering can's 4 of 6)."""
+    vessel with a low spout (a kettle) starts from the water task's (the watering can's spout frame onto the
+    kettle's: from the mug's rim frame 4 of 48 kettle -> bowl replays validated, from the watering can's 21 of 48)."""
     if task == "pour" and low_spout(scene.objects["actor"]) and not low_spout(base_scene(task).objects["actor"]):
         return "water"
     return task
