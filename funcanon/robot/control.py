@@ -126,6 +126,7 @@ class ControlLoop:
         self._estop_at: float | None = None
         self._thread: threading.Thread | None = None
         self._hold: Command | None = None
+        self._goal: Command | None = None  # the last pose asked for, until the rate limits let the hold reach it
         self._gripper: bool | None = None
         self._fresh = time.monotonic()
         self._streaming = False  # the watchdog watches a stream between its first push and end_stream
@@ -153,6 +154,13 @@ class ControlLoop:
         """The pose last sent to the driver (4x4): where new commands start from."""
         assert self._hold is not None, "start the loop first"
         return matrix(self._hold.position, self._hold.quat)
+
+    def heading_for(self) -> np.ndarray:
+        """The pose the loop is taking the arm to (4x4): the last asked for, until the hold has reached it within
+        the rate limits, then the pose last sent."""
+        goal = self._goal or self._hold
+        assert goal is not None, "start the loop first"
+        return matrix(goal.position, goal.quat)
 
     def push(self, commands: list[Command]) -> None:
         """Queue `commands` in place of what is left; StreamClosed once the loop closed the stream."""
@@ -217,11 +225,24 @@ class ControlLoop:
             return self._fresh + self.watchdog_s
         return float("inf")
 
+    def _approach(self) -> None:
+        """With nothing queued, go on toward the last pose asked for within the rate limits: a stream's last poses,
+        slowed by the limits, would otherwise leave the arm short of them (a grasp closing before the handle)."""
+        goal = self._goal
+        assert goal is not None and self._hold is not None
+        verdict = self.safety.check(goal.position, goal.quat)
+        if not verdict.ok:
+            self._goal = None
+            return
+        self._hold = Command(verdict.position, verdict.quat, goal.closed)  # type: ignore[arg-type]
+        if not verdict.limited:
+            self._goal = None  # there
+
     def _stop_here(self, why: str) -> None:
         """Hold the pose the robot measures from now on (a real arm lags the commands sent), and put the latency
         from the e-stop or the watchdog's deadline to the hold in the stats."""
         p, q = self.driver.hold()
-        self._hold = Command(np.asarray(p, float), np.asarray(q, float), bool(self._gripper))
+        self._hold, self._goal = Command(np.asarray(p, float), np.asarray(q, float), bool(self._gripper)), None
         now = time.monotonic()
         with self.lock:
             if why == "estop" and self._estop_at is not None:
@@ -252,10 +273,13 @@ class ControlLoop:
                 verdict = self.safety.check(cmd.position, cmd.quat)
                 if verdict.ok:
                     self._hold = Command(verdict.position, verdict.quat, cmd.closed)  # type: ignore[arg-type]
+                    self._goal = cmd
                     self.stats.commands_from_stream += 1
                 else:
                     self.stats.refused += 1
                     held = "pose"
+            elif held == "pose" and self._goal is not None:
+                self._approach()
             if held is not None:
                 self.stats.holds += 1
             sent = self._hold

@@ -200,12 +200,12 @@ class Runner:
             time.sleep(0.002)
 
     def _settle(self, driver: SimDriver | FrankaTaskDriver) -> float:
-        """Wait (at most `settle_s`) for the hand to come within `settle_mm` of the pose last sent, or to stop short
-        of it (a finger against the handle), the loop holding it: the gripper changes where the step ends, not
-        where a trailing arm is. Returns the seconds waited."""
+        """Wait (at most `settle_s`) for the hand to come within `settle_mm` of where the loop takes it, or to stop
+        short of it (a finger against the handle), the loop holding it: the gripper changes where the step ends,
+        not where a trailing arm is. Returns the seconds waited."""
         assert self.loop is not None
         t0 = time.monotonic()
-        target = self.loop.last_sent()[:3, 3]
+        target = self.loop.heading_for()[:3, 3]
         seen: deque[np.ndarray] = deque(maxlen=SETTLE_STILL)
         while time.monotonic() - t0 < self.s.settle_s:
             self._check()
@@ -312,7 +312,7 @@ class Runner:
                         seconds=round(time.monotonic() - t0, 2), chunk_ms_p50=round(float(np.median(latencies)), 1),
                         chunk_ms_max=round(max(latencies), 1), hand_from=np.round(hand_from, 3).tolist(),
                         hand_to=np.round(driver.observe().ee[:3, 3], 3).tolist(),  # m, in the driver's frame
-                        target_to=np.round(self.loop.last_sent()[:3, 3], 3).tolist(), settle_s=settled)
+                        target_to=np.round(self.loop.heading_for()[:3, 3], 3).tolist(), settle_s=settled)
         if verb == "grasp":  # a grasp ends closed, as a place ends open
             self._hold_gripper(True, 0.4)
             state = driver.observe_grasp(obj_name)

@@ -235,3 +235,26 @@ def test_the_loop_thread_runs_under_sched_fifo_where_the_process_may() -> None:
     loop = _run_briefly(ControlLoop(driver, SafetyLayer(), rate_hz=100, priority=10))
     assert seen == [os.SCHED_FIFO] and loop.realtime == "SCHED_FIFO priority 10"
     assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the test's own thread is left as it was
+
+
+def test_with_nothing_queued_the_hold_goes_on_to_the_last_pose_within_the_limits() -> None:
+    # a 6 cm step at the end of a stream: the rate limits cut the first cycle short, and the hold used to stay
+    # there, leaving the arm short of where the stream ended (a grasp closing off the handle)
+    driver = Recorder()
+    loop = ControlLoop(driver, SafetyLayer(), rate_hz=100, watchdog_ms=2000).start()
+    try:
+        loop.push([Command(np.array([0.0, 0.0, 0.3]), DOWN, False)])
+        time.sleep(0.05)
+        loop.push([Command(np.array([0.06, 0.0, 0.3]), DOWN, False)])
+        time.sleep(0.015)
+        assert np.allclose(loop.heading_for()[:3, 3], [0.06, 0.0, 0.3])  # where the hold is going, not where it is
+        time.sleep(0.6)
+        assert np.allclose(loop.heading_for(), loop.last_sent())  # there
+    finally:
+        loop.stop()
+    first = next(p for _, p in driver.sent if p[0] > 0)
+    assert first[0] < 0.05  # the limits held the first cycle back
+    assert np.allclose(driver.sent[-1][1], [0.06, 0.0, 0.3], atol=1e-6)  # and the hold went on to the pose
+    steps = np.diff([p[0] for _, p in driver.sent])
+    assert steps.min() >= -1e-9 and steps.max() < 0.02  # monotonically, never a jump
+    assert sum(n for k, n in loop.safety.counts.items() if k.startswith("rate_limited")) > 1
