@@ -11,7 +11,6 @@ Run: .venv/bin/python bench/policy_eval.py [--ckpt PATH] [--episodes 16] [--work
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import sys
 import tempfile
@@ -26,6 +25,7 @@ from rich.progress import Progress  # noqa: E402
 from bench.common import repo_path  # noqa: E402
 from funcanon.bench import commit  # noqa: E402
 from funcanon.bench.tables import LEVELS, Budget, Plan, build  # noqa: E402
+from funcanon.datagen import file_sha256  # noqa: E402
 from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
 from funcanon.sim.tasks import TASKS  # noqa: E402
 
@@ -48,7 +48,7 @@ def main() -> None:
     robustness = {f"{t}_{name}": {"task": t, "level": "pose", **result["robustness"][f"{t}/{name}"]}
                   for name in ROBUSTNESS for t in TASKS}
     out = {"bench": "policy_eval", "date": result["date"],
-           "checkpoint": repo_path(args.ckpt), "sha256": hashlib.sha256(args.ckpt.read_bytes()).hexdigest(),
+           "checkpoint": repo_path(args.ckpt), "sha256": file_sha256(args.ckpt),
            "code": commit(ROOT), "seconds": result["seconds"],
            "command": f"bench/policy_eval.py --episodes {n} (= funcanon eval --task T --level L --episodes {n} "
                       f"--seeds 1 [--noise-mm 5 --noise-deg 3 | --tracker depth]: episode seeds 0-{n - 1}, test split)",

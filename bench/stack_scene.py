@@ -10,7 +10,6 @@ Run: .venv/bin/python bench/stack_scene.py [--ckpt PATH ...] [--episodes 10] [--
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import sys
 import time
@@ -23,6 +22,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench.common import mapped, repo_path  # noqa: E402
 from funcanon.bench import commit  # noqa: E402
+from funcanon.datagen import file_sha256  # noqa: E402
 from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
 
 CATEGORIES = {"actor": "kettle", "target": "cup"}
@@ -61,7 +61,7 @@ def main() -> None:
     rows = []
     for c in ckpts:
         mine = [r for r in runs if r["ckpt"] == str(c)]
-        rows.append({"checkpoint": repo_path(c), "sha256": hashlib.sha256(c.read_bytes()).hexdigest(),
+        rows.append({"checkpoint": repo_path(c), "sha256": file_sha256(c),
                      "episodes": len(mine), "successes": sum(r["success"] for r in mine),
                      "grasped": sum(r["subtask_success"][0] for r in mine),
                      "failures": sorted({r["failure"] for r in mine if r["failure"]})})

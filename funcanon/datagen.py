@@ -199,6 +199,7 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> str:
 
 
 def file_sha256(path: Path) -> str:
+    """The SHA-256 of a file's bytes (episodes in the index, checkpoints in bench results)."""
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 

@@ -19,7 +19,7 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from funcanon.robot.safety import SafetyLayer
+from funcanon.robot.safety import SafetyLayer, Verdict
 from funcanon.transfer import matrix, rot6d
 
 
@@ -228,15 +228,18 @@ class ControlLoop:
     def _approach(self) -> None:
         """With nothing queued, go on toward the last pose asked for within the rate limits: a stream's last poses,
         slowed by the limits, would otherwise leave the arm short of them (a grasp closing before the handle)."""
-        goal = self._goal
-        assert goal is not None and self._hold is not None
-        verdict = self.safety.check(goal.position, goal.quat)
-        if not verdict.ok:
-            self._goal = None
-            return
-        self._hold = Command(verdict.position, verdict.quat, goal.closed)  # type: ignore[arg-type]
-        if not verdict.limited:
-            self._goal = None  # there
+        assert self._goal is not None
+        verdict = self._toward(self._goal)
+        if not verdict.ok or not verdict.limited:
+            self._goal = None  # refused, or there
+
+    def _toward(self, cmd: Command) -> Verdict:
+        """Pass `cmd` through the safety layer; where it is allowed, what the layer lets through is what the loop
+        sends (and holds) from now on."""
+        verdict = self.safety.check(cmd.position, cmd.quat)
+        if verdict.ok:
+            self._hold = Command(verdict.position, verdict.quat, cmd.closed)  # type: ignore[arg-type]
+        return verdict
 
     def _stop_here(self, why: str) -> None:
         """Hold the pose the robot measures from now on (a real arm lags the commands sent), and put the latency
@@ -270,9 +273,7 @@ class ControlLoop:
             now = time.monotonic()
             cmd, held = self._next(now)
             if cmd is not None:
-                verdict = self.safety.check(cmd.position, cmd.quat)
-                if verdict.ok:
-                    self._hold = Command(verdict.position, verdict.quat, cmd.closed)  # type: ignore[arg-type]
+                if self._toward(cmd).ok:
                     self._goal = cmd
                     self.stats.commands_from_stream += 1
                 else:
