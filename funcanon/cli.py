@@ -235,6 +235,8 @@ def datagen(
     frames: Annotated[str, typer.Option(help="functional, raw or geom-only")] = "functional",
     monolithic: Annotated[bool, typer.Option(help="store each task as one trajectory (no AVO steps)")] = False,
     seed: Annotated[int, typer.Option(help="seed of the whole run")] = 0,
+    aim: Annotated[int, typer.Option(min=0, help="replays again where a transferred pour missed, moved against "
+                                                 "the miss")] = 1,
     workers: Annotated[int, typer.Option(min=1, help="processes")] = 2,
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
@@ -247,7 +249,7 @@ def datagen(
 
     from funcanon.datagen import Settings, generate, summary, validate
 
-    settings = Settings(_split_names(tasks) or [], base_demos, per_demo, split, frames, monolithic, seed)
+    settings = Settings(_split_names(tasks) or [], base_demos, per_demo, split, frames, monolithic, seed, aim=aim)
     try:
         validate(settings)
     except ValueError as e:

@@ -35,7 +35,8 @@ from funcanon.objects.families import ProceduralObject
 from funcanon.objects.mesh_io import mesh_sha256
 from funcanon.schemas import GRIPPER
 from funcanon.sim import splits
-from funcanon.sim.experts import low_spout
+from funcanon.sim.cavity import Cavity
+from funcanon.sim.experts import low_spout, world_points
 from funcanon.sim.recording import record_demonstration
 from funcanon.sim.replay import approach, follow, grasp_transform, reachable
 from funcanon.sim.tasks import POUR_THRESHOLD, TASKS, Scene, build_world, instance, run_episode, sample_scene, succeeded
@@ -62,7 +63,8 @@ from funcanon.transfer import (
 
 TRANSFER_LEVELS = ("instance", "category")
 MESH_POINTS = 1024
-FORMAT_VERSION = 2  # 2: a kettle's pours start from the water task's demonstrations
+POURING = {TASK_VERBS['pour'], TASK_VERBS['water']}  # the verbs whose replay may be aimed again
+FORMAT_VERSION = 3  # 2: a kettle's pours start from the water task's demonstrations; 3: a missed pour is aimed again
 
 
 @cache
@@ -82,6 +84,8 @@ class TransferResult:
     residual: float  # the largest IK residual of the replay (m)
     seconds: float
     demonstration: Demonstration = field(repr=False)
+    replays: int = 1  # how many replays it took (more than one where a pour was aimed again)
+    shift: list[float] = field(default_factory=lambda: [0.0, 0.0])  # m: how far the last replay moved the pour
 
 
 def base_scene(task: str) -> Scene:
@@ -90,12 +94,32 @@ def base_scene(task: str) -> Scene:
 
 
 def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, seed: int, variant: str = "functional",
-                     form: str = "frame", threshold: float = POUR_THRESHOLD) -> TransferResult:
+                     form: str = "frame", threshold: float = POUR_THRESHOLD, aim: int = 0) -> TransferResult:
     """Transfer every AVO step of `source` (recorded on `source_scene`) onto `target`, placed at random for `seed`,
     and replay it open loop; the result says whether the task succeeded and keeps the replay's demonstration.
     A step whose verb is not the target task's (a watering's pour onto a pour scene) is carried from the source's
-    frames for its own verb to the target's frames for the target task's verb."""
+    frames for its own verb to the target's frames for the target task's verb. Where a pour's liquid missed, it is
+    replayed again up to `aim` times, the pouring step moved against the miss of the replay before: the open-loop
+    counterpart of the expert's aim, which watches the stream (where the stream lands depends on the vessel, the
+    tilt and the drop, which frames alone do not carry)."""
     t0 = time.perf_counter()
+    steps = _source_steps(source, source_scene, target, variant)
+    role_of = {source_scene.name(r): r for r in source_scene.objects}
+    shift, replays = np.zeros(2), 0
+    while True:
+        replays += 1
+        done, held, worst, demo, miss = _replay(steps, role_of, target, seed, variant, form, threshold, shift,
+                                                source.hz, bool(np.asarray(source.gripper_closed)[-1]))
+        if done or miss is None or replays > aim:
+            break
+        shift = shift - miss
+    return TransferResult(done, [held, done], round(worst, 4), round(time.perf_counter() - t0, 2), demo, replays,
+                          [round(float(v), 4) for v in shift])
+
+
+def _source_steps(source: Demonstration, source_scene: Scene, target: Scene, variant: str) -> list[StepTrajectory]:
+    """The source's AVO steps, each in its actor's and object's frames, its verb the target task's where the
+    source task's verb differs."""
     role_of = {source_scene.name(r): r for r in source_scene.objects}
     # what is replayed is what the expert commanded (the measured poses lag behind it)
     ee, command = np.asarray(source.ee), np.asarray(source.ee_command)
@@ -110,42 +134,70 @@ def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, 
         steps.append(express(retarget.get(verb, verb), a, o, command[sl], moved, source.object_poses(o)[sl],
                              _frame(src_a, verb, "active", variant), _frame(src_o, verb, "passive", variant),
                              closed[sl]))
+    return steps
+
+
+def _replay(steps: list[StepTrajectory], role_of: dict[str, str], target: Scene, seed: int, variant: str, form: str,
+            threshold: float, shift: np.ndarray, hz: float, release: bool
+            ) -> tuple[bool, bool, float, Demonstration, np.ndarray | None]:
+    """One open-loop replay of `steps` on `target` (the pouring steps moved by `shift`, m, in the horizontal).
+    Returns success, whether every grasp held, the largest IK residual, the recorded demonstration, and for a
+    pour that held and missed, where the liquid that left the vessel came down against the target's opening
+    (mean, m; None otherwise)."""
     rng = np.random.default_rng(seed)
-    held, worst = True, 0.0
+    held, worst, miss = True, 0.0, None
     with build_world(target, seed, rng) as world:
-        demo = record_demonstration(world, target.task, source.hz)
+        demo = record_demonstration(world, target.task, hz)
         for st in steps:
             actor = None if st.actor == GRIPPER else target.objects[role_of[st.actor]]
             obj = target.objects[role_of[st.object]]
             o_frame = _frame(obj, st.verb, "passive", variant)
             o_world = matrix(*world.pose(obj.category)) @ o_frame.matrix
             a_frame, k0 = _frame(actor, st.verb, "active", variant), approach_end(st)
+            move = shift if st.verb in POURING else np.zeros(2)
             # the freedoms a transfer has: the turn of a symmetric object, the flip of a parallel gripper
             options = [(t, f) for t in free_turns(st, o_frame.symmetric, form) for f in gripper_flips(st.actor)]
             args = (world, st, actor, a_frame, o_world, o_frame, form)
-            pick = next((o for o in options if reachable(world, _step_targets(*args, *o)[k0:])), options[0])
+            pick = next((o for o in options if reachable(world, _step_targets(*args, *o, move)[k0:])), options[0])
             if not world.gripper_closed and st.gripper_closed[k0]:
                 world.command_gripper(True)
-            approach(world, _step_targets(*args, *pick)[k0])
+            approach(world, _step_targets(*args, *pick, move)[k0])
             # the grasp measured again after the approach: what is held settles in the fingers as it is carried
-            targets = _step_targets(*args, *pick)[k0:]
-            worst = max(worst, follow(world, targets, st.gripper_closed[k0:], source.hz))
+            targets = _step_targets(*args, *pick, move)[k0:]
+            worst = max(worst, follow(world, targets, st.gripper_closed[k0:], hz))
             if st.verb == "grasp" and world.held() != obj.category:
                 held = False
                 break
         if held:  # the demonstration's last command (a place lets go after its step ends)
-            world.command_gripper(bool(closed[-1]))
+            world.command_gripper(release)
         world.step(240)  # released objects come to rest, the last of the stream lands
         done = held and succeeded(world, target, threshold)
-    return TransferResult(bool(done), [held, bool(done)], round(worst, 4), round(time.perf_counter() - t0, 2), demo)
+        if held and not done and target.task in ("pour", "water"):
+            miss = _landing_miss(world, target)
+    return bool(done), held, worst, demo, miss
+
+
+def _landing_miss(world: World, scene: Scene) -> np.ndarray | None:
+    """Where the liquid that left the actor came down, mean, against the centre of the target's opening (m, world
+    horizontal); None where none left it."""
+    actor, target = scene.objects["actor"], scene.objects["target"]
+    out = ~Cavity.of(actor).contains(world.particle_positions(frame=actor.category))
+    if not out.any():
+        return None
+    centre = world_points(world, target.category, np.array([*Cavity.of(target).center, 0.0]))
+    return np.asarray(world.particle_positions()[out, :2].mean(axis=0) - centre[:2])
 
 
 def _step_targets(world: World, st: StepTrajectory, actor: ProceduralObject | None, a_frame: Frame,
-                  o_world: np.ndarray, o_frame: Frame, form: str, turn: float, angle: float) -> np.ndarray:
+                  o_world: np.ndarray, o_frame: Frame, form: str, turn: float, angle: float,
+                  shift: np.ndarray) -> np.ndarray:
     """TCP targets that carry a step onto the target object at `o_world`, through the grasp as it is now,
-    turned by `turn` about a symmetric object and flipped by `angle` about the gripper's approach axis."""
+    turned by `turn` about a symmetric object, flipped by `angle` about the gripper's approach axis and moved by
+    `shift` (m, horizontal)."""
     grasp = None if actor is None else grasp_transform(world, actor.category)
-    return flip(end_effector(transfer(st, o_world, o_frame.symmetric, form, turn), st.actor, a_frame, grasp), angle)
+    tcp = flip(end_effector(transfer(st, o_world, o_frame.symmetric, form, turn), st.actor, a_frame, grasp), angle)
+    tcp[:, :2, 3] += shift
+    return tcp
 
 
 def episode_arrays(demo: Demonstration, scene: Scene, variant: str, monolithic: bool = False) -> dict[str, np.ndarray]:
@@ -238,6 +290,7 @@ class Settings:
     monolithic: bool
     seed: int
     form: str = "frame"
+    aim: int = 1  # replays again where a pour missed, aimed against the miss (`transfer_episode`)
 
     def as_dict(self) -> dict[str, Any]:
         return {**self.__dict__, "format_version": FORMAT_VERSION}
@@ -296,9 +349,9 @@ def run_job(settings: Settings, job: Job, out: Path) -> dict[str, Any]:
     if job.level == "pose":
         result_demo, ok, sub = demo, True, [True, True]
     else:
-        r = transfer_episode(demo, base_scene(source), scene, tseed, settings.frames, settings.form)
+        r = transfer_episode(demo, base_scene(source), scene, tseed, settings.frames, settings.form, aim=settings.aim)
         result_demo, ok, sub = r.demonstration, r.success, r.subtask_success
-        entry.update(residual=r.residual, source=source)
+        entry.update(residual=r.residual, source=source, replays=r.replays, shift=r.shift)
     entry.update(success=ok, subtask_success=sub, seconds=round(time.perf_counter() - t0, 2),
                  instances={role: [o.category, o.seed] for role, o in scene.objects.items()})
     if not ok:
@@ -403,8 +456,8 @@ def validate(settings: Settings) -> None:
         raise ValueError(f"unknown frames '{settings.frames}': choose one of {', '.join(VARIANTS)}")
     if settings.split not in splits.SPLITS:
         raise ValueError(f"unknown split '{settings.split}': choose train or test")
-    if settings.base_demos < 1 or settings.per_demo < 0:
-        raise ValueError("--base-demos must be at least 1 and --per-demo at least 0")
+    if settings.base_demos < 1 or settings.per_demo < 0 or settings.aim < 0:
+        raise ValueError("--base-demos must be at least 1, --per-demo and --aim at least 0")
 
 
 def summary(index: dict[str, Any]) -> dict[str, Any]:

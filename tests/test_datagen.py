@@ -21,7 +21,7 @@ from funcanon.datagen import (
     summary,
     transfer_episode,
 )
-from funcanon.sim.tasks import run_episode, sample_scene
+from funcanon.sim.tasks import Scene, instance, run_episode, sample_scene
 
 
 @pytest.fixture(scope="module")
@@ -47,19 +47,32 @@ def test_a_failed_replay_is_reported_as_failed(put_in_demo) -> None:  # type: ig
     assert not r.success and r.subtask_success == [False, False]
 
 
-def test_a_kettles_pour_starts_from_the_watering_cans_demonstration() -> None:
-    kettle_pour = sample_scene("pour", "category", "train", np.random.default_rng(101))
-    assert kettle_pour.objects["actor"].category == "kettle"
+@pytest.fixture(scope="module")
+def water_demo():  # type: ignore[no-untyped-def]
+    r = run_episode("water", "pose", 1000, split="train", demo=True)
+    assert r.success and r.demonstration is not None
+    return r.demonstration
+
+
+def test_a_kettles_pour_starts_from_the_watering_cans_demonstration(water_demo) -> None:  # type: ignore[no-untyped-def]
+    kettle_pour = Scene("pour", {"actor": instance("kettle", 3), "target": instance("bowl", 10)})
     assert source_task("pour", kettle_pour) == "water"
     assert source_task("pour", base_scene("pour")) == "pour"  # the mug pours from its own
     assert source_task("water", sample_scene("water", "category", "train", np.random.default_rng(0))) == "water"
-    water = run_episode("water", "pose", 1000, split="train", demo=True)
-    assert water.success and water.demonstration is not None
-    r = transfer_episode(water.demonstration, base_scene("water"), kettle_pour, 101, "functional")
-    assert r.success and r.subtask_success == [True, True]
+    r = transfer_episode(water_demo, base_scene("water"), kettle_pour, 101, "functional")
+    assert r.success and r.subtask_success == [True, True] and r.replays == 1
     steps = episode_arrays(r.demonstration, kettle_pour, "functional")
     assert [json.loads(str(steps[f"step{k}/meta"]))["verb"] for k in (0, 1)] == ["grasp", "pour"]
     assert json.loads(str(steps["step1/meta"]))["actor"] == "kettle"
+
+
+def test_a_missed_pour_is_aimed_again(water_demo) -> None:  # type: ignore[no-untyped-def]
+    # a cup is narrower than the plant pot the watering can poured into: the frames alone put the stream beside it
+    cup = Scene("pour", {"actor": instance("kettle", 0), "target": instance("cup", 0)})
+    once = transfer_episode(water_demo, base_scene("water"), cup, 0, "functional", aim=0)
+    assert not once.success and once.subtask_success == [True, False] and once.replays == 1
+    aimed = transfer_episode(water_demo, base_scene("water"), cup, 0, "functional", aim=1)
+    assert aimed.success and aimed.replays == 2 and np.hypot(*aimed.shift) > 0.01
 
 
 def test_monolithic_keeps_the_task_as_one_step(put_in_demo) -> None:  # type: ignore[no-untyped-def]

@@ -31,7 +31,7 @@ DESIGN: dict[str, dict[str, tuple[tuple[str, int], list[str], list[str]]]] = {
     "put_in": {"object": (("can", 26), ["cookie"], ["apple"]),
                "receptacle": (("bowl", 6), ["plant pot"], ["basket"])},
     "pour": {"actor": (("mug", 0), ["kettle"], ["teacup"]),
-             "target": (("bowl", 6), ["bowl"], ["bowl"])},
+             "target": (("bowl", 6), ["bowl", "cup"], ["bowl"])},
     "water": {"actor": (("watering can", 0), ["kettle"], ["teapot"]),
               "target": (("plant pot", 0), ["plant pot"], ["plant pot"])},
 }
