@@ -119,17 +119,19 @@ class FuncDiffuser(nn.Module):
     def freeze_for_inference(self, batch: int = 8) -> None:
         """Trace and freeze the UNet (TorchScript) for sampling: about a third faster on a CPU at batch 1 and a
         sixth at batch 64, the same answers to 1e-6. Servers call it once; training never uses it."""
-        example = (torch.randn(batch, self.config.horizon, ACTION_DIM), torch.zeros(batch, dtype=torch.long),
-                   torch.randn(batch, self.cond_dim))
         with torch.inference_mode(), warnings.catch_warnings():
+            x = torch.randn(batch, self.config.horizon, ACTION_DIM)
+            films = self.unet.eval().modulations(torch.zeros(batch, dtype=torch.long),
+                                                 torch.randn(batch, self.cond_dim))
             # torch 2.13 marks TorchScript deprecated (torch.compile needs a C++ toolchain and minutes per worker
             # here); the trace has no data-dependent branches, which is what its TracerWarning is about
             warnings.simplefilter("ignore", DeprecationWarning)
             warnings.simplefilter("ignore", torch.jit.TracerWarning)
-            traced = torch.jit.trace(self.unet.eval(), example)
-            frozen = torch.jit.optimize_for_inference(torch.jit.freeze(traced))
+            traced = torch.jit.trace_module(self.unet, {"denoise": (x, films)})
+            frozen = torch.jit.optimize_for_inference(torch.jit.freeze(traced, preserved_attrs=["denoise"]),
+                                                      other_methods=["denoise"])
             for n in (1, batch, 1):  # TorchScript optimises on its first calls: make them here, not on a request
-                frozen(*(x[:n] if x.dim() else x for x in example))
+                frozen.denoise(x[:n], [f[:n] for f in films])
         object.__setattr__(self, "_frozen_unet", frozen)  # not a submodule: no weights of its own to save
 
     @torch.inference_mode()
@@ -141,8 +143,12 @@ class FuncDiffuser(nn.Module):
         scheduler = self.sampler
         x = noise.to(cond.device) if noise is not None else \
             torch.randn((len(cond), self.config.horizon, ACTION_DIM), generator=generator, device=cond.device)
-        unet = self._frozen_unet or self.unet
-        for t in scheduler.timesteps:
-            out = unet(x, t.expand(len(x)).to(cond.device), cond)
+        denoise = self.unet.denoise if self._frozen_unet is None else self._frozen_unet.denoise
+        steps, n = scheduler.timesteps.to(cond.device), len(cond)
+        # the blocks' modulations for every step at once: they do not depend on the actions being denoised
+        films = [f.view(len(steps), n, -1) for f in self.unet.modulations(steps.repeat_interleave(n),
+                                                                          cond.repeat(len(steps), 1))]
+        for k, t in enumerate(scheduler.timesteps):
+            out = denoise(x, [f[k] for f in films])
             x = scheduler.step(out, t, x, generator=generator).prev_sample
         return self.action_normalizer.inverse(x)

@@ -44,8 +44,9 @@ class FiLMResidualBlock(nn.Module):
         self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * c_out))
         self.skip = nn.Conv1d(c_in, c_out, 1) if c_in != c_out else nn.Identity()
 
-    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        scale, shift = self.film(cond)[..., None].chunk(2, dim=1)
+    def forward(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        """`film`: this block's (B, 2 c_out) scales and shifts, `self.film` of the condition."""
+        scale, shift = film[..., None].chunk(2, dim=1)
         h = self.first(x) * scale + shift
         return self.second(h) + self.skip(x)
 
@@ -59,8 +60,9 @@ class Level(nn.Module):
         self.second = FiLMResidualBlock(c_out, c_out, cond_dim, kernel)
         self.resample = resample
 
-    def blocks(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        return self.second(self.first(x, cond), cond)
+    def blocks(self, x: torch.Tensor, films: list[torch.Tensor]) -> torch.Tensor:
+        """The two blocks, with their modulations (`films`: two, in order)."""
+        return self.second(self.first(x, films[0]), films[1])
 
 
 class ConditionalUnet1D(nn.Module):
@@ -84,17 +86,31 @@ class ConditionalUnet1D(nn.Module):
             for a, b in reversed(list(itertools.pairwise(down_dims)))])
         self.out = nn.Sequential(ConvBlock(down_dims[0], down_dims[0], kernel), nn.Conv1d(down_dims[0], action_dim, 1))
 
-    def forward(self, x: torch.Tensor, steps: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+    def levels(self) -> list[Level]:
+        """Down, middle, up: the order of `modulations`."""
+        return [*self.down, self.mid, *self.up]
+
+    def modulations(self, steps: torch.Tensor, cond: torch.Tensor) -> list[torch.Tensor]:
+        """Every block's FiLM scales and shifts (B, 2 c) for diffusion steps (B,) and the condition (B, cond_dim):
+        they depend on the step and the observation only, so sampling computes them for all its steps at once."""
         c = torch.cat([self.step_embedding(steps), cond], dim=-1)
+        return [block.film(c) for level in self.levels() for block in (level.first, level.second)]
+
+    def denoise(self, x: torch.Tensor, films: list[torch.Tensor]) -> torch.Tensor:
+        """The UNet on noisy actions (B, horizon, action_dim), the blocks' modulations given (`modulations`)."""
+        pairs = [films[k:k + 2] for k in range(0, len(films), 2)]  # per level, in the order of `levels`
         h = x.transpose(1, 2)
         skips = []
         level: Level
-        for level in self.down:  # type: ignore[assignment]
-            h = level.blocks(h, c)
+        for level, f in zip(self.down, pairs, strict=False):  # type: ignore[assignment]
+            h = level.blocks(h, f)
             skips.append(h)
             h = level.resample(h)
-        h = self.mid.blocks(h, c)
-        for level in self.up:  # type: ignore[assignment]
-            h = level.resample(level.blocks(torch.cat([h, skips.pop()], dim=1), c))
+        h = self.mid.blocks(h, pairs[len(self.down)])
+        for level, f in zip(self.up, pairs[len(self.down) + 1:], strict=True):  # type: ignore[assignment]
+            h = level.resample(level.blocks(torch.cat([h, skips.pop()], dim=1), f))
         out: torch.Tensor = self.out(h)
         return out.transpose(1, 2)
+
+    def forward(self, x: torch.Tensor, steps: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        return self.denoise(x, self.modulations(steps, cond))
