@@ -103,8 +103,8 @@ def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, 
     counterpart of the expert's aim, which watches the stream (where the stream lands depends on the vessel, the
     tilt and the drop, which frames alone do not carry)."""
     t0 = time.perf_counter()
-    steps = _source_steps(source, source_scene, target, variant)
     role_of = {source_scene.name(r): r for r in source_scene.objects}
+    steps = _source_steps(source, source_scene, role_of, target, variant)
     shift, replays = np.zeros(2), 0
     while True:
         replays += 1
@@ -117,10 +117,10 @@ def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, 
                           [round(float(v), 4) for v in shift])
 
 
-def _source_steps(source: Demonstration, source_scene: Scene, target: Scene, variant: str) -> list[StepTrajectory]:
-    """The source's AVO steps, each in its actor's and object's frames, its verb the target task's where the
-    source task's verb differs."""
-    role_of = {source_scene.name(r): r for r in source_scene.objects}
+def _source_steps(source: Demonstration, source_scene: Scene, role_of: dict[str, str], target: Scene, variant: str
+                  ) -> list[StepTrajectory]:
+    """The source's AVO steps, each in its actor's and object's frames (`role_of`: object name -> role), its verb
+    the target task's where the source task's verb differs."""
     # what is replayed is what the expert commanded (the measured poses lag behind it)
     ee, command = np.asarray(source.ee), np.asarray(source.ee_command)
     closed = np.asarray(source.gripper_closed, dtype=bool)
