@@ -22,17 +22,6 @@ from scipy.spatial.transform import Rotation, Slerp
 from funcanon.robot.safety import SafetyLayer, Verdict
 from funcanon.transfer import matrix, rot6d
 
-CATCH_UP = 0.75  # of a period: the shortest interval between commands while a late cycle is made up
-
-
-def next_cycle(due: float, sent: float, period: float) -> tuple[float, float]:
-    """A fixed-rate schedule: from the time the last cycle was due and the time its command went out, the time the
-    next is due and the time to send it. A late cycle is made up by the next ones, each at least CATCH_UP of a
-    period after the one before (no burst: bursting cost 9 ms of p99 jitter on 12-14); after a stall longer than a
-    period only one cycle is made up (a long stall is not chased)."""
-    due = max(due + period, sent)
-    return due, max(due, sent + CATCH_UP * period)
-
 
 class Driver(Protocol):
     """A robot the loop commands: the sim over its service, or a real arm."""
@@ -306,15 +295,18 @@ class ControlLoop:
             self.stats.sent_at.append(time.monotonic())
             self.driver.tick()
             self.stats.cycles += 1
-            next_t, wake = next_cycle(next_t, self.stats.sent_at[-1], self.period)
+            next_t += self.period
+            now = time.monotonic()
             with self.lock:
                 deadline = self._deadline()
-            delay = min(wake, deadline) - time.monotonic()
+            delay = min(next_t, deadline) - now
             if delay > 0:
                 self._wake.wait(delay)
                 self._wake.clear()
-            if deadline < wake and time.monotonic() >= deadline:  # woken for the watchdog: hold now, and the
-                next_t = deadline  # schedule goes on from here
+                if deadline < next_t and time.monotonic() >= deadline:  # woken for the watchdog: hold now, and
+                    next_t = deadline  # the schedule goes on from here
+            else:  # behind: start the schedule again rather than burst (catching up cost 9 ms of p99 jitter
+                next_t = time.monotonic()  # and gained no rate, measured with bench gateway)
         if self._estop_at is not None:  # stopped before the cycle that holds: hold now, never skip it
             self._stop_here("estop")
             self.driver.tick()

@@ -10,16 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from funcanon.robot.control import (
-    CATCH_UP,
-    Command,
-    ControlLoop,
-    StreamClosed,
-    chunk_targets,
-    interpolate,
-    next_cycle,
-    relative_pose,
-)
+from funcanon.robot.control import Command, ControlLoop, StreamClosed, chunk_targets, interpolate, relative_pose
 from funcanon.robot.safety import SafetyLayer
 from funcanon.transfer import matrix
 
@@ -269,19 +260,3 @@ def test_with_nothing_queued_the_hold_goes_on_to_the_last_pose_within_the_limits
     # the rate limit may pass the pose by a few millimetres and come back (8 mm seen)
     assert np.abs(steps).max() < 0.03
     assert sum(n for k, n in loop.safety.counts.items() if k.startswith("rate_limited")) > 1
-
-
-def test_a_late_cycle_is_made_up_without_a_burst() -> None:
-    period, due, sent = 0.01, 0.0, 0.0
-    times = []
-    for k in range(40):
-        late = 0.007 if k == 5 else (0.05 if k == 20 else 0.0)  # a 7 ms hitch, then a 50 ms stall
-        sent = max(sent, due) + late if k else 0.0
-        times.append(sent)
-        due, wake = next_cycle(due, sent, period)
-        sent = wake
-    gaps = np.diff(times)
-    assert gaps.min() >= CATCH_UP * period - 1e-9  # never faster than the catch-up allows
-    # the 7 ms are made up: by cycle 19 the schedule is back on time; of the 50 ms stall one cycle is made up
-    assert abs(times[19] - 19 * period) < 1e-9
-    assert times[-1] - (39 * period + 0.05) == pytest.approx(-period, abs=1e-9)
