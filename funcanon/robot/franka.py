@@ -29,11 +29,11 @@ class FrankaDriver:
         self._franky = franky
         config = franky.RealtimeConfig.Ignore if realtime_ignore else franky.RealtimeConfig.Enforce
         policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
-        self.robot = franky.Robot(host, realtime_config=config)
+        self.robot: Any = franky.Robot(host, realtime_config=config)
         if realtime_ignore:
             os.sched_setscheduler(0, policy, param)
         self.robot.relative_dynamics_factor = dynamics_factor
-        self.gripper_device = franky.Gripper(host) if gripper else None
+        self.gripper_device: Any = franky.Gripper(host) if gripper else None
         self.grasp_width_m, self.grasp_force_n = grasp_width_m, grasp_force_n
         self._closed: bool | None = None
         self._grasping: Any = None  # franky's BoolFuture of the grasp in flight
@@ -95,5 +95,9 @@ class FrankaDriver:
         """A real arm needs nothing per cycle."""
 
     def close(self) -> None:
+        """Stop the motion in flight and let go of the connections. The robot serves one client at a time: a
+        driver kept alive after closing (a failed test's traceback holds it) would leave the next one waiting to
+        connect for ever, so the franky objects are dropped here, not when the driver is collected."""
         with contextlib.suppress(Exception):  # libfranka raises when no motion runs: nothing to stop
             self.robot.stop()
+        self.robot, self.gripper_device, self._grasping = None, None, None
