@@ -15,7 +15,7 @@ from funcanon.policy.dataset import PolicyDataset, Step, load_steps, perturb
 from funcanon.policy.encoders import PointCloudEncoder, ball_query, farthest_point_sample
 from funcanon.policy.model import FuncDiffuser, Normalizer, Observation
 from funcanon.policy.train import FORMAT, CheckpointError, fit_normalizers, load_policy
-from funcanon.policy.unet import ConditionalUnet1D
+from funcanon.policy.unet import ConditionalUnet1D, Im2colConv1d, with_im2col_convs
 from funcanon.robot.control import from_rot6d
 from funcanon.transfer import matrix, rot6d
 
@@ -66,6 +66,28 @@ def test_unet_keeps_the_shape_and_listens_to_the_condition() -> None:
     a = unet(x, steps, torch.zeros(3, 24))
     assert a.shape == x.shape
     assert not torch.allclose(a, unet(x, steps, torch.ones(3, 24)))
+
+
+@pytest.mark.parametrize("kernel, stride, padding, bias", [(5, 1, 2, True), (3, 2, 1, True), (1, 1, 0, False),
+                                                         (4, 1, 0, True)])
+def test_an_im2col_convolution_answers_as_the_conv1d_it_was_made_from(kernel: int, stride: int, padding: int,
+                                                                     bias: bool) -> None:
+    torch.manual_seed(0)
+    conv = torch.nn.Conv1d(6, 10, kernel, stride=stride, padding=padding, bias=bias)
+    for batch, length in ((1, 16), (5, 8), (2, 7)):
+        x = torch.randn(batch, 6, length)
+        assert torch.allclose(Im2colConv1d(conv)(x), conv(x), atol=1e-5)
+
+
+def test_im2col_convolutions_refuse_what_they_do_not_compute_and_leave_the_trained_unet_alone() -> None:
+    with pytest.raises(ValueError, match="dilation"):
+        Im2colConv1d(torch.nn.Conv1d(4, 4, 3, dilation=2))
+    unet = ConditionalUnet1D(ACTION_DIM, 24, (32, 64, 96), kernel=5, step_features=16).eval()
+    fast = with_im2col_convs(unet)
+    assert not any(isinstance(m, torch.nn.Conv1d) for m in fast.modules())
+    assert any(isinstance(m, torch.nn.Conv1d) for m in unet.modules())  # a copy: training goes on with the original
+    x, steps, cond = torch.randn(3, 16, ACTION_DIM), torch.tensor([0, 5, 9]), torch.randn(3, 24)
+    assert torch.allclose(fast(x, steps, cond), unet(x, steps, cond), atol=1e-5)
 
 
 def test_normalizer_round_trip_and_constant_dimensions() -> None:

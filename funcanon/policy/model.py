@@ -13,7 +13,7 @@ from torch import nn
 
 from funcanon.policy.config import ACTION_DIM, POSE_DIM, PolicyConfig
 from funcanon.policy.encoders import CloudMemo, PointCloudEncoder, pose_mlp
-from funcanon.policy.unet import ConditionalUnet1D
+from funcanon.policy.unet import ConditionalUnet1D, with_im2col_convs
 
 VERB_EMBEDDING = 384  # MiniLM
 
@@ -117,8 +117,9 @@ class FuncDiffuser(nn.Module):
         return nn.functional.mse_loss(pred, goal)
 
     def freeze_for_inference(self, batch: int = 8) -> None:
-        """Trace and freeze the UNet (TorchScript) for sampling: about a third faster on a CPU at batch 1 and a
-        sixth at batch 64, the same answers to 1e-6. Servers call it once; training never uses it."""
+        """Trace and freeze the UNet (TorchScript) for sampling, its convolutions as one matrix product each
+        (`with_im2col_convs`): faster on a CPU (bench/policy_latency.py measures by how much), the same answers to
+        1e-6. Servers call it once; training never uses it."""
         with torch.inference_mode(), warnings.catch_warnings():
             x = torch.randn(batch, self.config.horizon, ACTION_DIM)
             films = self.unet.eval().modulations(torch.zeros(batch, dtype=torch.long),
@@ -127,7 +128,7 @@ class FuncDiffuser(nn.Module):
             # here); the trace has no data-dependent branches, which is what its TracerWarning is about
             warnings.simplefilter("ignore", DeprecationWarning)
             warnings.simplefilter("ignore", torch.jit.TracerWarning)
-            traced = torch.jit.trace_module(self.unet, {"denoise": (x, films)})
+            traced = torch.jit.trace_module(with_im2col_convs(self.unet), {"denoise": (x, films)})
             frozen = torch.jit.optimize_for_inference(torch.jit.freeze(traced, preserved_attrs=["denoise"]),
                                                       other_methods=["denoise"])
             for n in (1, batch, 1):  # TorchScript optimises on its first calls: make them here, not on a request

@@ -4,10 +4,12 @@ embedding concatenated with the observation features."""
 
 from __future__ import annotations
 
+import copy
 import itertools
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -21,6 +23,38 @@ class SinusoidalEmbedding(nn.Module):
         freqs = torch.exp(torch.arange(half, device=t.device) * (-math.log(10000.0) / (half - 1)))
         args = t.float()[:, None] * freqs[None]
         return torch.cat([args.sin(), args.cos()], dim=-1)
+
+
+class Im2colConv1d(nn.Module):
+    """A Conv1d (zero padding, no dilation or groups) as one matrix product over every window of the batch. On a
+    CPU torch runs a Conv1d at these sizes (batch 1, a horizon of 16 or less) by im2col and a product per sample,
+    at 2-4x the cost of the product alone; here the windows of the whole batch go into one `addmm`."""
+
+    def __init__(self, conv: nn.Conv1d) -> None:
+        super().__init__()
+        if conv.dilation != (1,) or conv.groups != 1 or conv.padding_mode != "zeros" or isinstance(conv.padding, str):
+            raise ValueError("only zero-padded Conv1d without dilation or groups")
+        self.kernel, self.stride, self.padding = conv.kernel_size[0], conv.stride[0], conv.padding[0]
+        out_channels = conv.out_channels
+        self.weight = nn.Parameter(conv.weight.detach().reshape(out_channels, -1).t().contiguous(), False)
+        self.bias = nn.Parameter(conv.bias.detach() if conv.bias is not None else torch.zeros(out_channels), False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, C_in, L) -> (B, C_out, L_out), as the Conv1d it was made from."""
+        windows = F.pad(x, (self.padding, self.padding)).unfold(2, self.kernel, self.stride)  # (B, C_in, L_out, k)
+        b, _, length, _ = windows.shape
+        rows = windows.transpose(1, 2).reshape(b * length, -1)  # each window's (C_in, k), as the weight's columns
+        return torch.addmm(self.bias, rows, self.weight).view(b, length, -1).transpose(1, 2)
+
+
+def with_im2col_convs(module: nn.Module) -> nn.Module:
+    """A copy of `module` with each Conv1d replaced by its Im2colConv1d, for inference (the original trains)."""
+    module = copy.deepcopy(module)
+    for parent in list(module.modules()):
+        for name, child in parent.named_children():
+            if isinstance(child, nn.Conv1d):
+                setattr(parent, name, Im2colConv1d(child))
+    return module
 
 
 class ConvBlock(nn.Module):
