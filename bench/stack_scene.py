@@ -33,11 +33,11 @@ def episode(job: tuple[str, int]) -> dict[str, Any]:
     import torch
 
     from funcanon.policy.executor import run_policy_episode
-    from funcanon.policy.train import load_policy
+    from funcanon.policy.train import frozen_policy
 
     torch.set_num_threads(1)
     ckpt, seed = job
-    r = run_policy_episode(load_policy(Path(ckpt)), "pour", "pose", seed, "test", categories=CATEGORIES,
+    r = run_policy_episode(frozen_policy(Path(ckpt)), "pour", "pose", seed, "test", categories=CATEGORIES,
                            step_limit_s=STEP_LIMIT_S)
     return {"ckpt": ckpt, "seed": seed, "success": r.success, "subtask_success": r.subtask_success,
             "failure": r.failure, "instances": r.instances, "steps": r.steps}

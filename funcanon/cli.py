@@ -349,6 +349,7 @@ def evaluate(
         model = load_policy(ckpt or DEFAULT_CKPT)
     except CheckpointError as e:
         fail(str(e) if ckpt else f"{e}: train one with `funcanon train` or pass --ckpt")
+    model.freeze_for_inference()  # sampled as the policy workers serve it, about twice as fast on a CPU
     rates, results = [], []
     with Progress(transient=True, console=Console(stderr=True)) as bar:
         job = bar.add_task(f"{task}/{level}", total=episodes * seeds)

@@ -12,7 +12,7 @@ import pytest
 
 from funcanon.policy.config import DEFAULT_CKPT
 from funcanon.policy.executor import run_policy_episode
-from funcanon.policy.train import load_policy
+from funcanon.policy.train import frozen_policy
 from funcanon.robot.control import from_rot6d
 
 CLI = str(Path(sys.executable).with_name("funcanon"))
@@ -20,7 +20,7 @@ CLI = str(Path(sys.executable).with_name("funcanon"))
 
 @pytest.fixture(scope="module")
 def model():  # type: ignore[no-untyped-def]
-    return load_policy(DEFAULT_CKPT)
+    return frozen_policy(DEFAULT_CKPT)  # as `funcanon eval` and the tables sample it
 
 
 def test_default_policy_puts_the_can_in_the_bowl(model) -> None:  # type: ignore[no-untyped-def]

@@ -3,6 +3,7 @@ checkpoints (resume, determinism, refusals)."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +15,7 @@ from funcanon.policy.config import ACTION_DIM, PolicyConfig
 from funcanon.policy.dataset import PolicyDataset, Step, load_steps, perturb
 from funcanon.policy.encoders import PointCloudEncoder, ball_query, farthest_point_sample
 from funcanon.policy.model import FuncDiffuser, Normalizer, Observation
-from funcanon.policy.train import FORMAT, CheckpointError, fit_normalizers, load_policy
+from funcanon.policy.train import FORMAT, CheckpointError, fit_normalizers, frozen_policy, load_policy
 from funcanon.policy.unet import ConditionalUnet1D, Im2colConv1d, with_im2col_convs
 from funcanon.robot.control import from_rot6d
 from funcanon.transfer import matrix, rot6d
@@ -205,6 +206,17 @@ def test_training_is_deterministic_and_resumes_to_the_same_weights(tiny_data: Pa
     assert (tmp_path / "a" / "loss.png").stat().st_size > 1000
     model = load_policy(straight)
     assert model.config.down_dims == SMALL.down_dims
+
+
+def test_a_frozen_policy_is_made_once_per_version_of_its_checkpoint(tiny_data: Path, tmp_path: Path) -> None:
+    from funcanon.policy.train import train
+
+    ckpt = train(tiny_data, tmp_path, steps=2, seed=0, config=SMALL)
+    first = frozen_policy(ckpt)
+    assert first._frozen_unet is not None and frozen_policy(ckpt) is first
+    stat = ckpt.stat()
+    os.utime(ckpt, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))  # trained again: a new version of the file
+    assert frozen_policy(ckpt) is not first
 
 
 def test_tables_render_as_markdown_and_a_chart(tmp_path: Path) -> None:

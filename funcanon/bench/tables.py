@@ -137,11 +137,11 @@ def checkpoint(method: str, work: Path, budget: Budget, seed: int = 0, log: Call
 def episode(args: tuple[Path, str, str, str, int, str, float, float]) -> dict[str, Any]:
     """One closed-loop episode of (checkpoint, method, task, level, seed, tracker, noise m, noise deg), as a row."""
     from funcanon.policy.executor import run_policy_episode
-    from funcanon.policy.train import load_policy
+    from funcanon.policy.train import frozen_policy
 
     ckpt, method, task, level, seed, tracker, noise_m, noise_deg = args
     variant, monolithic = METHODS[method]
-    r = run_policy_episode(load_policy(ckpt), task, level, seed, "test", tracker, noise_m, noise_deg, variant,
+    r = run_policy_episode(frozen_policy(ckpt), task, level, seed, "test", tracker, noise_m, noise_deg, variant,
                            monolithic=monolithic)
     return {"method": method, "task": task, "level": level, "seed": seed, "tracker": tracker, "noise_m": noise_m,
             "success": r.success, "subtask_success": r.subtask_success, "failure": r.failure}

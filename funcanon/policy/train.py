@@ -8,6 +8,7 @@ import json
 import os
 import time
 from collections.abc import Callable
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -147,3 +148,18 @@ def load_policy(path: Path, device: str = "cpu") -> FuncDiffuser:
     except RuntimeError as e:
         raise CheckpointError(f"{path} does not fit this policy: {str(e).splitlines()[0]}") from None
     return model.to(device).eval()
+
+
+def frozen_policy(path: Path) -> FuncDiffuser:
+    """The policy at `path` with its UNet frozen for sampling, as the policy workers serve it (on a CPU it
+    samples about twice as fast as the eager network), loaded and frozen once per process for each version of the
+    file: closed-loop evaluation runs many episodes of one checkpoint."""
+    path = Path(path).resolve()
+    return _frozen(path, path.stat().st_mtime_ns if path.exists() else 0)
+
+
+@lru_cache(maxsize=4)
+def _frozen(path: Path, _version: int) -> FuncDiffuser:
+    model = load_policy(path)
+    model.freeze_for_inference()
+    return model
