@@ -237,6 +237,8 @@ def datagen(
     seed: Annotated[int, typer.Option(help="seed of the whole run")] = 0,
     aim: Annotated[int, typer.Option(min=0, help="replays again where a transferred pour missed, moved against "
                                                  "the miss")] = 1,
+    centre_mm: Annotated[float, typer.Option(min=0, help="... and where a pour that succeeded landed further than "
+                                                         "this from the centre of the target's opening")] = 15.0,
     workers: Annotated[int, typer.Option(min=1, help="processes")] = 2,
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
@@ -249,7 +251,8 @@ def datagen(
 
     from funcanon.datagen import Settings, generate, summary, validate
 
-    settings = Settings(_split_names(tasks) or [], base_demos, per_demo, split, frames, monolithic, seed, aim=aim)
+    settings = Settings(_split_names(tasks) or [], base_demos, per_demo, split, frames, monolithic, seed, aim=aim,
+                        centre_m=centre_mm / 1000)
     try:
         validate(settings)
     except ValueError as e:

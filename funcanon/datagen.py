@@ -64,7 +64,9 @@ from funcanon.transfer import (
 TRANSFER_LEVELS = ("instance", "category")
 MESH_POINTS = 1024
 POURING = {TASK_VERBS['pour'], TASK_VERBS['water']}  # the verbs whose replay may be aimed again
-FORMAT_VERSION = 3  # 2: a kettle's pours start from the water task's demonstrations; 3: a missed pour is aimed again
+# 2: a kettle's pours start from the water task's demonstrations; 3: a missed pour is aimed again; 4: so is one that
+# landed off the centre of the opening
+FORMAT_VERSION = 4
 
 
 @cache
@@ -85,7 +87,8 @@ class TransferResult:
     seconds: float
     demonstration: Demonstration = field(repr=False)
     replays: int = 1  # how many replays it took (more than one where a pour was aimed again)
-    shift: list[float] = field(default_factory=lambda: [0.0, 0.0])  # m: how far the last replay moved the pour
+    shift: list[float] = field(default_factory=lambda: [0.0, 0.0])  # m: how far the kept replay moved the pour
+    miss: list[float] | None = None  # m: where its liquid came down against the opening's centre (a pour; None else)
 
 
 def base_scene(task: str) -> Scene:
@@ -94,27 +97,34 @@ def base_scene(task: str) -> Scene:
 
 
 def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, seed: int, variant: str = "functional",
-                     form: str = "frame", threshold: float = POUR_THRESHOLD, aim: int = 0) -> TransferResult:
+                     form: str = "frame", threshold: float = POUR_THRESHOLD, aim: int = 0,
+                     centre_m: float = float("inf")) -> TransferResult:
     """Transfer every AVO step of `source` (recorded on `source_scene`) onto `target`, placed at random for `seed`,
     and replay it open loop; the result says whether the task succeeded and keeps the replay's demonstration.
     A step whose verb is not the target task's (a watering's pour onto a pour scene) is carried from the source's
-    frames for its own verb to the target's frames for the target task's verb. Where a pour's liquid missed, it is
-    replayed again up to `aim` times, the pouring step moved against the miss of the replay before: the open-loop
-    counterpart of the expert's aim, which watches the stream (where the stream lands depends on the vessel, the
-    tilt and the drop, which frames alone do not carry)."""
+    frames for its own verb to the target's frames for the target task's verb. Where a pour's liquid missed, or
+    landed further than `centre_m` from the centre of the target's opening, it is replayed again up to `aim` times,
+    the pouring step moved against the miss of the replay before: the open-loop counterpart of the expert's aim,
+    which watches the stream (where the stream lands depends on the vessel, the tilt and the drop, which frames
+    alone do not carry). Of the replays that succeeded, the one that landed nearest the centre is kept."""
     t0 = time.perf_counter()
     role_of = {source_scene.name(r): r for r in source_scene.objects}
     steps = _source_steps(source, source_scene, role_of, target, variant)
-    shift, replays = np.zeros(2), 0
+    shift, replays, kept = np.zeros(2), 0, None
     while True:
         replays += 1
         done, held, worst, demo, miss = _replay(steps, role_of, target, seed, variant, form, threshold, shift,
                                                 source.hz, bool(np.asarray(source.gripper_closed)[-1]))
-        if done or miss is None or replays > aim:
+        off = np.inf if miss is None else float(np.hypot(*miss))
+        if kept is None or (done and (not kept[0] or off < kept[-1])):  # the success that landed nearest the centre
+            kept = (done, held, worst, demo, shift, miss, off)
+        if miss is None or replays > aim or (done and off <= centre_m):
             break
         shift = shift - miss
+    done, held, worst, demo, shift, miss, _ = kept
+    metres = (lambda v: [round(float(x), 4) for x in v])  # noqa: E731
     return TransferResult(done, [held, done], round(worst, 4), round(time.perf_counter() - t0, 2), demo, replays,
-                          [round(float(v), 4) for v in shift])
+                          metres(shift), None if miss is None else metres(miss))
 
 
 def _source_steps(source: Demonstration, source_scene: Scene, role_of: dict[str, str], target: Scene, variant: str
@@ -142,7 +152,7 @@ def _replay(steps: list[StepTrajectory], role_of: dict[str, str], target: Scene,
             ) -> tuple[bool, bool, float, Demonstration, np.ndarray | None]:
     """One open-loop replay of `steps` on `target` (the pouring steps moved by `shift`, m, in the horizontal).
     Returns success, whether every grasp held, the largest IK residual, the recorded demonstration, and for a
-    pour that held and missed, where the liquid that left the vessel came down against the target's opening
+    pour that held, where the liquid that left the vessel came down against the centre of the target's opening
     (mean, m; None otherwise)."""
     rng = np.random.default_rng(seed)
     held, worst, miss = True, 0.0, None
@@ -172,7 +182,7 @@ def _replay(steps: list[StepTrajectory], role_of: dict[str, str], target: Scene,
             world.command_gripper(release)
         world.step(240)  # released objects come to rest, the last of the stream lands
         done = held and succeeded(world, target, threshold)
-        if held and not done and target.task in ("pour", "water"):
+        if held and target.task in ("pour", "water"):
             miss = _landing_miss(world, target)
     return bool(done), held, worst, demo, miss
 
@@ -291,6 +301,7 @@ class Settings:
     seed: int
     form: str = "frame"
     aim: int = 1  # replays again where a pour missed, aimed against the miss (`transfer_episode`)
+    centre_m: float = 0.015  # ... or where it landed further than this from the centre of the target's opening
 
     def as_dict(self) -> dict[str, Any]:
         return {**self.__dict__, "format_version": FORMAT_VERSION}
@@ -349,9 +360,10 @@ def run_job(settings: Settings, job: Job, out: Path) -> dict[str, Any]:
     if job.level == "pose":
         result_demo, ok, sub = demo, True, [True, True]
     else:
-        r = transfer_episode(demo, base_scene(source), scene, tseed, settings.frames, settings.form, aim=settings.aim)
+        r = transfer_episode(demo, base_scene(source), scene, tseed, settings.frames, settings.form, aim=settings.aim,
+                             centre_m=settings.centre_m)
         result_demo, ok, sub = r.demonstration, r.success, r.subtask_success
-        entry.update(residual=r.residual, source=source, replays=r.replays, shift=r.shift)
+        entry.update(residual=r.residual, source=source, replays=r.replays, shift=r.shift, miss=r.miss)
     entry.update(success=ok, subtask_success=sub, seconds=round(time.perf_counter() - t0, 2),
                  instances={role: [o.category, o.seed] for role, o in scene.objects.items()})
     if not ok:
@@ -456,8 +468,8 @@ def validate(settings: Settings) -> None:
         raise ValueError(f"unknown frames '{settings.frames}': choose one of {', '.join(VARIANTS)}")
     if settings.split not in splits.SPLITS:
         raise ValueError(f"unknown split '{settings.split}': choose train or test")
-    if settings.base_demos < 1 or settings.per_demo < 0 or settings.aim < 0:
-        raise ValueError("--base-demos must be at least 1, --per-demo and --aim at least 0")
+    if settings.base_demos < 1 or settings.per_demo < 0 or settings.aim < 0 or not settings.centre_m >= 0:
+        raise ValueError("--base-demos must be at least 1, --per-demo, --aim and --centre-mm at least 0")
 
 
 def summary(index: dict[str, Any]) -> dict[str, Any]:

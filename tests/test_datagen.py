@@ -59,20 +59,23 @@ def test_a_kettles_pour_starts_from_the_watering_cans_demonstration(water_demo) 
     assert source_task("pour", kettle_pour) == "water"
     assert source_task("pour", base_scene("pour")) == "pour"  # the mug pours from its own
     assert source_task("water", sample_scene("water", "category", "train", np.random.default_rng(0))) == "water"
-    r = transfer_episode(water_demo, base_scene("water"), kettle_pour, 101, "functional")
-    assert r.success and r.subtask_success == [True, True] and r.replays == 1
+    r = transfer_episode(water_demo, base_scene("water"), kettle_pour, 101, "functional", aim=2)
+    assert r.success and r.subtask_success == [True, True] and r.replays == 1  # it landed: no centre asked, no aim
+    assert r.miss is not None and r.shift == [0.0, 0.0]
     steps = episode_arrays(r.demonstration, kettle_pour, "functional")
     assert [json.loads(str(steps[f"step{k}/meta"]))["verb"] for k in (0, 1)] == ["grasp", "pour"]
     assert json.loads(str(steps["step1/meta"]))["actor"] == "kettle"
 
 
-def test_a_missed_pour_is_aimed_again(water_demo) -> None:  # type: ignore[no-untyped-def]
-    # a cup is narrower than the plant pot the watering can poured into: the frames alone put the stream beside it
+def test_a_pour_is_aimed_again_towards_the_centre_of_the_opening(water_demo) -> None:  # type: ignore[no-untyped-def]
+    # a cup is narrower than the plant pot the watering can poured into: the frames alone put the stream off its
+    # centre (5.3 cm here, beside the cup altogether on another machine, whose physics rounds differently)
     cup = Scene("pour", {"actor": instance("kettle", 0), "target": instance("cup", 0)})
     once = transfer_episode(water_demo, base_scene("water"), cup, 0, "functional", aim=0)
-    assert not once.success and once.subtask_success == [True, False] and once.replays == 1
-    aimed = transfer_episode(water_demo, base_scene("water"), cup, 0, "functional", aim=1)
-    assert aimed.success and aimed.replays == 2 and np.hypot(*aimed.shift) > 0.01
+    assert once.replays == 1 and once.shift == [0.0, 0.0] and once.miss is not None and np.hypot(*once.miss) > 0.02
+    aimed = transfer_episode(water_demo, base_scene("water"), cup, 0, "functional", aim=2, centre_m=0.01)
+    assert aimed.success and aimed.replays > 1 and np.hypot(*aimed.shift) > 0.01
+    assert aimed.miss is not None and np.hypot(*aimed.miss) < np.hypot(*once.miss) / 2  # 0.5 cm from the centre here
 
 
 def test_monolithic_keeps_the_task_as_one_step(put_in_demo) -> None:  # type: ignore[no-untyped-def]
