@@ -346,13 +346,12 @@ def evaluate(
     if ckpt is not None and not ckpt.is_file():  # before the policy's imports, which take seconds
         fail(f"no checkpoint at {ckpt}")
     from funcanon.policy.executor import run_policy_episode
-    from funcanon.policy.train import CheckpointError, load_policy
+    from funcanon.policy.train import CheckpointError, frozen_policy
 
     try:
-        model = load_policy(ckpt or DEFAULT_CKPT)
+        model = frozen_policy(ckpt or DEFAULT_CKPT)  # sampled as the policy workers serve it
     except CheckpointError as e:
         fail(str(e) if ckpt else f"{e}: train one with `funcanon train` or pass --ckpt")
-    model.freeze_for_inference()  # sampled as the policy workers serve it, about twice as fast on a CPU
     rates, results = [], []
     with Progress(transient=True, console=Console(stderr=True)) as bar:
         job = bar.add_task(f"{task}/{level}", total=episodes * seeds)
