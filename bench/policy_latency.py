@@ -1,8 +1,7 @@
 """Inference cost of the policy (issue 6): 10-step DDIM sampling of one action chunk, in process, batch sizes
 1 to 128, with the UNet frozen and the clouds' features cached as the workers serve it; p50 at batch 1 (target
 <= 15 ms on this CPU), the same with the cache empty (a primitive's first chunk), the throughput curve, and the
-floor the UNet's own matrix products set on this CPU; and acting on one observation, which samples
-`config.samples` chunks and carries out their consensus.
+floor the UNet's own matrix products set on this CPU.
 
 Run: .venv/bin/python bench/policy_latency.py [--ckpt PATH] ; writes bench/results/policy_latency.{json,png}
 """
@@ -39,20 +38,17 @@ def observation(batch: int, config: PolicyConfig, clouds: int = 2) -> Observatio
                        torch.randn(batch, 384, generator=g))
 
 
-def measure(model: FuncDiffuser, batch: int, repeats: int, cold: bool = False, act: bool = False
-            ) -> dict[str, float]:
+def measure(model: FuncDiffuser, batch: int, repeats: int, cold: bool = False) -> dict[str, float]:
     """Sampling latency for a batch; `cold` empties the cloud-feature cache before each call (a primitive's
-    first chunk), else the clouds are cached (every later chunk of it); `act` times what the executor and the
-    workers call per observation: the consensus of `config.samples` chunks."""
+    first chunk), else the clouds are cached (every later chunk of it)."""
     obs = observation(batch, model.config)
-    run = model.act if act else model.sample
-    run(obs)  # warm-up
+    model.sample(obs)  # warm-up
     times = []
     for _ in range(repeats):
         if cold:
             model.cloud_cache.clear()
         t0 = time.perf_counter()
-        run(obs)
+        model.sample(obs)
         times.append(time.perf_counter() - t0)
     p50 = float(np.median(times))
     return {"batch": batch, "p50_ms": round(1000 * p50, 2), "p90_ms": round(1000 * float(np.percentile(times, 90)), 2),
@@ -107,7 +103,6 @@ def main() -> None:
     model.freeze_for_inference()  # as the policy workers serve it
     rows = [measure(model, b, args.repeats if b <= 16 else max(5, args.repeats // 4)) for b in BATCHES]
     cold = measure(model, 1, args.repeats, cold=True)
-    acting = {"samples": model.config.samples, **measure(model, 1, args.repeats, act=True)}
     floor = gemm_floor(model, 4 * args.repeats)
     result = {"bench": "policy_latency", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "checkpoint": repo_path(args.ckpt) if args.ckpt.exists() else "random init (same shapes)",
@@ -115,8 +110,7 @@ def main() -> None:
               "inference_steps": model.config.inference_steps, "target_p50_ms_batch1": 15,
               "unet": "frozen TorchScript (freeze_for_inference)",
               "clouds": "features cached (a primitive's later chunks)",
-              "batch1_cold_cache": cold, "batch1_eager_uncached": plain, "batch1_acting": acting,
-              "gemm_floor": floor, "rows": rows}
+              "batch1_cold_cache": cold, "batch1_eager_uncached": plain, "gemm_floor": floor, "rows": rows}
     out = ROOT / "bench" / "results"
     out.mkdir(parents=True, exist_ok=True)
     (out / "policy_latency.json").write_text(json.dumps(result, indent=1) + "\n")

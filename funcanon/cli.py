@@ -321,8 +321,6 @@ def evaluate(
     noise_mm: Annotated[float, typer.Option(min=0, help="tracker position noise (mm, ground_truth)")] = 0.0,
     noise_deg: Annotated[float, typer.Option(min=0, help="tracker rotation noise (deg, ground_truth)")] = 0.0,
     frames: Annotated[str, typer.Option(help="the frames the policy was trained in")] = "functional",
-    samples: Annotated[int | None, typer.Option(min=1, help="chunks sampled per observation, of which the "
-                                                "consensus is carried out; default: the checkpoint's (8)")] = None,
     record: Annotated[Path | None, typer.Option(help="write the first episode as an animated GIF")] = None,
     actor_mesh: Annotated[Path | None, typer.Option(help="your mesh (metres, z up) for the task's A")] = None,
     actor_category: Annotated[str | None, typer.Option(help="the category of --actor-mesh")] = None,
@@ -361,7 +359,7 @@ def evaluate(
             batch = []
             for k in range(episodes):
                 r = run_policy_episode(model, task, level, 1000 * s + k, "test", tracker, noise_mm / 1000, noise_deg,
-                                       frames, record if (s, k) == (0, 0) else None, replace, samples=samples)
+                                       frames, record if (s, k) == (0, 0) else None, replace)
                 batch.append(r)
                 bar.advance(job)
             rates.append(sum(r.success for r in batch) / episodes)

@@ -14,7 +14,7 @@ import torch
 from funcanon.policy.config import ACTION_DIM, PolicyConfig
 from funcanon.policy.dataset import PolicyDataset, Step, load_steps, perturb
 from funcanon.policy.encoders import PointCloudEncoder, ball_query, farthest_point_sample
-from funcanon.policy.model import FuncDiffuser, Normalizer, Observation, consensus
+from funcanon.policy.model import FuncDiffuser, Normalizer, Observation
 from funcanon.policy.train import FORMAT, CheckpointError, fit_normalizers, frozen_policy, load_policy
 from funcanon.policy.unet import ConditionalUnet1D, Im2colConv1d, with_im2col_convs
 from funcanon.robot.control import from_rot6d
@@ -136,31 +136,6 @@ def test_sampling_encodes_each_cloud_once_and_forgets_it_when_the_weights_change
     model.sample(obs, noise=noise)
     model.sample(obs, noise=noise)
     assert calls == [4, 4, 4, 4]  # in training mode nothing is cached
-
-
-def test_the_consensus_averages_the_samples_near_the_medoid_and_leaves_the_far_mode_out() -> None:
-    base = torch.zeros(1, 6, SMALL.horizon, ACTION_DIM)
-    base[0, :4, :, 0] = torch.tensor([0.01, -0.01, 0.02, -0.02])[:, None]  # one mode about x = 0, noisy
-    base[0, 4:, :, 0] = 1.0  # another at x = 1
-    out = consensus(base)
-    assert out.shape == (1, SMALL.horizon, ACTION_DIM)
-    assert out[0, :, 0].abs().max() <= 0.02  # three of the first mode; the mean of all six is at 0.33
-    assert torch.equal(consensus(base[:, :1]), base[:, 0])  # one sample is its own consensus
-
-
-def test_acting_samples_the_configured_number_of_chunks_per_observation() -> None:
-    torch.manual_seed(0)
-    model = FuncDiffuser(PolicyConfig(**{**SMALL.to_dict(), "down_dims": SMALL.down_dims, "samples": 4})).eval()
-    obs = _obs(3)
-    noise = torch.randn(3, 4, SMALL.horizon, ACTION_DIM)
-    acted = model.act(obs, noise=noise)
-    assert acted.shape == (3, SMALL.horizon, ACTION_DIM)
-    one = Observation(obs.poses[1:2], obs.actor_points[1:2], obs.object_points[1:2], obs.verb[1:2])
-    each = model.sample(Observation(*(x.repeat(4, *[1] * (x.dim() - 1)) for x in (one.poses, one.actor_points,
-                                                                                      one.object_points, one.verb))),
-                        noise=noise[1])
-    assert torch.allclose(acted[1], consensus(each[None])[0], atol=1e-5)  # observation 2's own four samples
-    assert torch.allclose(model.act(obs, samples=1, noise=noise[:, :1]), model.sample(obs, noise=noise[:, 0]))
 
 
 def test_rot6d_round_trip() -> None:

@@ -25,7 +25,6 @@ class PolicyConfig:
     diffusion_step_features: int = 32
     train_timesteps: int = 100  # the paper: 100 training steps, 10 inference steps (DDIM)
     inference_steps: int = 10
-    samples: int = 8  # chunks sampled per observation when acting, of which the consensus is carried out
     prediction_type: str = "sample"  # SPOT's choice
     lr: float = 1e-3  # the paper: 1e-4 over 5,000 epochs; over the ~30 of a CPU budget 1e-3 fits closer (README)
     weight_decay: float = 1e-6

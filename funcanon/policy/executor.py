@@ -115,17 +115,16 @@ class StepObserver:
 class PolicyRunner:
     """The policy with its inputs prepared: clouds as tensors, the verb embedded, a seeded sampler."""
 
-    def __init__(self, model: FuncDiffuser, seed: int = 0, samples: int | None = None) -> None:
-        self.model, self.samples = model, samples
+    def __init__(self, model: FuncDiffuser, seed: int = 0) -> None:
+        self.model = model
         self.device = next(model.parameters()).device
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
 
     def chunk(self, poses: np.ndarray, actor_cloud: np.ndarray, object_cloud: np.ndarray, verb: str) -> np.ndarray:
-        """(horizon, 11): the next relative poses (position + rot6d), gripper closed, progress (the consensus of
-        `samples` chunks; the model's configured number by default)."""
+        """(horizon, 11): the next relative poses (position + rot6d), gripper closed, progress."""
         t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=self.device)[None]  # noqa: E731
         obs = Observation(t(poses), t(actor_cloud), t(object_cloud), t(verb_embedding(verb)))
-        out: np.ndarray = self.model.act(obs, self.samples, generator=self.generator)[0].cpu().numpy()
+        out: np.ndarray = self.model.sample(obs, generator=self.generator)[0].cpu().numpy()
         return out
 
 
@@ -133,13 +132,11 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
                        tracker: str = "ground_truth", noise_m: float = 0.0, noise_deg: float = 0.0,
                        variant: str = "functional", record: str | Path | None = None,
                        replace: dict[str, ProceduralObject] | None = None, step_limit_s: float = 15.0,
-                       monolithic: bool = False, categories: Mapping[str, str] | None = None,
-                       samples: int | None = None) -> ExecutionResult:
+                       monolithic: bool = False, categories: Mapping[str, str] | None = None) -> ExecutionResult:
     """One episode of `task` driven by the policy in closed loop. `categories` (role -> category) names the
     scene's categories as the sim service does (tasks.sample_scene); `replace` puts a user's objects in place of
     the scene's (by role); `variant` picks the frames the policy was trained in; `monolithic` runs the task as
-    one step (for a policy trained on `funcanon datagen --monolithic`); `samples` chunks are sampled per
-    observation, of which the consensus is carried out (the model's `config.samples` by default)."""
+    one step (for a policy trained on `funcanon datagen --monolithic`)."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     scene = sample_scene(task, level, split, rng, categories)
@@ -156,7 +153,7 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
     failure: str | None = None
     log: list[dict[str, object]] = []
     cfg = model.config
-    runner = PolicyRunner(model, seed, samples)
+    runner = PolicyRunner(model, seed)
     with build_world(scene, seed, rng) as world:
         recorder = Recorder().attach(world) if record is not None else None
         trackers = Trackers(world, list(by_name), tracker, noise_m, noise_deg, seed,

@@ -170,7 +170,7 @@ class BatchedPolicy:
         actor = self.clouds.cloud(r.actor_key, r.actor_category, r.verb, "active")
         obj = self.clouds.cloud(r.object_key, r.object_category, r.verb, "passive")
         gen = torch.Generator().manual_seed(int(r.seed))
-        noise = torch.randn((self.model.config.samples, self.model.config.horizon, ACTION_DIM), generator=gen)
+        noise = torch.randn((self.model.config.horizon, ACTION_DIM), generator=gen)
         return np.asarray(r.poses, np.float32), actor, obj, _verb(r.verb), noise
 
     def _sample(self, inputs: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, torch.Tensor]]
@@ -179,7 +179,7 @@ class BatchedPolicy:
         t = lambda k: torch.as_tensor(np.stack([x[k] for x in inputs]), dtype=torch.float32,  # noqa: E731
                                       device=self.device)
         obs = Observation(t(0), t(1), t(2), t(3))
-        out = self.model.act(obs, noise=torch.stack([x[4] for x in inputs])).cpu().numpy()
+        out = self.model.sample(obs, noise=torch.stack([x[4] for x in inputs])).cpu().numpy()
         ms = (time.perf_counter() - t0) * 1000
         self.batch_sizes[len(inputs)] += 1
         return [Chunk(o[:, :POSE_DIM], o[:, POSE_DIM], o[:, POSE_DIM + 1], len(inputs), ms) for o in out]

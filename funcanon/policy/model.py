@@ -153,31 +153,3 @@ class FuncDiffuser(nn.Module):
             out = denoise(x, [f[k] for f in films])
             x = scheduler.step(out, t, x, generator=generator).prev_sample
         return self.action_normalizer.inverse(x)
-
-    @torch.inference_mode()
-    def act(self, obs: Observation, samples: int | None = None, generator: torch.Generator | None = None,
-            noise: torch.Tensor | None = None) -> torch.Tensor:
-        """The chunks (B, horizon, 11) to carry out: per observation, the `consensus` of `samples` chunks
-        (`config.samples` by default) sampled from `noise` (B, samples, horizon, 11) or from `generator`. One
-        sample is one draw of the policy's spread; the consensus is nearer its centre (README: grasps)."""
-        k = samples or self.config.samples
-        if k == 1:
-            return self.sample(obs, generator, None if noise is None else noise[:, 0])
-        n = len(obs.poses)
-        many = Observation(*(x.repeat_interleave(k, dim=0) for x in (obs.poses, obs.actor_points,
-                                                                        obs.object_points, obs.verb)))
-        out = self.sample(many, generator, None if noise is None else noise.flatten(0, 1))
-        return consensus(out.view(n, k, *out.shape[1:]))
-
-
-def consensus(chunks: torch.Tensor) -> torch.Tensor:
-    """(B, K, horizon, 11) -> (B, horizon, 11): the mean of the half of each observation's K chunks nearest their
-    medoid (by the positions over the horizon). A mean of all K would blend two ways of doing a step into neither
-    (one chunk passing left of an obstacle, one right); the medoid's half keeps to one, and averages its noise."""
-    pos = chunks[..., :3].flatten(2)  # (B, K, horizon * 3)
-    dist = torch.cdist(pos, pos)  # (B, K, K)
-    medoid = dist.sum(-1).argmin(-1)  # (B,)
-    to_medoid = dist[torch.arange(len(chunks)), medoid]  # (B, K)
-    near = to_medoid.topk(max(1, chunks.shape[1] // 2), dim=-1, largest=False).indices  # (B, K // 2)
-    picked = torch.gather(chunks, 1, near[:, :, None, None].expand(-1, -1, *chunks.shape[2:]))
-    return picked.mean(dim=1)
