@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from funcanon.policy.config import ACTION_DIM, PolicyConfig
-from funcanon.policy.dataset import PolicyDataset, Step, load_steps, perturb, scaled
+from funcanon.policy.dataset import PolicyDataset, Step, load_steps, perturb
 from funcanon.policy.encoders import PointCloudEncoder, ball_query, farthest_point_sample
 from funcanon.policy.model import FuncDiffuser, Normalizer, Observation
 from funcanon.policy.train import FORMAT, CheckpointError, fit_normalizers, frozen_policy, load_policy
@@ -136,24 +136,6 @@ def test_sampling_encodes_each_cloud_once_and_forgets_it_when_the_weights_change
     model.sample(obs, noise=noise)
     model.sample(obs, noise=noise)
     assert calls == [4, 4, 4, 4]  # in training mode nothing is cached
-
-
-def test_a_scaled_grasp_window_scales_positions_and_cloud_and_keeps_rotations() -> None:
-    rel = rot6d(np.stack([matrix(np.array([0.1, 0.0, 0.05 * k]), np.array([0, 0, 0, 1.0])) for k in range(3)]))
-    actions = np.c_[rel, np.ones(3), np.linspace(0, 1, 3)]
-    cloud = np.c_[np.ones((5, 3)), np.zeros(5)]
-    p, a, c = scaled(rel, actions, cloud, 0.5)
-    assert np.allclose(p[:, :3], 0.5 * rel[:, :3]) and np.allclose(p[:, 3:], rel[:, 3:])
-    assert np.allclose(a[:, :3], 0.5 * actions[:, :3]) and np.allclose(a[:, 3:], actions[:, 3:])
-    assert np.allclose(c[:, :3], 0.5) and np.allclose(c[:, 3], 0.0) and np.allclose(cloud[:, :3], 1.0)
-    grasp = Step("grasp", rel.astype(np.float32), actions[:, 9:].astype(np.float32), np.zeros((64, 4), np.float32),
-                 np.c_[np.ones((64, 3)), np.zeros(64)].astype(np.float32))
-    ds = PolicyDataset([grasp], PolicyConfig(**{**SMALL.to_dict(), "down_dims": SMALL.down_dims,
-                                                "pose_noise_m": 0.0, "pose_noise_deg": 0.0}), seed=0)
-    item = ds[0]
-    k = float(item["object_points"][0, 0])
-    assert 0.5 <= k < 1.0 and np.allclose(item["object_points"][:, :3], k)
-    assert np.allclose(item["actions"][0, 2], k * 0.05, atol=1e-6)  # the window's first action, frame 1
 
 
 def test_rot6d_round_trip() -> None:

@@ -127,29 +127,12 @@ class PolicyDataset(torch.utils.data.Dataset):
     def __getitem__(self, k: int) -> dict[str, np.ndarray]:
         i, t = self.items[k]
         poses, actions = self.window(i, t)
-        s, c = self.steps[i], self.config
-        object_points = s.object_cloud
-        if self.augment and s.verb == "grasp" and c.grasp_scale_min < 1.0:
-            poses, actions, object_points = scaled(poses, actions, object_points,
-                                                   self.rng.uniform(c.grasp_scale_min, 1.0))
         if self.augment:
-            poses = perturb(poses, self.rng, c.pose_noise_m, c.pose_noise_deg)
+            poses = perturb(poses, self.rng, self.config.pose_noise_m, self.config.pose_noise_deg)
+        s = self.steps[i]
         return {"poses": poses.astype(np.float32), "actions": actions.astype(np.float32),
-                "actor_points": s.actor_cloud, "object_points": object_points,
+                "actor_points": s.actor_cloud, "object_points": s.object_cloud,
                 "verb": verb_embedding(s.verb).astype(np.float32)}
-
-
-def scaled(poses: np.ndarray, actions: np.ndarray, cloud: np.ndarray, k: float
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A grasp window as it would be on the object scaled by `k` about its functional frame: the cloud and every
-    position scaled, rotations and channels kept. The data's few handle sizes put the pinch at a height the
-    policy learns per family (47 mm above a kettle's frame, 26 above a teapot's); scaled copies make it read the
-    height off the handle's points instead."""
-    poses, actions, cloud = poses.copy(), actions.copy(), cloud.copy()
-    poses[:, :3] *= k
-    actions[:, :3] *= k
-    cloud[:, :3] *= k
-    return poses, actions, cloud
 
 
 def perturb(poses: np.ndarray, rng: np.random.Generator, noise_m: float, noise_deg: float) -> np.ndarray:
