@@ -4,8 +4,8 @@ episode seeds 0 to N-1 (`funcanon eval --episodes N --seeds 1`), two episodes at
 `funcanon bench tables`' (FunCanon's rows only, the checkpoint given); this writes them per cell with the reasons
 the episodes failed.
 
-Run: .venv/bin/python bench/policy_eval.py [--ckpt PATH] [--episodes 16] [--workers 2]
-     writes bench/results/policy_eval.json
+Run: .venv/bin/python bench/policy_eval.py [--ckpt PATH] [--episodes 16] [--workers 2] [--out FILE]
+     writes bench/results/policy_eval.json (or FILE)
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ def main() -> None:
     ap.add_argument("--ckpt", type=Path, default=DEFAULT_CKPT)
     ap.add_argument("--episodes", type=int, default=16)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "policy_eval.json")
     args = ap.parse_args()
     n = args.episodes
     plan = Plan(Budget.of(False), methods=("funcanon",), checkpoints={"funcanon": args.ckpt}).with_episodes(n, 1)
@@ -53,12 +54,12 @@ def main() -> None:
            "command": f"bench/policy_eval.py --episodes {n} (= funcanon eval --task T --level L --episodes {n} "
                       f"--seeds 1 [--noise-mm 5 --noise-deg 3 | --tracker depth]: episode seeds 0-{n - 1}, test split)",
            "cells": cells, "robustness": robustness}
-    path = ROOT / "bench" / "results" / "policy_eval.json"
+    path = args.out.resolve()
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1) + "\n")
     for c in cells + list(robustness.values()):
         print(f"{c['task']:7s} {c['level']:9s} {c['success_rate_mean']:.0%}  sub {c['subtask_success_rate']}")
-    print(f"{result['seconds']:.0f} s; {path.relative_to(ROOT)}")
+    print(f"{result['seconds']:.0f} s; {repo_path(path)}")
 
 
 if __name__ == "__main__":
