@@ -45,15 +45,3 @@ def test_the_first_chunk_is_never_set_aside_and_a_short_horizon_has_no_fallback(
     g.next(chunk(0.0, 0.2, tag=1.0, horizon=10))  # 10 poses hold no next 6 to fall back on
     part = g.next(chunk(0.95, 1.0, tag=2.0, horizon=10))
     assert np.all(part[:, 0] == 2.0) and g.done and g.leaps == 0
-
-
-def test_the_plan_ahead_is_what_the_followed_chunk_holds_after_the_poses_carried_out() -> None:
-    f = ChunkFollower(8)
-    assert f.plan_ahead(8) is None  # no plan yet
-    first = chunk(0.0, 0.3, tag=1.0)
-    f.next(first)
-    assert np.array_equal(f.plan_ahead(8), first[8:]) and np.array_equal(f.plan_ahead(3), first[8:11])
-    assert f.plan_ahead(0) is None
-    short = ChunkFollower(8)
-    short.next(chunk(0.0, 0.3, tag=1.0, horizon=8))
-    assert short.plan_ahead(8) is None  # everything it held was carried out

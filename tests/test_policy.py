@@ -3,7 +3,6 @@ checkpoints (resume, determinism, refusals)."""
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from pathlib import Path
 from typing import Any
@@ -15,7 +14,7 @@ import torch
 from funcanon.policy.config import ACTION_DIM, PolicyConfig
 from funcanon.policy.dataset import PolicyDataset, Step, load_steps, perturb
 from funcanon.policy.encoders import PointCloudEncoder, ball_query, farthest_point_sample
-from funcanon.policy.model import FuncDiffuser, Normalizer, Observation, guide_weights
+from funcanon.policy.model import FuncDiffuser, Normalizer, Observation
 from funcanon.policy.train import FORMAT, CheckpointError, fit_normalizers, frozen_policy, load_policy
 from funcanon.policy.unet import ConditionalUnet1D, Im2colConv1d, with_im2col_convs
 from funcanon.robot.control import from_rot6d
@@ -137,25 +136,6 @@ def test_sampling_encodes_each_cloud_once_and_forgets_it_when_the_weights_change
     model.sample(obs, noise=noise)
     model.sample(obs, noise=noise)
     assert calls == [4, 4, 4, 4]  # in training mode nothing is cached
-
-
-def test_guided_sampling_continues_the_plan_and_lets_the_observation_decide_the_rest() -> None:
-    torch.manual_seed(0)
-    model = FuncDiffuser(SMALL).eval()
-    model.action_normalizer.fit(torch.linspace(-1, 1, 32)[:, None].repeat(1, ACTION_DIM))
-    obs = _obs(2)
-    noise = torch.randn(2, SMALL.horizon, ACTION_DIM)
-    free = model.sample(obs, noise=noise)
-    plan = torch.full((2, 4, ACTION_DIM), 0.5)
-    guided = model.sample(obs, noise=noise, guide=plan)
-    assert torch.allclose(guided[:, 0], plan[:, 0], atol=1e-5)  # the first pose is the plan's
-    w = guide_weights(4)
-    assert torch.allclose(w, torch.tensor([1.0, 0.75, 0.5, 0.25]))
-    assert (guided[:, 1:4] - plan[:, 1:4]).abs().mean() < (free[:, 1:4] - plan[:, 1:4]).abs().mean()
-    assert (guided[:, 4:] - plan[:, :1]).abs().max() > 1e-2  # past the guide the chunk is not held to it
-    model.config = dataclasses.replace(SMALL, prediction_type="epsilon")
-    with pytest.raises(ValueError, match="predicts the sample"):
-        model.sample(obs, noise=noise, guide=plan)
 
 
 def test_rot6d_round_trip() -> None:

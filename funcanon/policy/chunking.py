@@ -15,7 +15,6 @@ import numpy as np
 PROGRESS = 10  # the progress channel of an (horizon, 11) chunk
 DONE = 0.9  # a step is done when the last pose carried out is past this much of it
 MAX_LEAP = 0.2  # how far a chunk's progress may run ahead of the previous chunk's prediction for the same moment
-GUIDE_POSES = 8  # how many of a new chunk's first poses continue the plan being followed (model.sample's guide)
 
 
 class ChunkFollower:
@@ -35,13 +34,6 @@ class ChunkFollower:
             return 0.0
         expected = self.previous[min(2 * self.n, len(self.previous)) - 1, PROGRESS]
         return float(chunk[self.n - 1, PROGRESS] - expected)
-
-    def plan_ahead(self, m: int) -> np.ndarray | None:
-        """(m', 11), m' <= m: the poses the plan being followed holds after the ones carried out, which the next
-        chunk may continue (None without a plan, or for m = 0)."""
-        if self.previous is None or m <= 0 or len(self.previous) <= self.n:
-            return None
-        return self.previous[self.n:self.n + m]
 
     def next(self, chunk: np.ndarray) -> np.ndarray:
         """The next `n` poses (n, 11): `chunk`'s first, or, where it leaps more than `max_leap` ahead and the last

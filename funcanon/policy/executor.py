@@ -17,7 +17,7 @@ import torch
 from funcanon.decompose import decompose
 from funcanon.decompose.segment import TASK_VERBS
 from funcanon.objects.families import ProceduralObject
-from funcanon.policy.chunking import GUIDE_POSES, ChunkFollower
+from funcanon.policy.chunking import ChunkFollower
 from funcanon.policy.dataset import gripper_cloud, verb_embedding
 from funcanon.policy.model import FuncDiffuser, Observation
 from funcanon.policy.perception import perceive
@@ -120,14 +120,11 @@ class PolicyRunner:
         self.device = next(model.parameters()).device
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
 
-    def chunk(self, poses: np.ndarray, actor_cloud: np.ndarray, object_cloud: np.ndarray, verb: str,
-              guide: np.ndarray | None = None) -> np.ndarray:
-        """(horizon, 11): the next relative poses (position + rot6d), gripper closed, progress; the first ones
-        continuing `guide` (m, 11), the rest of the plan being carried out, where given."""
+    def chunk(self, poses: np.ndarray, actor_cloud: np.ndarray, object_cloud: np.ndarray, verb: str) -> np.ndarray:
+        """(horizon, 11): the next relative poses (position + rot6d), gripper closed, progress."""
         t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=self.device)[None]  # noqa: E731
         obs = Observation(t(poses), t(actor_cloud), t(object_cloud), t(verb_embedding(verb)))
-        out: np.ndarray = self.model.sample(obs, generator=self.generator,
-                                            guide=None if guide is None else t(guide))[0].cpu().numpy()
+        out: np.ndarray = self.model.sample(obs, generator=self.generator)[0].cpu().numpy()
         return out
 
 
@@ -135,13 +132,11 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
                        tracker: str = "ground_truth", noise_m: float = 0.0, noise_deg: float = 0.0,
                        variant: str = "functional", record: str | Path | None = None,
                        replace: dict[str, ProceduralObject] | None = None, step_limit_s: float = 15.0,
-                       monolithic: bool = False, categories: Mapping[str, str] | None = None,
-                       guide_poses: int = GUIDE_POSES) -> ExecutionResult:
+                       monolithic: bool = False, categories: Mapping[str, str] | None = None) -> ExecutionResult:
     """One episode of `task` driven by the policy in closed loop. `categories` (role -> category) names the
     scene's categories as the sim service does (tasks.sample_scene); `replace` puts a user's objects in place of
     the scene's (by role); `variant` picks the frames the policy was trained in; `monolithic` runs the task as
-    one step (for a policy trained on `funcanon datagen --monolithic`); each chunk's first `guide_poses` poses
-    continue the plan being carried out (0: every chunk drawn from the observation alone)."""
+    one step (for a policy trained on `funcanon datagen --monolithic`)."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     scene = sample_scene(task, level, split, rng, categories)
@@ -178,8 +173,7 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
             start, chunks = world.steps, 0
             follower = ChunkFollower(cfg.n_action_steps)
             while not follower.done and (world.steps - start) * world.time_step < step_limit_s:
-                chunk = follower.next(runner.chunk(observer.poses(), a_cloud, o_perc.cloud, step.action,
-                                                   follower.plan_ahead(guide_poses)))
+                chunk = follower.next(runner.chunk(observer.poses(), a_cloud, o_perc.cloud, step.action))
                 chunks += 1
                 targets = chunk_targets(observer.object_world, chunk[:, :9],
                                         None if a_perc is None else a_perc.frame.matrix, grasp)

@@ -44,11 +44,6 @@ class Normalizer(nn.Module):
         return (x + 1.0) / 2.0 * (self.high - self.low) + self.low
 
 
-def guide_weights(m: int, device: torch.device | str = "cpu") -> torch.Tensor:
-    """How much of the guide each of a chunk's first m poses keeps: 1 for the first, falling linearly to 1/m."""
-    return torch.linspace(1.0, 1.0 / m, m, device=device)
-
-
 @dataclass
 class Observation:
     """A batch of policy states: relative poses (B, obs_horizon, 9), both clouds (B, N, 4: x, y, z, mask) and the
@@ -142,16 +137,9 @@ class FuncDiffuser(nn.Module):
 
     @torch.inference_mode()
     def sample(self, obs: Observation, generator: torch.Generator | None = None,
-               noise: torch.Tensor | None = None, guide: torch.Tensor | None = None) -> torch.Tensor:
+               noise: torch.Tensor | None = None) -> torch.Tensor:
         """Action chunks (B, horizon, 11) by DDIM in `inference_steps` steps, from `noise` (B, horizon, 11) or
-        noise drawn from `generator`. DDIM is deterministic from its start, so given noise fixes the answer.
-
-        `guide` (B, m, 11): the rest of the plan being carried out, which the chunk's first m poses continue
-        (inpainting, as in real-time chunking): at every step the predicted chunk's first poses are blended
-        toward it, fully at the first and fading to the observation's own answer at the m-th, so consecutive
-        chunks follow one way of doing the step instead of switching between the demonstrations' ways."""
-        if guide is not None and self.config.prediction_type != "sample":
-            raise ValueError("guided sampling needs a policy that predicts the sample")
+        noise drawn from `generator`. DDIM is deterministic from its start, so given noise fixes the answer."""
         cond = self.condition(obs)
         scheduler = self.sampler
         x = noise.to(cond.device) if noise is not None else \
@@ -161,13 +149,7 @@ class FuncDiffuser(nn.Module):
         # the blocks' modulations for every step at once: they do not depend on the actions being denoised
         films = [f.view(len(steps), n, -1) for f in self.unet.modulations(steps.repeat_interleave(n),
                                                                           cond.repeat(len(steps), 1))]
-        if guide is not None:
-            m = guide.shape[1]
-            target = self.action_normalizer(guide.to(cond.device, torch.float32))
-            weight = guide_weights(m, cond.device).view(1, m, 1)
         for k, t in enumerate(scheduler.timesteps):
             out = denoise(x, [f[k] for f in films])
-            if guide is not None:
-                out = torch.cat([weight * target + (1 - weight) * out[:, :m], out[:, m:]], dim=1)
             x = scheduler.step(out, t, x, generator=generator).prev_sample
         return self.action_normalizer.inverse(x)
