@@ -8,7 +8,6 @@ the last one sent, which a real arm may not have reached) and closes the stream:
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from collections import deque
@@ -19,6 +18,7 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from funcanon.robot.realtime import run_realtime
 from funcanon.robot.safety import SafetyLayer, Verdict
 from funcanon.transfer import matrix, rot6d
 
@@ -92,6 +92,10 @@ class LoopStats:
     holds: int = 0
     refused: int = 0
     sent_at: list[float] = field(default_factory=list)  # when each cycle's command went to the driver
+    woke_late: list[float] = field(default_factory=list)  # per cycle: how long after its scheduled start it began
+    driver_s: list[float] = field(default_factory=list)  # per cycle: time in the driver's calls (command, tick)
+    behind: int = 0  # cycles that ended a whole period late, after which the schedule started again
+    lost_s: float = 0.0  # the time those restarts dropped from the schedule: what the rate lost
     watchdog_hold_ms: float | None = None  # from the watchdog's deadline to the hold command sent
     estop_ms: float | None = None  # from the e-stop to the hold command sent
     started: float = 0.0
@@ -100,6 +104,15 @@ class LoopStats:
     @property
     def command_rate_hz(self) -> float:
         return self.cycles / max(self.stopped - self.started, 1e-9)
+
+    def timing(self) -> dict[str, float | int | None]:
+        """Where the cycles' time went (ms): the p99 of how late a cycle began (the thread waiting for a core or
+        the GIL) and of its driver calls, the restarts and the time they lost, and the driver's share of the
+        cycles that fell behind."""
+        late, drv = np.asarray(self.woke_late) * 1000, np.asarray(self.driver_s) * 1000
+        p99 = lambda a: round(float(np.percentile(a, 99)), 2) if len(a) else None  # noqa: E731
+        return {"woke_late_p99_ms": p99(late), "driver_p99_ms": p99(drv), "restarts": self.behind,
+                "lost_ms": round(self.lost_s * 1000, 1)}
 
     def jitter_ms(self, period_s: float) -> np.ndarray:
         """How far each interval between consecutive commands is from the period (ms): a late cycle counts,
@@ -257,20 +270,14 @@ class ControlLoop:
         """Put the loop's thread under the real-time scheduler where asked, as a robot's control thread is run:
         other processes then delay a cycle less (both cores busy here: 96-98 -> 99 Hz, jitter p99 4.8-5.5 -> 2.6-2.7
         ms, bench/control_loop.py). Without the privilege (CAP_SYS_NICE) it runs on, normally scheduled."""
-        if self.priority <= 0:
-            self.realtime = "normal scheduling"
-            return
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))  # 0: the calling thread
-            self.realtime = f"SCHED_FIFO priority {self.priority}"
-        except OSError as e:  # EPERM without the privilege, EINVAL for a priority out of 1-99
-            self.realtime = f"normal scheduling (SCHED_FIFO priority {self.priority} refused: {e.strerror or e})"
+        self.realtime = run_realtime(self.priority)
 
     def _run(self) -> None:
         self._schedule()
         self.stats.started = next_t = time.monotonic()
         while not self._stop.is_set():
             now = time.monotonic()
+            self.stats.woke_late.append(max(0.0, now - next_t))
             cmd, held = self._next(now)
             if cmd is not None:
                 if self._toward(cmd).ok:
@@ -285,6 +292,7 @@ class ControlLoop:
                 self.stats.holds += 1
             sent = self._hold
             assert sent is not None
+            t_driver = time.monotonic()
             if held in ("estop", "watchdog"):
                 self._stop_here(held)
             else:
@@ -294,6 +302,7 @@ class ControlLoop:
                 self.driver.command(sent.position, sent.quat)
             self.stats.sent_at.append(time.monotonic())
             self.driver.tick()
+            self.stats.driver_s.append(time.monotonic() - t_driver)
             self.stats.cycles += 1
             next_t += self.period
             now = time.monotonic()
@@ -306,7 +315,10 @@ class ControlLoop:
                 if deadline < next_t and time.monotonic() >= deadline:  # woken for the watchdog: hold now, and
                     next_t = deadline  # the schedule goes on from here
             else:  # behind: start the schedule again rather than burst (catching up cost 9 ms of p99 jitter
-                next_t = time.monotonic()  # and gained no rate, measured with bench gateway)
+                if now >= next_t:  # and gained no rate, measured with bench gateway); not the watchdog's wake
+                    self.stats.behind += 1
+                    self.stats.lost_s += now - next_t
+                next_t = time.monotonic()
         if self._estop_at is not None:  # stopped before the cycle that holds: hold now, never skip it
             self._stop_here("estop")
             self.driver.tick()

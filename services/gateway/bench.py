@@ -83,6 +83,7 @@ def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = pr
                 tasks.append({"status": task["status"], "failure": task["failure"], "seconds": round(seconds, 2),
                               "command_rate_hz": loop["command_rate_hz"], "jitter_p99_ms": loop["jitter_p99_ms"],
                               "safety": loop["safety"], "scheduling": loop.get("scheduling"),
+                              "timing": loop.get("timing"),
                               # per step: chunks, their latency, where the hand ended against where it was sent
                               "steps": [{k: v for k, v in e.items() if k not in ("event", "t", "seq")}
                                         for e in task["events"] if e["event"] == "step_done"]})

@@ -155,7 +155,8 @@ class Runner:
                                 command_rate_hz=round(st.command_rate_hz, 1),
                                 jitter_p99_ms=round(float(np.percentile(jitter, 99)), 3) if len(jitter) else None,
                                 estop_ms=st.estop_ms, watchdog_hold_ms=st.watchdog_hold_ms,
-                                safety=dict(self.loop.safety.counts), scheduling=self.loop.realtime)
+                                safety=dict(self.loop.safety.counts), scheduling=self.loop.realtime,
+                                timing=st.timing())
             if driver is not None:
                 driver.close()
             self.policy_channel.close()

@@ -165,6 +165,9 @@ def test_jitter_counts_a_slow_cycle() -> None:
     loop.stop()
     jitter = loop.stats.jitter_ms(loop.period)
     assert len(jitter) == loop.stats.cycles - 1 and jitter.max() >= 15  # the 30 ms cycle: 20 ms off the period
+    timing = loop.stats.timing()  # and the timing says where the rate went: the driver's call, not a late wake
+    assert timing["restarts"] >= 1 and timing["lost_ms"] >= 15  # type: ignore[operator]
+    assert max(loop.stats.driver_s) >= 0.03 and len(loop.stats.woke_late) == loop.stats.cycles
 
 
 def test_the_watchdog_does_not_wait_for_the_next_scheduled_cycle() -> None:
