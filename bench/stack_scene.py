@@ -22,6 +22,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench.common import mapped, repo_path  # noqa: E402
 from funcanon.bench import commit  # noqa: E402
+from funcanon.bench.tables import one_torch_thread  # noqa: E402
 from funcanon.datagen import file_sha256  # noqa: E402
 from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
 
@@ -30,12 +31,9 @@ STEP_LIMIT_S = 20.0  # the gateway's (services/gateway/settings.py)
 
 
 def episode(job: tuple[str, int]) -> dict[str, Any]:
-    import torch
-
     from funcanon.policy.executor import run_policy_episode
     from funcanon.policy.train import frozen_policy
 
-    torch.set_num_threads(1)
     ckpt, seed = job
     r = run_policy_episode(frozen_policy(Path(ckpt)), "pour", "pose", seed, "test", categories=CATEGORIES,
                            step_limit_s=STEP_LIMIT_S)
@@ -56,7 +54,7 @@ def main() -> None:
         sys.exit(f"no checkpoint at {', '.join(missing)}")
     t0 = time.perf_counter()
     jobs = [(str(c), s) for c in ckpts for s in range(args.episodes)]
-    with get_context("spawn").Pool(args.workers) as pool:
+    with get_context("spawn").Pool(args.workers, initializer=one_torch_thread) as pool:
         runs = mapped(pool, episode, jobs, "kettle -> cup episodes")
     rows = []
     for c in ckpts:

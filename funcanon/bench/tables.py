@@ -134,7 +134,7 @@ def checkpoint(method: str, work: Path, budget: Budget, seed: int = 0, log: Call
     return ckpt
 
 
-def _one_torch_thread() -> None:
+def one_torch_thread() -> None:
     """An episode worker's start: one torch thread, so that the pool's workers, one per core, do not each start a
     thread per core and fight over them (12-18, `bench/policy_eval.py --episodes 30`, 450 episodes: 1,209 s with
     one thread each; with two, the same run was stopped unfinished after 2,460 s)."""
@@ -184,7 +184,7 @@ def build(work: Path, plan: Plan, workers: int = 2, log: Callable[[str], None] =
     log(f"{len(jobs)} episodes ...")
     t0 = time.perf_counter()
     rows = []
-    with get_context("spawn").Pool(workers, initializer=_one_torch_thread) as pool:
+    with get_context("spawn").Pool(workers, initializer=one_torch_thread) as pool:
         for row in pool.imap(episode, jobs, chunksize=1):
             rows.append(row)
             progress("episodes", len(rows), len(jobs))
