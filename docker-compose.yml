@@ -126,8 +126,6 @@ services:
       FUNCANON_GRPC_PORT: "50052"
       FUNCANON_MAX_SESSIONS: ${FUNCANON_SIM_MAX_SESSIONS:-8}
       FUNCANON_IDLE_TIMEOUT_S: ${FUNCANON_SIM_IDLE_TIMEOUT_S:-300}
-      FUNCANON_PRIORITY: ${FUNCANON_SIM_PRIORITY:-5}  # its threads at SCHED_FIFO, below the gateway's loop; 0: normal
-    cap_add: [SYS_NICE]
     ports: ["8004:8004", "50052:50052"]
     depends_on:
       redis: { condition: service_healthy }

@@ -8,6 +8,7 @@ the last one sent, which a real arm may not have reached) and closes the stream:
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections import deque
@@ -18,7 +19,6 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from funcanon.robot.realtime import run_realtime
 from funcanon.robot.safety import SafetyLayer, Verdict
 from funcanon.transfer import matrix, rot6d
 
@@ -94,7 +94,7 @@ class LoopStats:
     sent_at: list[float] = field(default_factory=list)  # when each cycle's command went to the driver
     woke_late: list[float] = field(default_factory=list)  # per cycle: how long after its scheduled start it began
     driver_s: list[float] = field(default_factory=list)  # per cycle: time in the driver's calls (command, tick)
-    behind: int = 0  # cycles that ended a whole period late, after which the schedule started again
+    behind: int = 0  # cycles that ended past the next one's scheduled start, after which the schedule restarted
     lost_s: float = 0.0  # the time those restarts dropped from the schedule: what the rate lost
     watchdog_hold_ms: float | None = None  # from the watchdog's deadline to the hold command sent
     estop_ms: float | None = None  # from the e-stop to the hold command sent
@@ -107,8 +107,7 @@ class LoopStats:
 
     def timing(self) -> dict[str, float | int | None]:
         """Where the cycles' time went (ms): the p99 of how late a cycle began (the thread waiting for a core or
-        the GIL) and of its driver calls, the restarts and the time they lost, and the driver's share of the
-        cycles that fell behind."""
+        the GIL) and of its driver calls, and the schedule's restarts with the time they lost (the rate's loss)."""
         late, drv = np.asarray(self.woke_late) * 1000, np.asarray(self.driver_s) * 1000
         p99 = lambda a: round(float(np.percentile(a, 99)), 2) if len(a) else None  # noqa: E731
         return {"woke_late_p99_ms": p99(late), "driver_p99_ms": p99(drv), "restarts": self.behind,
@@ -270,7 +269,14 @@ class ControlLoop:
         """Put the loop's thread under the real-time scheduler where asked, as a robot's control thread is run:
         other processes then delay a cycle less (both cores busy here: 96-98 -> 99 Hz, jitter p99 4.8-5.5 -> 2.6-2.7
         ms, bench/control_loop.py). Without the privilege (CAP_SYS_NICE) it runs on, normally scheduled."""
-        self.realtime = run_realtime(self.priority)
+        if self.priority <= 0:
+            self.realtime = "normal scheduling"
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))  # 0: the calling thread
+            self.realtime = f"SCHED_FIFO priority {self.priority}"
+        except OSError as e:  # EPERM without the privilege, EINVAL for a priority out of 1-99
+            self.realtime = f"normal scheduling (SCHED_FIFO priority {self.priority} refused: {e.strerror or e})"
 
     def _run(self) -> None:
         self._schedule()

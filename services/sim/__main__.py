@@ -1,12 +1,8 @@
 """`python -m services.sim`: the gRPC server (FUNCANON_GRPC_PORT, default 50052) and the HTTP mirror
-(FUNCANON_PORT, default 8004) on one session pool; idle sessions are reclaimed in the background. With
-FUNCANON_PRIORITY every thread of it runs under SCHED_FIFO, as the robot's controller it stands for would."""
-
-import logging
+(FUNCANON_PORT, default 8004) on one session pool; idle sessions are reclaimed in the background."""
 
 import uvicorn
 
-from funcanon.robot.realtime import run_realtime
 from funcanon.sim.session import SessionPool
 from services.common.cache import ByteStore
 from services.common.meshes import MeshStore
@@ -16,15 +12,12 @@ from services.sim.settings import SimSettings
 
 if __name__ == "__main__":
     s = SimSettings()
-    scheduling = run_realtime(s.priority)  # first: the threads started below inherit it
     meshes = MeshStore(ByteStore(s.redis_url))
     pool = SessionPool(s.max_sessions, s.idle_timeout_s, on_create=lambda session: publish_meshes(session, meshes))
     reaper = pool.start_reaper()
     server, _ = serve(pool, s.host, s.grpc_port, s.grpc_workers)
     try:
-        app = create_app(s, pool)  # sets up the logging
-        logging.getLogger("funcanon.sim").info("sim service threads: %s", scheduling)
-        uvicorn.run(app, host=s.host, port=s.port, log_config=None)
+        uvicorn.run(create_app(s, pool), host=s.host, port=s.port, log_config=None)
     finally:
         reaper.set()
         server.stop(grace=5).wait()

@@ -11,6 +11,3 @@ class SimSettings(ServiceSettings):
     max_sessions: int = 8
     idle_timeout_s: float = 300.0  # a session nobody called for this long is reclaimed
     grpc_workers: int = 8
-    # SCHED_FIFO priority of every thread (needs CAP_SYS_NICE), below the gateway's control loop; 0: normal. The
-    # loop waits on each physics tick, so a tick delayed by other processes is a late command (bench gateway)
-    priority: int = 0
