@@ -321,7 +321,9 @@ class ControlLoop:
                 if deadline < next_t and time.monotonic() >= deadline:  # woken for the watchdog: hold now, and
                     next_t = deadline  # the schedule goes on from here
             else:  # behind: start the schedule again rather than burst (catching up cost 9 ms of p99 jitter
-                if now >= next_t:  # and gained no rate, measured with bench gateway); not the watchdog's wake
+                # and gained no rate, measured with bench gateway); a late cycle, not the watchdog's deadline,
+                # is what the rate loses
+                if now >= next_t:
                     self.stats.behind += 1
                     self.stats.lost_s += now - next_t
                 next_t = time.monotonic()
