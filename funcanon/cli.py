@@ -285,14 +285,11 @@ def train(
     steps: Annotated[int, typer.Option(min=1, help="optimiser steps")] = 4000,
     seed: Annotated[int, typer.Option(help="seed of the run")] = 0,
     device: Annotated[str | None, typer.Option(help="cpu or cuda (default: cuda when present)")] = None,
-    face_actor: Annotated[bool, typer.Option(help="see a symmetric object's steps in its frame turned to face "
-                                                  "the actor")] = False,
 ) -> None:
     """Train FuncDiffuser on a data set: progress bar with the loss, resumable checkpoints, a loss-curve PNG."""
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from funcanon.policy.config import PolicyConfig
     from funcanon.policy.dataset import DataError
     from funcanon.policy.train import train as run
 
@@ -307,7 +304,7 @@ def train(
             bar.update(job, completed=step, loss=f"{loss:.4f}")
 
         try:
-            path = run(data, out, steps, seed, PolicyConfig(face_actor=face_actor), device=device, progress=progress)
+            path = run(data, out, steps, seed, device=device, progress=progress)
         except DataError as e:
             fail(str(e))
     typer.echo(f"policy: {path}  (loss curve: {out / 'loss.png'})")

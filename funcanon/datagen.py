@@ -10,8 +10,7 @@ Layout of an output directory (documented in the README):
   `gripper` (T,: opening, m), `gripper_closed` (T,), `progress` (T,), and `step<k>/meta` (JSON: verb, actor,
   object, their categories and mesh SHA-256);
 - `meshes/<sha256>.npz`: `points` (N, 3, the object's body frame), and per (verb, role) used, `frame/<verb>/<role>`
-  (4 x 4, in the body frame), `symmetric/<verb>/<role>` (whether its yaw is free) and `mask/<verb>/<role>` (N,: the
-  functional points).
+  (4 x 4, in the body frame) and `mask/<verb>/<role>` (N,: the functional points).
 A job whose file is missing, unreadable or not the one indexed is redone; a finished job is not.
 """
 
@@ -247,8 +246,7 @@ def mesh_arrays(obj: ProceduralObject, uses: list[tuple[str, str]] | list[list[s
         points, mask = surface_cloud(obj.mesh, obj.category, verb, role, variant, MESH_POINTS)
         out["points"] = points.astype(np.float32)
         out[f"mask/{verb}/{role}"] = mask
-        frame = frame_of(obj.category, obj.seed, verb, role, variant)
-        out[f"frame/{verb}/{role}"], out[f"symmetric/{verb}/{role}"] = frame.matrix, np.asarray(frame.symmetric)
+        out[f"frame/{verb}/{role}"] = frame_of(obj.category, obj.seed, verb, role, variant).matrix
     return out
 
 
@@ -390,7 +388,7 @@ def write_meshes(out: Path, entry: dict[str, Any], variant: str) -> None:
                     have = {k: z[k] for k in z.files}
             except (OSError, ValueError):
                 have = {}
-        missing = [(v, r) for v, r in uses if f"frame/{v}/{r}" not in have or f"symmetric/{v}/{r}" not in have]
+        missing = [(v, r) for v, r in uses if f"frame/{v}/{r}" not in have]
         if missing:
             write_npz(path, {**have, **mesh_arrays(obj, missing, variant)})
 
@@ -443,8 +441,6 @@ def generate(settings: Settings, out: Path, workers: int = 2,
             os.replace(tmp, index_path)
             if progress:
                 progress(done, total)
-    for entry in index["jobs"].values():  # what a data set made before a mesh key was added lacks (cheap when none)
-        write_meshes(out, entry, settings.frames)
     return index
 
 

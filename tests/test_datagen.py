@@ -16,13 +16,11 @@ from funcanon.datagen import (
     Settings,
     base_scene,
     episode_arrays,
-    frame_of,
     generate,
     source_task,
     summary,
     transfer_episode,
 )
-from funcanon.objects.mesh_io import mesh_sha256
 from funcanon.sim.tasks import Scene, instance, run_episode, sample_scene
 
 
@@ -109,27 +107,6 @@ def test_generate_writes_resumes_and_redoes_a_corrupt_episode(tmp_path: Path) ->
         assert z["points"].shape == (1024, 3) and any(k.startswith("frame/") for k in z.files)
         mask = next(z[k] for k in z.files if k.startswith("mask/"))
         assert 0 < mask.sum() < len(mask)
-    flags: dict[tuple[str, str], bool] = {}
-    for path in meshes:
-        with np.load(path) as z:
-            flags.update({(path.name, k): bool(z[k]) for k in z.files if k.startswith("symmetric/")})
-            assert {k.split("/", 1)[1] for k in z.files if k.startswith("frame/")} == \
-                {k.split("/", 1)[1] for k in z.files if k.startswith("symmetric/")}
-    for entry in done.values():  # each (verb, role) an object took: the flag its frame has
-        for category, seed, uses in entry["meshes"]:
-            name = f"{mesh_sha256(instance(category, seed).mesh)}.npz"
-            for verb, role in uses:
-                assert flags.pop((name, f"symmetric/{verb}/{role}")) is frame_of(category, seed, verb, role,
-                                                                                  "functional").symmetric
-    assert not flags
-    # a data set made before the flags were kept gets them on its next run, and nothing else changes
-    with np.load(meshes[0]) as z:
-        arrays = {k: z[k] for k in z.files if not k.startswith("symmetric/")}
-        before = {k: bool(z[k]) for k in z.files if k.startswith("symmetric/")}
-    np.savez(meshes[0], **arrays)
-    generate(settings, tmp_path, workers=1)
-    with np.load(meshes[0]) as z:
-        assert {k: bool(z[k]) for k in z.files if k.startswith("symmetric/")} == before
     # nothing to do on a second run; a truncated episode is found and done again
     stamps = {k: p.stat().st_mtime_ns for k, p in files.items()}
     assert generate(settings, tmp_path, workers=1) == index

@@ -64,8 +64,7 @@ def test_clouds_are_aligned_once_and_shared_through_the_store(setup: tuple[Batch
     names = [k for k in store.data if key in k and ":pour:" in k]
     assert len(names) == 2  # one per role
     other = CloudCache(MeshRegistry(), "functional", SMALL.n_points, store)  # knows no mesh, only the store
-    cloud, symmetric = other.cloud(key, None, "pour", "passive")
-    assert cloud.shape == (SMALL.n_points, 4) and symmetric is policy.clouds.cloud(key, None, "pour", "passive")[1]
+    assert other.cloud(key, None, "pour", "passive").shape == (SMALL.n_points, 4)
 
 
 @pytest.mark.parametrize(("change", "needle", "code"), [

@@ -32,7 +32,6 @@ class PolicyConfig:
     ema_decay: float = 0.995
     pose_noise_m: float = 0.001  # SPOT's augmentation: small noise on the observed pose
     pose_noise_deg: float = 5.0
-    face_actor: bool = False  # a symmetric object's frame turned to face the actor (funcanon/policy/heading.py)
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:

@@ -14,7 +14,6 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from funcanon.policy.config import PolicyConfig
-from funcanon.policy.heading import face, turn_poses
 from funcanon.policy.model import Observation
 from funcanon.schemas import GRIPPER
 from funcanon.text_embedding import embed
@@ -61,7 +60,6 @@ class Step:
     channels: np.ndarray  # (T, 2): gripper closed, progress
     actor_cloud: np.ndarray  # (n, 4)
     object_cloud: np.ndarray  # (n, 4)
-    object_symmetric: bool | None = None  # the object's frame has a free yaw; None: the data set does not say
 
 
 def load_steps(data: Path, n_points: int) -> list[Step]:
@@ -80,10 +78,6 @@ def load_steps(data: Path, n_points: int) -> list[Step]:
             with np.load(path) as z:
                 meshes[sha] = {k: z[k] for k in z.files}
         return meshes[sha]
-
-    def symmetric(sha: str, verb: str) -> bool | None:
-        flag = mesh(sha).get(f"symmetric/{verb}/passive")
-        return None if flag is None else bool(flag)
 
     def cloud(sha: str | None, verb: str, role: str) -> np.ndarray:
         if sha is None:
@@ -104,9 +98,8 @@ def load_steps(data: Path, n_points: int) -> list[Step]:
                 verb = meta["verb"]
                 actor = None if meta["actor"] == GRIPPER else meta["actor_mesh_sha256"]
                 channels = np.c_[z[f"step{k}/gripper_closed"].astype(np.float32), z[f"step{k}/progress"]]
-                obj = meta["object_mesh_sha256"]
                 steps.append(Step(verb, z[f"step{k}/relative"].astype(np.float32), channels.astype(np.float32),
-                                  cloud(actor, verb, "active"), cloud(obj, verb, "passive"), symmetric(obj, verb)))
+                                  cloud(actor, verb, "active"), cloud(meta["object_mesh_sha256"], verb, "passive")))
                 k += 1
     if not steps:
         raise DataError(f"{data} holds no validated episode to train on")
@@ -117,9 +110,6 @@ class PolicyDataset(torch.utils.data.Dataset):
     """(step, frame) windows; observed poses are padded back with the first frame, actions forward with the last."""
 
     def __init__(self, steps: list[Step], config: PolicyConfig, augment: bool = True, seed: int = 0) -> None:
-        if config.face_actor and any(s.object_symmetric is None for s in steps):
-            raise DataError("face_actor needs to know which objects' frames are symmetric, and this data set does "
-                            "not say: run its `funcanon datagen` command again on it to add that")
         self.steps, self.config, self.augment = steps, config, augment
         self.items = [(i, t) for i, s in enumerate(steps) for t in range(len(s.relative))]
         self.rng = np.random.default_rng(seed)
@@ -137,15 +127,11 @@ class PolicyDataset(torch.utils.data.Dataset):
     def __getitem__(self, k: int) -> dict[str, np.ndarray]:
         i, t = self.items[k]
         poses, actions = self.window(i, t)
-        s = self.steps[i]
-        object_cloud = s.object_cloud
-        if self.config.face_actor and s.object_symmetric:
-            poses, object_cloud, rot = face(poses, object_cloud, s.relative[:1])
-            actions = turn_poses(actions, rot)
         if self.augment:
             poses = perturb(poses, self.rng, self.config.pose_noise_m, self.config.pose_noise_deg)
+        s = self.steps[i]
         return {"poses": poses.astype(np.float32), "actions": actions.astype(np.float32),
-                "actor_points": s.actor_cloud, "object_points": object_cloud.astype(np.float32),
+                "actor_points": s.actor_cloud, "object_points": s.object_cloud,
                 "verb": verb_embedding(s.verb).astype(np.float32)}
 
 

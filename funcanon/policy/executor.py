@@ -19,7 +19,6 @@ from funcanon.decompose.segment import TASK_VERBS
 from funcanon.objects.families import ProceduralObject
 from funcanon.policy.chunking import ChunkFollower
 from funcanon.policy.dataset import gripper_cloud, verb_embedding
-from funcanon.policy.heading import face, turn_poses
 from funcanon.policy.model import FuncDiffuser, Observation
 from funcanon.policy.perception import perceive
 from funcanon.robot.control import chunk_targets, relative_pose
@@ -95,7 +94,6 @@ class StepObserver:
         self.obj, self.o_frame, self.actor, self.a_frame = obj, o_frame, actor, a_frame
         self.history: deque[np.ndarray] = deque(maxlen=horizon)
         self.object_world = np.eye(4)
-        self.start: np.ndarray | None = None
         self()
 
     def __call__(self) -> None:
@@ -107,8 +105,6 @@ class StepObserver:
         else:
             actor_world = self.trackers.pose(self.actor) @ self.a_frame
         self.history.append(relative_pose(self.object_world, actor_world))
-        if self.start is None:
-            self.start = self.history[-1][None]  # the step's first observation
 
     def poses(self) -> np.ndarray:
         """(horizon, 9): the observed relative poses, oldest first, padded back with the oldest."""
@@ -124,17 +120,12 @@ class PolicyRunner:
         self.device = next(model.parameters()).device
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
 
-    def chunk(self, poses: np.ndarray, actor_cloud: np.ndarray, object_cloud: np.ndarray, verb: str,
-              object_symmetric: bool = False, start: np.ndarray | None = None) -> np.ndarray:
-        """(horizon, 11): the next relative poses (position + rot6d), gripper closed, progress; on a symmetric
-        object by a policy that faces the actor, predicted facing it (funcanon/policy/heading.py)."""
-        rot = None
-        if self.model.config.face_actor and object_symmetric:
-            poses, object_cloud, rot = face(poses, object_cloud, start)
+    def chunk(self, poses: np.ndarray, actor_cloud: np.ndarray, object_cloud: np.ndarray, verb: str) -> np.ndarray:
+        """(horizon, 11): the next relative poses (position + rot6d), gripper closed, progress."""
         t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=self.device)[None]  # noqa: E731
         obs = Observation(t(poses), t(actor_cloud), t(object_cloud), t(verb_embedding(verb)))
         out: np.ndarray = self.model.sample(obs, generator=self.generator)[0].cpu().numpy()
-        return out if rot is None else turn_poses(out, rot.T)
+        return out
 
 
 def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed: int = 0, split: str = "test",
@@ -182,8 +173,7 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
             start, chunks = world.steps, 0
             follower = ChunkFollower(cfg.n_action_steps)
             while not follower.done and (world.steps - start) * world.time_step < step_limit_s:
-                chunk = follower.next(runner.chunk(observer.poses(), a_cloud, o_perc.cloud, step.action,
-                                                        o_perc.frame.symmetric, observer.start))
+                chunk = follower.next(runner.chunk(observer.poses(), a_cloud, o_perc.cloud, step.action))
                 chunks += 1
                 targets = chunk_targets(observer.object_world, chunk[:, :9],
                                         None if a_perc is None else a_perc.frame.matrix, grasp)

@@ -18,7 +18,6 @@ import torch
 from funcanon.objects.mesh_io import NormalizedMesh
 from funcanon.policy.config import ACTION_DIM, POSE_DIM
 from funcanon.policy.dataset import gripper_cloud, verb_embedding
-from funcanon.policy.heading import face, turn_poses
 from funcanon.policy.model import FuncDiffuser, Observation
 from funcanon.policy.perception import perceive
 from funcanon.schemas import VERBS
@@ -96,36 +95,31 @@ class CloudCache:
     def __init__(self, meshes: MeshSource, variant: str, n_points: int, store: ByteCache | None = None,
                  items: int = 256) -> None:
         self.meshes, self.variant, self.n_points, self.store, self.items = meshes, variant, n_points, store, items
-        self.local: OrderedDict[str, tuple[np.ndarray, bool]] = OrderedDict()
+        self.local: OrderedDict[str, np.ndarray] = OrderedDict()
 
-    def cloud(self, key: str, category: str | None, verb: str, role: str) -> tuple[np.ndarray, bool]:
-        """The mesh's (n, 4) cloud in its (verb, role) frame, and whether that frame's yaw is free."""
+    def cloud(self, key: str, category: str | None, verb: str, role: str) -> np.ndarray:
         if not key:
             if role == "passive":
                 raise RequestError("the object's mesh key is empty: only the actor may be the gripper")
-            return gripper_cloud(self.n_points), False
-        name = f"policy:perceived:{self.variant}:{self.n_points}:{key}:{category or ''}:{verb}:{role}"
+            return gripper_cloud(self.n_points)
+        name = f"policy:cloud:{self.variant}:{self.n_points}:{key}:{category or ''}:{verb}:{role}"
         if name in self.local:
             self.local.move_to_end(name)
             return self.local[name]
         stored = self.store.get(name) if self.store is not None else None
         if stored is not None:
-            with np.load(io.BytesIO(stored), allow_pickle=False) as z:
-                got = z["cloud"], bool(z["symmetric"])
+            cloud = np.load(io.BytesIO(stored), allow_pickle=False)
         else:
             mesh = self.meshes.mesh(key)
             if mesh is None:
                 raise RequestError(f"no mesh stored under key {key}: upload it to the aligner first", "not_found")
-            seen = perceive(mesh, category, verb, role, self.variant, self.n_points)
-            got = seen.cloud.astype(np.float32), seen.frame.symmetric
+            cloud = perceive(mesh, category, verb, role, self.variant, self.n_points).cloud.astype(np.float32)
             if self.store is not None:
-                buf = io.BytesIO()
-                np.savez(buf, cloud=got[0], symmetric=np.asarray(got[1]))
-                self.store.set(name, buf.getvalue())
-        self.local[name] = got
+                self.store.set(name, _npy(cloud))
+        self.local[name] = cloud
         while len(self.local) > self.items:
             self.local.popitem(last=False)
-        return got
+        return cloud
 
 
 def check(request: ChunkRequest, obs_horizon: int) -> None:
@@ -146,10 +140,6 @@ def check(request: ChunkRequest, obs_horizon: int) -> None:
             raise RequestError(f"{name} '{key[:80]}' is not a mesh key (64 hex digits of SHA-256)")
     if not request.object_key:
         raise RequestError("object_mesh_key is empty")
-
-
-# a request made ready: poses, actor cloud, object cloud, verb embedding, noise, and the turn that faces the actor
-Inputs = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, torch.Tensor, np.ndarray]
 
 
 @lru_cache(maxsize=64)
@@ -175,26 +165,23 @@ class BatchedPolicy:
     def obs_horizon(self) -> int:
         return self.model.config.obs_horizon
 
-    def _inputs(self, r: ChunkRequest) -> Inputs:
+    def _inputs(self, r: ChunkRequest) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, torch.Tensor]:
         check(r, self.obs_horizon)
-        actor, _ = self.clouds.cloud(r.actor_key, r.actor_category, r.verb, "active")
-        obj, symmetric = self.clouds.cloud(r.object_key, r.object_category, r.verb, "passive")
+        actor = self.clouds.cloud(r.actor_key, r.actor_category, r.verb, "active")
+        obj = self.clouds.cloud(r.object_key, r.object_category, r.verb, "passive")
         gen = torch.Generator().manual_seed(int(r.seed))
         noise = torch.randn((self.model.config.horizon, ACTION_DIM), generator=gen)
-        poses, rot = np.asarray(r.poses, np.float32), np.eye(3)
-        if self.model.config.face_actor and symmetric:
-            poses, obj, rot = face(poses, obj)
-        return poses, actor, obj, _verb(r.verb), noise, rot
+        return np.asarray(r.poses, np.float32), actor, obj, _verb(r.verb), noise
 
-    def _sample(self, inputs: list[Inputs]) -> list[Chunk]:
+    def _sample(self, inputs: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, torch.Tensor]]
+                ) -> list[Chunk]:
         t0 = time.perf_counter()
         t = lambda k: torch.as_tensor(np.stack([x[k] for x in inputs]), dtype=torch.float32,  # noqa: E731
                                       device=self.device)
         obs = Observation(t(0), t(1), t(2), t(3))
-        sampled = self.model.sample(obs, noise=torch.stack([x[4] for x in inputs])).cpu().numpy()
+        out = self.model.sample(obs, noise=torch.stack([x[4] for x in inputs])).cpu().numpy()
         ms = (time.perf_counter() - t0) * 1000
         self.batch_sizes[len(inputs)] += 1
-        out = [turn_poses(o, x[5].T) for o, x in zip(sampled, inputs, strict=True)]  # back from facing the actor
         return [Chunk(o[:, :POSE_DIM], o[:, POSE_DIM], o[:, POSE_DIM + 1], len(inputs), ms) for o in out]
 
     def answer(self, requests: list[ChunkRequest]) -> list[Chunk | Exception]:
