@@ -15,7 +15,7 @@ from funcanon.policy.config import ACTION_DIM, PolicyConfig
 from funcanon.policy.dataset import PolicyDataset, Step, load_steps, perturb
 from funcanon.policy.encoders import PointCloudEncoder, ball_query, farthest_point_sample
 from funcanon.policy.model import FuncDiffuser, Normalizer, Observation
-from funcanon.policy.train import FORMAT, CheckpointError, _batch, fit_normalizers, frozen_policy, load_policy
+from funcanon.policy.train import FORMAT, CheckpointError, fit_normalizers, frozen_policy, load_policy
 from funcanon.policy.unet import ConditionalUnet1D, Im2colConv1d, with_im2col_convs
 from funcanon.robot.control import from_rot6d
 from funcanon.transfer import matrix, rot6d
@@ -159,27 +159,6 @@ def test_dataset_windows_pad_at_both_ends_and_noise_stays_small() -> None:
     assert np.abs(noisy[:, :3] - poses[:, :3]).max() < 0.01
     cols = noisy[:, 3:6]
     assert np.allclose(np.linalg.norm(cols, axis=1), 1.0) and not np.allclose(cols, poses[:, 3:6])
-
-
-def test_balanced_draws_give_each_group_the_same_share_and_repeat_for_a_seed() -> None:
-    def step(group: str, n: int) -> Step:
-        rel = rot6d(np.stack([np.eye(4)] * n)).astype(np.float32)
-        return Step("pour", rel, np.zeros((n, 2), np.float32), np.zeros((8, 4), np.float32),
-                    np.zeros((8, 4), np.float32), group)
-
-    ds = PolicyDataset([step("pour mug -> bowl", 30), step("pour mug -> bowl", 60), step("pour kettle -> cup", 10)],
-                       SMALL, augment=False)
-    assert ds.weights(0.0) is None  # every window alike, as before
-    w = ds.weights(1.0)
-    assert w is not None and np.isclose(w.sum(), 1.0)
-    rare = np.array([ds.steps[i].group == "pour kettle -> cup" for i, _ in ds.items])
-    assert np.isclose(w[rare].sum(), 0.5)
-    half = ds.weights(0.5)
-    assert half is not None and np.isclose(half[rare].sum(), 10 ** 0.5 / (10 ** 0.5 + 90 ** 0.5))  # share ~ n^0.5
-    a, b = (_batch(ds, 0, 7, 400, w)["poses"] for _ in range(2))
-    assert torch.equal(a, b)
-    drawn = np.random.default_rng([0, 7, 2]).choice(len(ds), 400, p=w)
-    assert 0.4 < rare[drawn].mean() < 0.6  # against 0.1 drawn alike
 
 
 def test_checkpoints_refuse_what_they_cannot_load(tmp_path: Path) -> None:

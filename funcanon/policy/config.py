@@ -32,9 +32,6 @@ class PolicyConfig:
     ema_decay: float = 0.995
     pose_noise_m: float = 0.001  # SPOT's augmentation: small noise on the observed pose
     pose_noise_deg: float = 5.0
-    # windows drawn with weight 1 / (windows of their step's verb, actor and object)^balance: 0 draws every window
-    # alike (a pairing with few episodes, as kettle -> cup, is seen rarely); 1 gives every pairing the same share
-    group_balance: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:

@@ -60,7 +60,6 @@ class Step:
     channels: np.ndarray  # (T, 2): gripper closed, progress
     actor_cloud: np.ndarray  # (n, 4)
     object_cloud: np.ndarray  # (n, 4)
-    group: str = ""  # verb, actor and object categories: "pour kettle -> cup"
 
 
 def load_steps(data: Path, n_points: int) -> list[Step]:
@@ -100,8 +99,7 @@ def load_steps(data: Path, n_points: int) -> list[Step]:
                 actor = None if meta["actor"] == GRIPPER else meta["actor_mesh_sha256"]
                 channels = np.c_[z[f"step{k}/gripper_closed"].astype(np.float32), z[f"step{k}/progress"]]
                 steps.append(Step(verb, z[f"step{k}/relative"].astype(np.float32), channels.astype(np.float32),
-                                  cloud(actor, verb, "active"), cloud(meta["object_mesh_sha256"], verb, "passive"),
-                                  f"{verb} {meta['actor']} -> {meta['object']}"))
+                                  cloud(actor, verb, "active"), cloud(meta["object_mesh_sha256"], verb, "passive")))
                 k += 1
     if not steps:
         raise DataError(f"{data} holds no validated episode to train on")
@@ -118,16 +116,6 @@ class PolicyDataset(torch.utils.data.Dataset):
 
     def __len__(self) -> int:
         return len(self.items)
-
-    def weights(self, balance: float) -> np.ndarray | None:
-        """Each window's chance of being drawn: 1 / (windows of its step's group)^balance, normalised; None for
-        balance 0 (every window alike)."""
-        if balance == 0:
-            return None
-        groups = [self.steps[i].group for i, _ in self.items]
-        _, index, counts = np.unique(groups, return_inverse=True, return_counts=True)
-        w = counts[index].astype(float) ** -balance
-        return np.asarray(w / w.sum())
 
     def window(self, i: int, t: int) -> tuple[np.ndarray, np.ndarray]:
         s, c = self.steps[i], self.config

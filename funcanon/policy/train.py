@@ -24,16 +24,11 @@ from funcanon.policy.model import FuncDiffuser
 FORMAT = "funcanon-policy-2"  # 2: ReLU in the set abstraction (same shapes as 1, other activations)
 
 
-def _batch(ds: PolicyDataset, seed: int, step: int, size: int, weights: np.ndarray | None = None
-           ) -> dict[str, torch.Tensor]:
-    """Batch `step` of the run: epochs are fixed permutations of the samples (or, with `weights`, draws by weight
-    seeded by the step), augmentation seeded by the step."""
-    if weights is None:
-        per_epoch = max(1, len(ds) // size)
-        epoch, pos = divmod(step, per_epoch)
-        order = np.random.default_rng([seed, epoch]).permutation(len(ds))[pos * size:(pos + 1) * size]
-    else:
-        order = np.random.default_rng([seed, step, 2]).choice(len(ds), size, p=weights)
+def _batch(ds: PolicyDataset, seed: int, step: int, size: int) -> dict[str, torch.Tensor]:
+    """Batch `step` of the run: epochs are fixed permutations of the samples, augmentation seeded by the step."""
+    per_epoch = max(1, len(ds) // size)
+    epoch, pos = divmod(step, per_epoch)
+    order = np.random.default_rng([seed, epoch]).permutation(len(ds))[pos * size:(pos + 1) * size]
     ds.rng = np.random.default_rng([seed, step, 1])
     items = [ds[int(k)] for k in order]
     return {k: torch.from_numpy(np.stack([it[k] for it in items])) for k in items[0]}
@@ -81,9 +76,8 @@ def train(data: Path, out: Path, steps: int = 4000, seed: int = 0, config: Polic
             start, losses = state["step"], state["losses"]
     t0 = time.perf_counter()
     model.train()
-    weights = ds.weights(config.group_balance)
     for step in range(start, steps):
-        batch = {k: v.to(device) for k, v in _batch(ds, seed, step, config.batch_size, weights).items()}
+        batch = {k: v.to(device) for k, v in _batch(ds, seed, step, config.batch_size).items()}
         gen = torch.Generator(device=device).manual_seed(seed * 1_000_003 + step)
         loss = model.loss(as_observation(batch), batch["actions"], generator=gen)
         optimizer.zero_grad(set_to_none=True)
