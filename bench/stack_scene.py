@@ -1,7 +1,8 @@
 """The stack's end-to-end task in one process: "pour water from the kettle into the cup" on the scene the sim
 service sets up for the gateway (pose level, test split, the kettle and the cup named: their instance 0), run
-closed loop by `funcanon.policy.executor` with each checkpoint given, on episode seeds 0 to N-1. It tells the
-policy's share of the gateway's end-to-end result (bench/results/gateway.json) from the services'.
+closed loop by `funcanon.policy.executor` with each checkpoint given, on episode seeds 0 to N-1, and by the scripted
+expert on the same scenes (whether they can be done at all). It tells the policy's share of the gateway's
+end-to-end result (bench/results/gateway.json) from the services'.
 
 Run: .venv/bin/python bench/stack_scene.py [--ckpt PATH ...] [--episodes 10] [--workers 2]
      writes bench/results/stack_scene.json and .md
@@ -28,6 +29,7 @@ from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
 
 CATEGORIES = {"actor": "kettle", "target": "cup"}
 STEP_LIMIT_S = 20.0  # the gateway's (services/gateway/settings.py)
+EXPERT = "scripted expert"
 
 
 def episode(job: tuple[str, int]) -> dict[str, Any]:
@@ -35,6 +37,12 @@ def episode(job: tuple[str, int]) -> dict[str, Any]:
     from funcanon.policy.train import frozen_policy
 
     ckpt, seed = job
+    if ckpt == EXPERT:
+        from funcanon.sim.tasks import run_episode
+
+        e = run_episode("pour", "pose", seed, "test", categories=CATEGORIES)
+        return {"ckpt": ckpt, "seed": seed, "success": e.success, "subtask_success": e.subtask_success,
+                "failure": None if e.success else "the expert's pour failed", "instances": e.instances, "steps": []}
     r = run_policy_episode(frozen_policy(Path(ckpt)), "pour", "pose", seed, "test", categories=CATEGORIES,
                            step_limit_s=STEP_LIMIT_S)
     return {"ckpt": ckpt, "seed": seed, "success": r.success, "subtask_success": r.subtask_success,
@@ -53,13 +61,14 @@ def main() -> None:
     if missing:
         sys.exit(f"no checkpoint at {', '.join(missing)}")
     t0 = time.perf_counter()
-    jobs = [(str(c), s) for c in ckpts for s in range(args.episodes)]
+    jobs = [(str(c), s) for c in [*ckpts, EXPERT] for s in range(args.episodes)]
     with get_context("spawn").Pool(args.workers, initializer=one_torch_thread) as pool:
         runs = mapped(pool, episode, jobs, "kettle -> cup episodes")
     rows = []
-    for c in ckpts:
+    for c in [*ckpts, EXPERT]:
         mine = [r for r in runs if r["ckpt"] == str(c)]
-        rows.append({"checkpoint": repo_path(c), "sha256": file_sha256(c),
+        rows.append({"checkpoint": EXPERT if c == EXPERT else repo_path(Path(c)),
+                     "sha256": None if c == EXPERT else file_sha256(Path(c)),
                      "episodes": len(mine), "successes": sum(r["success"] for r in mine),
                      "grasped": sum(r["subtask_success"][0] for r in mine),
                      "failures": sorted({r["failure"] for r in mine if r["failure"]})})
@@ -68,7 +77,7 @@ def main() -> None:
            "task": "pour water from the kettle into the cup", "categories": CATEGORIES,
            "step_limit_s": STEP_LIMIT_S, "command": f"bench/stack_scene.py --episodes {args.episodes} "
            + " ".join(f"--ckpt {repo_path(c)}" for c in ckpts), "rows": rows,
-           "episodes": [{**r, "ckpt": repo_path(Path(r["ckpt"]))} for r in runs]}
+           "episodes": [{**r, "ckpt": r["ckpt"] if r["ckpt"] == EXPERT else repo_path(Path(r["ckpt"]))} for r in runs]}
     results = ROOT / "bench" / "results"
     results.mkdir(parents=True, exist_ok=True)
     (results / "stack_scene.json").write_text(json.dumps(out, indent=1) + "\n")

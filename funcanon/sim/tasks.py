@@ -187,15 +187,16 @@ def shortfall(world: World, scene: Scene, threshold: float = POUR_THRESHOLD) -> 
 
 
 def run_episode(task: str, level: str = "pose", seed: int = 0, split: str = "test",
-                record: str | Path | None = None, demo: bool = False, threshold: float = POUR_THRESHOLD
-                ) -> EpisodeResult:
-    """One episode of `task` with the scripted expert: instances drawn from the level's split, random poses.
+                record: str | Path | None = None, demo: bool = False, threshold: float = POUR_THRESHOLD,
+                categories: Mapping[str, str] | None = None) -> EpisodeResult:
+    """One episode of `task` with the scripted expert: instances drawn from the level's split (`categories` names
+    a role's category, as in `sample_scene`), random poses; the same scene as the policy's episode of that seed.
     `record` writes a GIF of it from the sim camera; `demo` keeps a 10 Hz demonstration of it."""
     if task not in TASKS:
         raise ValueError(f"unknown task '{task}': choose one of {', '.join(TASKS)}")
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    scene = sample_scene(task, level, split, rng)
+    scene = sample_scene(task, level, split, rng, categories)
     with build_world(scene, seed, rng) as world:
         recorder = Recorder().attach(world) if record is not None else None
         demonstration = record_demonstration(world, task) if demo else None

@@ -120,6 +120,12 @@ def test_a_scene_takes_the_categories_named_per_role() -> None:
         sample_scene("pour", "pose", "test", np.random.default_rng(0), {"actor": "cup", "target": "cup"})
 
 
+def test_the_expert_runs_on_the_categories_named_and_pours_the_kettle_into_the_cup() -> None:
+    r = run_episode("pour", "pose", 0, categories={"actor": "kettle", "target": "cup"})  # the stack's scene
+    assert r.instances == {"actor": ("kettle", 0), "target": ("cup", 0)}
+    assert r.success and r.subtask_success == [True, True]
+
+
 def step(action: str, actor: str, obj: str) -> dict[str, str]:
     return {"action": action, "actor": actor, "object": obj}
 
