@@ -1,10 +1,11 @@
 """The stack's end-to-end task in one process: "pour water from the kettle into the cup" on the scene the sim
 service sets up for the gateway (pose level, test split, the kettle and the cup named: their instance 0), run
 closed loop by `funcanon.policy.executor` with each checkpoint given, on episode seeds 0 to N-1, and by the scripted
-expert on the same scenes (whether they can be done at all). It tells the policy's share of the gateway's
-end-to-end result (bench/results/gateway.json) from the services'.
+expert on the same scenes (whether they can be done at all); with `--data`, each checkpoint also on the data set's own
+kettle -> cup pours (the scenes it was trained on, placed as their replays were). It tells the policy's share of
+the gateway's end-to-end result (bench/results/gateway.json) from the services'.
 
-Run: .venv/bin/python bench/stack_scene.py [--ckpt PATH ...] [--episodes 10] [--workers 2]
+Run: .venv/bin/python bench/stack_scene.py [--ckpt PATH ...] [--episodes 10] [--data DIR] [--workers 2]
      writes bench/results/stack_scene.json and .md
 """
 
@@ -32,21 +33,52 @@ STEP_LIMIT_S = 20.0  # the gateway's (services/gateway/settings.py)
 EXPERT = "scripted expert"
 
 
-def episode(job: tuple[str, int]) -> dict[str, Any]:
+def episode(job: tuple[str, str, str]) -> dict[str, Any]:
+    """One episode: (checkpoint or EXPERT, "stack" or a data set's directory, episode seed or the data set's job)."""
     from funcanon.policy.executor import run_policy_episode
     from funcanon.policy.train import frozen_policy
 
-    ckpt, seed = job
+    ckpt, scenes, which = job
     if ckpt == EXPERT:
         from funcanon.sim.tasks import run_episode
 
-        e = run_episode("pour", "pose", seed, "test", categories=CATEGORIES)
-        return {"ckpt": ckpt, "seed": seed, "success": e.success, "subtask_success": e.subtask_success,
-                "failure": None if e.success else "the expert's pour failed", "instances": e.instances, "steps": []}
-    r = run_policy_episode(frozen_policy(Path(ckpt)), "pour", "pose", seed, "test", categories=CATEGORIES,
-                           step_limit_s=STEP_LIMIT_S)
-    return {"ckpt": ckpt, "seed": seed, "success": r.success, "subtask_success": r.subtask_success,
-            "failure": r.failure, "instances": r.instances, "steps": r.steps}
+        e = run_episode("pour", "pose", int(which), "test", categories=CATEGORIES)
+        return {"ckpt": ckpt, "scenes": scenes, "episode": which, "success": e.success,
+                "subtask_success": e.subtask_success, "failure": None if e.success else "the expert's pour failed",
+                "instances": e.instances, "steps": []}
+    if scenes == "stack":
+        r = run_policy_episode(frozen_policy(Path(ckpt)), "pour", "pose", int(which), "test",
+                               categories=CATEGORIES, step_limit_s=STEP_LIMIT_S)
+    else:
+        scene, seed = training_scene(Path(scenes), which)
+        r = run_policy_episode(frozen_policy(Path(ckpt)), "pour", scene_level(Path(scenes), which), seed, "train",
+                               step_limit_s=STEP_LIMIT_S, scene=scene)
+    return {"ckpt": ckpt, "scenes": scenes, "episode": which, "success": r.success,
+            "subtask_success": r.subtask_success, "failure": r.failure, "instances": r.instances, "steps": r.steps}
+
+
+def _index(data: Path) -> dict[str, Any]:
+    index: dict[str, Any] = json.loads((data / "index.json").read_text())
+    return index
+
+
+def training_jobs(data: Path) -> list[str]:
+    """The data set's validated kettle -> cup pours (its job keys)."""
+    return [k for k, j in _index(data)["jobs"].items() if j["task"] == "pour" and j.get("success")
+            and [j["instances"][r][0] for r in ("actor", "target")] == [CATEGORIES["actor"], CATEGORIES["target"]]]
+
+
+def scene_level(data: Path, key: str) -> str:
+    return str(_index(data)["jobs"][key]["level"])
+
+
+def training_scene(data: Path, key: str) -> tuple[Any, int]:
+    """A data set's episode's scene and placement seed, as its replay had them."""
+    from funcanon.datagen import Job, Settings, target_scene
+
+    index = _index(data)
+    j = index["jobs"][key]
+    return target_scene(Settings.from_dict(index["settings"]), Job(j["task"], j["base"], j["level"], j["copy"]))
 
 
 def main() -> None:
@@ -54,42 +86,58 @@ def main() -> None:
     ap.add_argument("--ckpt", type=Path, action="append", help="a checkpoint (repeat for several; default: the "
                                                                "project's default)")
     ap.add_argument("--episodes", type=int, default=10)
+    ap.add_argument("--data", type=Path, help="a `funcanon datagen` directory: run each checkpoint on its kettle -> "
+                                              "cup pours' own scenes too (what it was trained on)")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
     ckpts = [p.resolve() for p in (args.ckpt or [DEFAULT_CKPT])]
     missing = [str(p) for p in ckpts if not p.is_file()]
     if missing:
         sys.exit(f"no checkpoint at {', '.join(missing)}")
+    if args.data is not None and not (args.data / "index.json").is_file():
+        sys.exit(f"{args.data} is not a data set: no index.json")
     t0 = time.perf_counter()
-    jobs = [(str(c), s) for c in [*ckpts, EXPERT] for s in range(args.episodes)]
+    sources = [(str(c), "stack") for c in ckpts] + [(EXPERT, "stack")]
+    jobs = [(c, "stack", str(s)) for c, _ in sources for s in range(args.episodes)]
+    if args.data is not None:
+        data = str(args.data.resolve())
+        sources += [(str(c), data) for c in ckpts]
+        jobs += [(str(c), data, k) for c in ckpts for k in training_jobs(args.data)]
     with get_context("spawn").Pool(args.workers, initializer=one_torch_thread) as pool:
         runs = mapped(pool, episode, jobs, "kettle -> cup episodes")
     rows = []
-    for c in [*ckpts, EXPERT]:
-        mine = [r for r in runs if r["ckpt"] == str(c)]
-        rows.append({"checkpoint": EXPERT if c == EXPERT else repo_path(Path(c)),
+    for c, scenes in sources:
+        mine = [r for r in runs if (r["ckpt"], r["scenes"]) == (c, scenes)]
+        rows.append({"checkpoint": c if c == EXPERT else repo_path(Path(c)),
                      "sha256": None if c == EXPERT else file_sha256(Path(c)),
+                     "scenes": "stack" if scenes == "stack" else f"training ({repo_path(Path(scenes))})",
                      "episodes": len(mine), "successes": sum(r["success"] for r in mine),
                      "grasped": sum(r["subtask_success"][0] for r in mine),
                      "failures": sorted({r["failure"] for r in mine if r["failure"]})})
+    command = f"bench/stack_scene.py --episodes {args.episodes} " + " ".join(f"--ckpt {repo_path(c)}" for c in ckpts)
+    if args.data is not None:
+        command += f" --data {repo_path(args.data.resolve())}"
     out = {"bench": "stack_scene", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
            "code": commit(ROOT), "seconds": round(time.perf_counter() - t0, 1),
            "task": "pour water from the kettle into the cup", "categories": CATEGORIES,
-           "step_limit_s": STEP_LIMIT_S, "command": f"bench/stack_scene.py --episodes {args.episodes} "
-           + " ".join(f"--ckpt {repo_path(c)}" for c in ckpts), "rows": rows,
-           "episodes": [{**r, "ckpt": r["ckpt"] if r["ckpt"] == EXPERT else repo_path(Path(r["ckpt"]))} for r in runs]}
+           "step_limit_s": STEP_LIMIT_S, "command": command, "rows": rows,
+           "episodes": [{**r, "ckpt": r["ckpt"] if r["ckpt"] == EXPERT else repo_path(Path(r["ckpt"])),
+                         "scenes": r["scenes"] if r["scenes"] == "stack" else repo_path(Path(r["scenes"]))}
+                        for r in runs]}
     results = ROOT / "bench" / "results"
     results.mkdir(parents=True, exist_ok=True)
     (results / "stack_scene.json").write_text(json.dumps(out, indent=1) + "\n")
     lines = [f"# The stack's pour in one process ({out['date']}, code {out['code']})", "",
              f"`{out['command']}`: kettle 0 -> cup 0, pose level, episode seeds 0-{args.episodes - 1}, "
-             f"{STEP_LIMIT_S:.0f} s a step.", "", "| checkpoint | success | grasp held | failures |",
-             "|---|---|---|---|"]
-    lines += [f"| {r['checkpoint']} | {r['successes']} of {r['episodes']} | {r['grasped']} of {r['episodes']} | "
-              f"{'; '.join(r['failures']) or '-'} |" for r in rows]
+             f"{STEP_LIMIT_S:.0f} s a step; with --data, each checkpoint also on the data set's own kettle -> cup "
+             "pours, placed as their replays were.", "", "| checkpoint | scenes | success | grasp held | failures |",
+             "|---|---|---|---|---|"]
+    lines += [f"| {r['checkpoint']} | {r['scenes']} | {r['successes']} of {r['episodes']} | {r['grasped']} of "
+              f"{r['episodes']} | {'; '.join(r['failures']) or '-'} |" for r in rows]
     (results / "stack_scene.md").write_text("\n".join(lines) + "\n")
     for r in rows:
-        print(f"{r['checkpoint']}: {r['successes']} of {r['episodes']} (grasp held {r['grasped']})")
+        print(f"{r['checkpoint']} on {r['scenes']} scenes: {r['successes']} of {r['episodes']} (grasp held "
+              f"{r['grasped']})")
 
 
 if __name__ == "__main__":

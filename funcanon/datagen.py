@@ -306,11 +306,25 @@ class Settings:
     def as_dict(self) -> dict[str, Any]:
         return {**self.__dict__, "format_version": FORMAT_VERSION}
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Settings:
+        """The settings an index was made with (`as_dict`)."""
+        return cls(**{k: v for k, v in d.items() if k != "format_version"})
+
 
 def _seed(settings: Settings, job: Job, purpose: int) -> int:
     words = [settings.seed, TASKS.index(job.task), job.base, ("pose", *TRANSFER_LEVELS).index(job.level), job.copy,
              purpose]
     return int(np.random.SeedSequence(words).generate_state(1)[0])
+
+
+def target_scene(settings: Settings, job: Job) -> tuple[Scene, int]:
+    """A job's scene and the seed its replay places it with (`build_world(scene, seed, default_rng(seed))`): what
+    reruns one of the data set's episodes on the same scene."""
+    tseed = _seed(settings, job, 1)
+    scene = base_scene(job.task) if job.level == "pose" else \
+        sample_scene(job.task, job.level, settings.split, np.random.default_rng(tseed))
+    return scene, tseed
 
 
 def source_demo(settings: Settings, out: Path, task: str, base: int) -> Demonstration | None:
@@ -349,9 +363,7 @@ def run_job(settings: Settings, job: Job, out: Path) -> dict[str, Any]:
     """Do one job and write its episode; returns its index entry."""
     t0 = time.perf_counter()
     entry: dict[str, Any] = {"task": job.task, "level": job.level, "base": job.base, "copy": job.copy}
-    tseed = _seed(settings, job, 1)
-    scene = base_scene(job.task) if job.level == "pose" else \
-        sample_scene(job.task, job.level, settings.split, np.random.default_rng(tseed))
+    scene, tseed = target_scene(settings, job)
     source = source_task(job.task, scene)
     demo = source_demo(settings, out, source, job.base)
     if demo is None:

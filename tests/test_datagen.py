@@ -13,12 +13,14 @@ import numpy as np
 import pytest
 
 from funcanon.datagen import (
+    Job,
     Settings,
     base_scene,
     episode_arrays,
     generate,
     source_task,
     summary,
+    target_scene,
     transfer_episode,
 )
 from funcanon.sim.tasks import Scene, instance, run_episode, sample_scene
@@ -95,6 +97,10 @@ def test_generate_writes_resumes_and_redoes_a_corrupt_episode(tmp_path: Path) ->
                         seed=0)
     index = generate(settings, tmp_path, workers=1)
     assert len(index["jobs"]) == 3 and summary(index)["episodes"] >= 2
+    for key, e in index["jobs"].items():  # a job's scene can be made again from the index, for a rerun on it
+        scene, _ = target_scene(Settings.from_dict(index["settings"]), Job(e["task"], e["base"], e["level"],
+                                                                             e["copy"]))
+        assert {r: [o.category, o.seed] for r, o in scene.objects.items()} == e["instances"], key
     done = {k: e for k, e in index["jobs"].items() if e["file"]}
     files = {k: tmp_path / e["file"] for k, e in done.items()}
     for path in files.values():

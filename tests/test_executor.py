@@ -14,6 +14,7 @@ from funcanon.policy.config import DEFAULT_CKPT
 from funcanon.policy.executor import run_policy_episode
 from funcanon.policy.train import frozen_policy
 from funcanon.robot.control import from_rot6d
+from funcanon.sim.tasks import sample_scene
 
 CLI = str(Path(sys.executable).with_name("funcanon"))
 
@@ -40,6 +41,14 @@ def test_categories_name_the_scene_as_the_sim_service_does(model) -> None:  # ty
                            step_limit_s=0.5)
     assert r.instances == {"actor": ("kettle", 0), "target": ("cup", 0)}
     assert [(s["action"], s["object"]) for s in r.steps] == [("grasp", "kettle")] and "limit" in str(r.failure)
+
+
+def test_a_scene_given_is_run_instead_of_a_draw(model) -> None:  # type: ignore[no-untyped-def]
+    # a data set's episode rerun on its own scene (bench/stack_scene.py --data): a kettle and a cup
+    scene = sample_scene("pour", "category", "train", np.random.default_rng(3), {"actor": "kettle", "target": "cup"})
+    r = run_policy_episode(model, "pour", "category", seed=11, split="train", scene=scene, step_limit_s=0.5)
+    assert r.instances == {role: (o.category, o.seed) for role, o in scene.objects.items()}
+    assert [(s["action"], s["object"]) for s in r.steps] == [("grasp", "kettle")]
 
 
 def test_monolithic_runs_the_task_as_one_step(model) -> None:  # type: ignore[no-untyped-def]

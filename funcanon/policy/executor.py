@@ -132,14 +132,18 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
                        tracker: str = "ground_truth", noise_m: float = 0.0, noise_deg: float = 0.0,
                        variant: str = "functional", record: str | Path | None = None,
                        replace: dict[str, ProceduralObject] | None = None, step_limit_s: float = 15.0,
-                       monolithic: bool = False, categories: Mapping[str, str] | None = None) -> ExecutionResult:
+                       monolithic: bool = False, categories: Mapping[str, str] | None = None,
+                       scene: Scene | None = None) -> ExecutionResult:
     """One episode of `task` driven by the policy in closed loop. `categories` (role -> category) names the
-    scene's categories as the sim service does (tasks.sample_scene); `replace` puts a user's objects in place of
-    the scene's (by role); `variant` picks the frames the policy was trained in; `monolithic` runs the task as
-    one step (for a policy trained on `funcanon datagen --monolithic`)."""
+    scene's categories as the sim service does (tasks.sample_scene); `scene` is used instead of a draw, placed
+    as a data set's replay places it for `seed` (`funcanon.datagen.target_scene`: a training episode's own
+    scene); `replace` puts a user's objects in place of the scene's (by role); `variant` picks the frames the
+    policy was trained in; `monolithic` runs the task as one step (for a policy trained on `funcanon datagen
+    --monolithic`)."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    scene = sample_scene(task, level, split, rng, categories)
+    if scene is None:
+        scene = sample_scene(task, level, split, rng, categories)
     if replace:
         scene = Scene(task, {**scene.objects, **replace})
     instances = {r: (o.category, o.seed) for r, o in scene.objects.items()}
