@@ -25,8 +25,9 @@ sys.path.insert(0, str(ROOT))
 from bench.common import mapped, repo_path  # noqa: E402
 from funcanon.bench import commit  # noqa: E402
 from funcanon.bench.tables import one_torch_thread  # noqa: E402
-from funcanon.datagen import file_sha256  # noqa: E402
+from funcanon.datagen import Job, Settings, file_sha256, target_scene  # noqa: E402
 from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
+from funcanon.sim.tasks import Scene  # noqa: E402
 
 CATEGORIES = {"actor": "kettle", "target": "cup"}
 STEP_LIMIT_S = 20.0  # the gateway's (services/gateway/settings.py)
@@ -50,9 +51,9 @@ def episode(job: tuple[str, str, str]) -> dict[str, Any]:
         r = run_policy_episode(frozen_policy(Path(ckpt)), "pour", "pose", int(which), "test",
                                categories=CATEGORIES, step_limit_s=STEP_LIMIT_S)
     else:
-        scene, seed = training_scene(Path(scenes), which)
-        r = run_policy_episode(frozen_policy(Path(ckpt)), "pour", scene_level(Path(scenes), which), seed, "train",
-                               step_limit_s=STEP_LIMIT_S, scene=scene)
+        scene, seed, level = training_scene(Path(scenes), which)
+        r = run_policy_episode(frozen_policy(Path(ckpt)), "pour", level, seed, "train", step_limit_s=STEP_LIMIT_S,
+                               scene=scene)
     return {"ckpt": ckpt, "scenes": scenes, "episode": which, "success": r.success,
             "subtask_success": r.subtask_success, "failure": r.failure, "instances": r.instances, "steps": r.steps}
 
@@ -68,17 +69,12 @@ def training_jobs(data: Path) -> list[str]:
             and [j["instances"][r][0] for r in ("actor", "target")] == [CATEGORIES["actor"], CATEGORIES["target"]]]
 
 
-def scene_level(data: Path, key: str) -> str:
-    return str(_index(data)["jobs"][key]["level"])
-
-
-def training_scene(data: Path, key: str) -> tuple[Any, int]:
-    """A data set's episode's scene and placement seed, as its replay had them."""
-    from funcanon.datagen import Job, Settings, target_scene
-
+def training_scene(data: Path, key: str) -> tuple[Scene, int, str]:
+    """A data set's episode's scene, placement seed and level, as its replay had them."""
     index = _index(data)
     j = index["jobs"][key]
-    return target_scene(Settings.from_dict(index["settings"]), Job(j["task"], j["base"], j["level"], j["copy"]))
+    scene, seed = target_scene(Settings.from_dict(index["settings"]), Job(j["task"], j["base"], j["level"], j["copy"]))
+    return scene, seed, str(j["level"])
 
 
 def main() -> None:
