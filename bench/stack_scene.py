@@ -15,6 +15,7 @@ import argparse
 import json
 import sys
 import time
+from functools import cache
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -44,20 +45,22 @@ def episode(job: tuple[str, str, str]) -> dict[str, Any]:
         from funcanon.sim.tasks import run_episode
 
         e = run_episode("pour", "pose", int(which), "test", categories=CATEGORIES)
-        return {"ckpt": ckpt, "scenes": scenes, "episode": which, "success": e.success,
-                "subtask_success": e.subtask_success, "failure": None if e.success else "the expert's pour failed",
-                "instances": e.instances, "steps": []}
-    if scenes == "stack":
-        r = run_policy_episode(frozen_policy(Path(ckpt)), "pour", "pose", int(which), "test",
-                               categories=CATEGORIES, step_limit_s=STEP_LIMIT_S)
+        failure = None if e.success else "the expert's pour failed"
+        outcome: tuple[Any, ...] = (e.success, e.subtask_success, failure, e.instances, [])
     else:
-        scene, seed, level = training_scene(Path(scenes), which)
-        r = run_policy_episode(frozen_policy(Path(ckpt)), "pour", level, seed, "train", step_limit_s=STEP_LIMIT_S,
-                               scene=scene)
-    return {"ckpt": ckpt, "scenes": scenes, "episode": which, "success": r.success,
-            "subtask_success": r.subtask_success, "failure": r.failure, "instances": r.instances, "steps": r.steps}
+        if scenes == "stack":
+            r = run_policy_episode(frozen_policy(Path(ckpt)), "pour", "pose", int(which), "test",
+                                   categories=CATEGORIES, step_limit_s=STEP_LIMIT_S)
+        else:
+            scene, seed, level = training_scene(Path(scenes), which)
+            r = run_policy_episode(frozen_policy(Path(ckpt)), "pour", level, seed, "train",
+                                   step_limit_s=STEP_LIMIT_S, scene=scene)
+        outcome = (r.success, r.subtask_success, r.failure, r.instances, r.steps)
+    keys = ("success", "subtask_success", "failure", "instances", "steps")
+    return {"ckpt": ckpt, "scenes": scenes, "episode": which, **dict(zip(keys, outcome, strict=True))}
 
 
+@cache
 def _index(data: Path) -> dict[str, Any]:
     index: dict[str, Any] = json.loads((data / "index.json").read_text())
     return index
