@@ -2,7 +2,10 @@
 service sets up for the gateway (pose level, test split, the kettle and the cup named: their instance 0), run
 closed loop by `funcanon.policy.executor` with each checkpoint given, on episode seeds 0 to N-1, and by the scripted
 expert on the same scenes (whether they can be done at all); with `--data`, each checkpoint also on the data set's own
-kettle -> cup pours (the scenes it was trained on, placed as their replays were). It tells the policy's share of
+kettle -> cup pours (the scenes it was trained on, placed as their replays were), and on those scenes the executor
+fed each episode's own recorded chunks in place of a policy's: by time (the chunk that starts where the executor
+has got to in the recording) and by state (the chunk that starts at the recorded frame nearest the pose observed),
+which tells what a policy that had learnt its training episodes exactly would do. It tells the policy's share of
 the gateway's end-to-end result (bench/results/gateway.json) from the services'.
 
 Run: .venv/bin/python bench/stack_scene.py [--ckpt PATH ...] [--episodes 10] [--data DIR] [--workers 2]
@@ -20,6 +23,9 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import torch
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -27,12 +33,51 @@ from bench.common import mapped, repo_path  # noqa: E402
 from funcanon.bench import commit  # noqa: E402
 from funcanon.bench.tables import one_torch_thread  # noqa: E402
 from funcanon.datagen import Job, Settings, file_sha256, target_scene  # noqa: E402
-from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
+from funcanon.policy.config import DEFAULT_CKPT, PolicyConfig  # noqa: E402
+from funcanon.policy.dataset import verb_embedding  # noqa: E402
+from funcanon.policy.model import Observation  # noqa: E402
 from funcanon.sim.tasks import Scene  # noqa: E402
 
 CATEGORIES = {"actor": "kettle", "target": "cup"}
 STEP_LIMIT_S = 20.0  # the gateway's (services/gateway/settings.py)
 EXPERT = "scripted expert"
+RECORDED = ("recorded chunks by time", "recorded chunks by state")
+
+
+class RecordedChunks(torch.nn.Module):
+    """Stands in for the policy on one training episode: each chunk asked for is the episode's own, recorded one
+    (relative poses, gripper, progress) for the step whose verb is asked, taken as the data set's windows are
+    (`PolicyDataset.window`), from the frame the executor has reached (`by="time"`: n_action_steps more each call)
+    or from the recorded frame nearest the last pose observed (`by="state"`: position, and rot6d at 0.1 m)."""
+
+    def __init__(self, episode: Path, config: PolicyConfig, by: str) -> None:
+        super().__init__()
+        self.config, self.by = config, by
+        self._device = torch.nn.Parameter(torch.zeros(1), requires_grad=False)  # PolicyRunner reads its device
+        self.steps: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (verb embedding, relative, actions)
+        with np.load(episode) as z:
+            k = 0
+            while f"step{k}/meta" in z.files:
+                verb = json.loads(str(z[f"step{k}/meta"]))["verb"]
+                relative = z[f"step{k}/relative"]
+                actions = np.c_[relative, z[f"step{k}/gripper_closed"], z[f"step{k}/progress"]]
+                self.steps.append((verb_embedding(verb), relative, actions))
+                k += 1
+        self.calls = [0] * len(self.steps)
+
+    def sample(self, obs: Observation, generator: torch.Generator | None = None) -> torch.Tensor:
+        verb = obs.verb[0].numpy()
+        k = int(np.argmin([np.abs(v - verb).max() for v, _, _ in self.steps]))
+        _, relative, actions = self.steps[k]
+        if self.by == "time":
+            t = min(self.calls[k] * self.config.n_action_steps, len(relative) - 1)
+        else:
+            seen = obs.poses[0, -1].numpy()
+            t = int(np.argmin(np.linalg.norm(relative[:, :3] - seen[:3], axis=1)
+                              + 0.1 * np.linalg.norm(relative[:, 3:] - seen[3:], axis=1)))
+        self.calls[k] += 1
+        idx = np.clip(np.arange(t + 1, t + 1 + self.config.horizon), 0, len(relative) - 1)
+        return torch.as_tensor(actions[idx], dtype=torch.float32)[None]
 
 
 def episode(job: tuple[str, str, str]) -> dict[str, Any]:
@@ -47,6 +92,13 @@ def episode(job: tuple[str, str, str]) -> dict[str, Any]:
         e = run_episode("pour", "pose", int(which), "test", categories=CATEGORIES)
         failure = None if e.success else "the expert's pour failed"
         outcome: tuple[Any, ...] = (e.success, e.subtask_success, failure, e.instances, [])
+    elif ckpt in RECORDED:
+        scene, seed, level = training_scene(Path(scenes), which)
+        recorded = RecordedChunks(Path(scenes) / _index(Path(scenes))["jobs"][which]["file"], PolicyConfig(),
+                                  "time" if ckpt == RECORDED[0] else "state")
+        r = run_policy_episode(recorded, "pour", level, seed, "train",  # type: ignore[arg-type]
+                               step_limit_s=STEP_LIMIT_S, scene=scene)
+        outcome = (r.success, r.subtask_success, r.failure, r.instances, r.steps)
     else:
         if scenes == "stack":
             r = run_policy_episode(frozen_policy(Path(ckpt)), "pour", "pose", int(which), "test",
@@ -100,15 +152,16 @@ def main() -> None:
     jobs = [(c, "stack", str(s)) for c, _ in sources for s in range(args.episodes)]
     if args.data is not None:
         data = str(args.data.resolve())
-        sources += [(str(c), data) for c in ckpts]
-        jobs += [(str(c), data, k) for c in ckpts for k in training_jobs(args.data)]
+        sources += [(str(c), data) for c in [*ckpts, *RECORDED]]
+        jobs += [(str(c), data, k) for c in [*ckpts, *RECORDED] for k in training_jobs(args.data)]
     with get_context("spawn").Pool(args.workers, initializer=one_torch_thread) as pool:
         runs = mapped(pool, episode, jobs, "kettle -> cup episodes")
     rows = []
     for c, scenes in sources:
         mine = [r for r in runs if (r["ckpt"], r["scenes"]) == (c, scenes)]
-        rows.append({"checkpoint": c if c == EXPERT else repo_path(Path(c)),
-                     "sha256": None if c == EXPERT else file_sha256(Path(c)),
+        named = c == EXPERT or c in RECORDED
+        rows.append({"checkpoint": c if named else repo_path(Path(c)),
+                     "sha256": None if named else file_sha256(Path(c)),
                      "scenes": "stack" if scenes == "stack" else f"training ({repo_path(Path(scenes))})",
                      "episodes": len(mine), "successes": sum(r["success"] for r in mine),
                      "grasped": sum(r["subtask_success"][0] for r in mine),
@@ -120,7 +173,7 @@ def main() -> None:
            "code": commit(ROOT), "seconds": round(time.perf_counter() - t0, 1),
            "task": "pour water from the kettle into the cup", "categories": CATEGORIES,
            "step_limit_s": STEP_LIMIT_S, "command": command, "rows": rows,
-           "episodes": [{**r, "ckpt": r["ckpt"] if r["ckpt"] == EXPERT else repo_path(Path(r["ckpt"])),
+           "episodes": [{**r, "ckpt": r["ckpt"] if r["ckpt"] in (EXPERT, *RECORDED) else repo_path(Path(r["ckpt"])),
                          "scenes": r["scenes"] if r["scenes"] == "stack" else repo_path(Path(r["scenes"]))}
                         for r in runs]}
     results = ROOT / "bench" / "results"
