@@ -236,7 +236,7 @@ def datagen(
     monolithic: Annotated[bool, typer.Option(help="store each task as one trajectory (no AVO steps)")] = False,
     seed: Annotated[int, typer.Option(help="seed of the whole run")] = 0,
     aim: Annotated[int, typer.Option(min=0, help="replays again where a transferred pour missed, moved against "
-                                                 "the miss")] = 1,
+                                                 "the miss (and raised where it knocked its target)")] = 2,
     centre_mm: Annotated[float, typer.Option(min=0, help="... and where a pour that succeeded landed further than "
                                                          "this from the centre of the target's opening")] = 15.0,
     workers: Annotated[int, typer.Option(min=1, help="processes")] = 2,

@@ -65,8 +65,15 @@ TRANSFER_LEVELS = ("instance", "category")
 MESH_POINTS = 1024
 POURING = {TASK_VERBS['pour'], TASK_VERBS['water']}  # the verbs whose replay may be aimed again
 # 2: a kettle's pours start from the water task's demonstrations; 3: a missed pour is aimed again; 4: so is one that
-# landed off the centre of the opening
-FORMAT_VERSION = 4
+# landed off the centre of the opening; 5: one that knocked its receiving object is not kept, and is replayed again
+# raised by LIFT_M
+FORMAT_VERSION = 5
+# how far a kept demonstration may push its receiving object: the policy learns the actor's poses in that object's
+# frame, and where the object was knocked the frame moved under them (data format 4 kept such pours: README)
+STILL_M, STILL_DEG = 0.005, 5.0
+# how much higher a pour that knocked its target is replayed: a watering can's pour carried onto a kettle by the
+# frames brings the hand that holds the handle down onto a cup's rim (4 cm clears it: README)
+LIFT_M = 0.04
 
 
 @cache
@@ -87,13 +94,23 @@ class TransferResult:
     seconds: float
     demonstration: Demonstration = field(repr=False)
     replays: int = 1  # how many replays it took (more than one where a pour was aimed again)
-    shift: list[float] = field(default_factory=lambda: [0.0, 0.0])  # m: how far the kept replay moved the pour
+    shift: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # m: how far the kept replay moved the pour
     miss: list[float] | None = None  # m: where its liquid came down against the opening's centre (a pour; None else)
 
 
 def base_scene(task: str) -> Scene:
     """The task's base instances (its pose level), the only ones the expert runs on for the data set."""
     return Scene(task, {role: instance(*splits.choices(task, role, "pose", "train")[0]) for role in splits.roles(task)})
+
+
+def knocked(demo: Demonstration, scene: Scene) -> str | None:
+    """Why `demo` is not kept where it pushed or tipped the task's receiving object (a pour's target, a place's
+    receptacle) past STILL_M or STILL_DEG; None where that object stayed put."""
+    name = scene.name(splits.roles(scene.task)[-1])
+    moved, turned = demo.strayed(name)
+    if moved > STILL_M or turned > STILL_DEG:
+        return f"it knocked the {name} ({moved * 1000:.0f} mm, {turned:.0f} degrees)"
+    return None
 
 
 def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, seed: int, variant: str = "functional",
@@ -106,11 +123,12 @@ def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, 
     landed further than `centre_m` from the centre of the target's opening, it is replayed again up to `aim` times,
     the pouring step moved against the miss of the replay before: the open-loop counterpart of the expert's aim,
     which watches the stream (where the stream lands depends on the vessel, the tilt and the drop, which frames
-    alone do not carry). Of the replays that succeeded, the one that landed nearest the centre is kept."""
+    alone do not carry). A replay that knocked the receiving object is replayed raised by LIFT_M as well. Of the
+    replays that succeeded, the one that landed nearest the centre is kept."""
     t0 = time.perf_counter()
     role_of = {source_scene.name(r): r for r in source_scene.objects}
     steps = _source_steps(source, source_scene, role_of, target, variant)
-    shift, replays, kept = np.zeros(2), 0, None
+    shift, replays, kept = np.zeros(3), 0, None
     while True:
         replays += 1
         done, held, worst, demo, miss = _replay(steps, role_of, target, seed, variant, form, threshold, shift,
@@ -120,7 +138,8 @@ def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, 
             kept = (done, held, worst, demo, shift, miss, off)
         if miss is None or replays > aim or (done and off <= centre_m):
             break
-        shift = shift - miss
+        lift = LIFT_M if held and knocked(demo, target) is not None else 0.0
+        shift = shift + np.r_[-miss, lift]
     done, held, worst, demo, shift, miss, _ = kept
     metres = (lambda v: [round(float(x), 4) for x in v])  # noqa: E731
     return TransferResult(done, [held, done], round(worst, 4), round(time.perf_counter() - t0, 2), demo, replays,
@@ -150,7 +169,7 @@ def _source_steps(source: Demonstration, source_scene: Scene, role_of: dict[str,
 def _replay(steps: list[StepTrajectory], role_of: dict[str, str], target: Scene, seed: int, variant: str, form: str,
             threshold: float, shift: np.ndarray, hz: float, release: bool
             ) -> tuple[bool, bool, float, Demonstration, np.ndarray | None]:
-    """One open-loop replay of `steps` on `target` (the pouring steps moved by `shift`, m, in the horizontal).
+    """One open-loop replay of `steps` on `target` (the pouring steps moved by `shift`, m: x, y and up).
     Returns success, whether every grasp held, the largest IK residual, the recorded demonstration, and for a
     pour that held, where the liquid that left the vessel came down against the centre of the target's opening
     (mean, m; None otherwise)."""
@@ -164,7 +183,7 @@ def _replay(steps: list[StepTrajectory], role_of: dict[str, str], target: Scene,
             o_frame = _frame(obj, st.verb, "passive", variant)
             o_world = matrix(*world.pose(obj.category)) @ o_frame.matrix
             a_frame, k0 = _frame(actor, st.verb, "active", variant), approach_end(st)
-            move = shift if st.verb in POURING else np.zeros(2)
+            move = shift if st.verb in POURING else np.zeros(3)
             # the freedoms a transfer has: the turn of a symmetric object, the flip of a parallel gripper
             options = [(t, f) for t in free_turns(st, o_frame.symmetric, form) for f in gripper_flips(st.actor)]
             args = (world, st, actor, a_frame, o_world, o_frame, form)
@@ -181,7 +200,7 @@ def _replay(steps: list[StepTrajectory], role_of: dict[str, str], target: Scene,
         if held:  # the demonstration's last command (a place lets go after its step ends)
             world.command_gripper(release)
         world.step(240)  # released objects come to rest, the last of the stream lands
-        done = held and succeeded(world, target, threshold)
+        done = held and succeeded(world, target, threshold) and knocked(demo, target) is None
         if held and target.task in ("pour", "water"):
             miss = _landing_miss(world, target)
     return bool(done), held, worst, demo, miss
@@ -203,10 +222,10 @@ def _step_targets(world: World, st: StepTrajectory, actor: ProceduralObject | No
                   shift: np.ndarray) -> np.ndarray:
     """TCP targets that carry a step onto the target object at `o_world`, through the grasp as it is now,
     turned by `turn` about a symmetric object, flipped by `angle` about the gripper's approach axis and moved by
-    `shift` (m, horizontal)."""
+    `shift` (m: x, y and up)."""
     grasp = None if actor is None else grasp_transform(world, actor.category)
     tcp = flip(end_effector(transfer(st, o_world, o_frame.symmetric, form, turn), st.actor, a_frame, grasp), angle)
-    tcp[:, :2, 3] += shift
+    tcp[:, :3, 3] += shift
     return tcp
 
 
@@ -300,7 +319,7 @@ class Settings:
     monolithic: bool
     seed: int
     form: str = "frame"
-    aim: int = 1  # replays again where a pour missed, aimed against the miss (`transfer_episode`)
+    aim: int = 2  # replays again where a pour missed, aimed against the miss (`transfer_episode`)
     centre_m: float = 0.015  # ... or where it landed further than this from the centre of the target's opening
 
     def as_dict(self) -> dict[str, Any]:
@@ -340,7 +359,7 @@ def source_demo(settings: Settings, out: Path, task: str, base: int) -> Demonstr
         except (OSError, ValueError, KeyError):
             pass  # a partial file: record it again (the expert is deterministic for its seed)
     r = run_episode(task, "pose", _seed(settings, Job(task, base, "pose", 0), 0), split="train", demo=True)
-    if not r.success or r.demonstration is None:
+    if not r.success or r.demonstration is None or knocked(r.demonstration, base_scene(task)) is not None:
         failed.parent.mkdir(parents=True, exist_ok=True)
         failed.touch()
         return None
@@ -379,7 +398,8 @@ def run_job(settings: Settings, job: Job, out: Path) -> dict[str, Any]:
     entry.update(success=ok, subtask_success=sub, seconds=round(time.perf_counter() - t0, 2),
                  instances={role: [o.category, o.seed] for role, o in scene.objects.items()})
     if not ok:
-        return {**entry, "reason": "the replay failed", "file": None}
+        return {**entry, "reason": f"the replay failed: {knocked(result_demo, scene) or 'the task was not done'}",
+                "file": None}
     path = out / "episodes" / f"{job.key}.npz"
     entry["file"] = str(path.relative_to(out))
     entry["sha256"] = write_npz(path, episode_arrays(result_demo, scene, settings.frames, settings.monolithic))

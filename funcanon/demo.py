@@ -33,6 +33,14 @@ class Demonstration:
     def object_poses(self, name: str) -> np.ndarray:
         return np.asarray(self.objects[name])
 
+    def strayed(self, name: str) -> tuple[float, float]:
+        """How far object `name` strayed from its first recorded pose over the demonstration: the largest distance
+        (m) and the largest turn (degrees)."""
+        poses = self.object_poses(name)
+        moved = np.linalg.norm(poses[:, :3] - poses[0, :3], axis=1).max()
+        cos_half = np.clip(np.abs(poses[:, 3:] @ poses[0, 3:]), 0.0, 1.0).min()
+        return float(moved), float(np.degrees(2.0 * np.arccos(cos_half)))
+
     def save(self, path: str | Path) -> Path:
         """One compressed npz file per demonstration."""
         path = Path(path)

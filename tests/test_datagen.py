@@ -3,6 +3,7 @@ what is corrupt."""
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import subprocess
@@ -11,13 +12,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from funcanon.datagen import (
+    LIFT_M,
     Job,
     Settings,
     base_scene,
     episode_arrays,
     generate,
+    knocked,
     source_task,
     summary,
     target_scene,
@@ -49,6 +53,18 @@ def test_a_failed_replay_is_reported_as_failed(put_in_demo) -> None:  # type: ig
     assert not r.success and r.subtask_success == [False, False]
 
 
+def test_a_demonstration_that_knocks_its_receiving_object_is_not_kept(put_in_demo) -> None:  # type: ignore[no-untyped-def]
+    scene = base_scene("put_in")
+    assert knocked(put_in_demo, scene) is None  # the expert's put_in leaves the bowl where it stood
+    pushed = copy.deepcopy(put_in_demo)
+    frames = pushed.objects["bowl"]
+    for k in range(len(frames) // 2, len(frames)):  # pushed 2 cm and tipped 20 degrees half way through
+        turn = Rotation.from_euler("x", 20, degrees=True) * Rotation.from_quat(frames[k][3:])
+        frames[k] = np.r_[frames[k][:3] + np.array([0.02, 0.0, 0.0]), turn.as_quat()]
+    assert pushed.strayed("bowl") == pytest.approx((0.02, 20.0), abs=1e-3)
+    assert knocked(pushed, scene) == "it knocked the bowl (20 mm, 20 degrees)"
+
+
 @pytest.fixture(scope="module")
 def water_demo():  # type: ignore[no-untyped-def]
     r = run_episode("water", "pose", 1000, split="train", demo=True)
@@ -63,7 +79,7 @@ def test_a_kettles_pour_starts_from_the_watering_cans_demonstration(water_demo) 
     assert source_task("water", sample_scene("water", "category", "train", np.random.default_rng(0))) == "water"
     r = transfer_episode(water_demo, base_scene("water"), kettle_pour, 101, "functional", aim=2)
     assert r.success and r.subtask_success == [True, True] and r.replays == 1  # it landed: no centre asked, no aim
-    assert r.miss is not None and r.shift == [0.0, 0.0]
+    assert r.miss is not None and r.shift == [0.0, 0.0, 0.0]
     steps = episode_arrays(r.demonstration, kettle_pour, "functional")
     assert [json.loads(str(steps[f"step{k}/meta"]))["verb"] for k in (0, 1)] == ["grasp", "pour"]
     assert json.loads(str(steps["step1/meta"]))["actor"] == "kettle"
@@ -71,13 +87,16 @@ def test_a_kettles_pour_starts_from_the_watering_cans_demonstration(water_demo) 
 
 def test_a_pour_is_aimed_again_towards_the_centre_of_the_opening(water_demo) -> None:  # type: ignore[no-untyped-def]
     # a cup is narrower than the plant pot the watering can poured into: the frames alone put the stream off its
-    # centre (5.3 cm here, beside the cup altogether on another machine, whose physics rounds differently)
+    # centre (5.4 cm here, beside the cup altogether on another machine, whose physics rounds differently), and the
+    # hand that holds the kettle's handle comes down onto the cup's rim and tips it over
     cup = Scene("pour", {"actor": instance("kettle", 0), "target": instance("cup", 0)})
     once = transfer_episode(water_demo, base_scene("water"), cup, 0, "functional", aim=0)
-    assert once.replays == 1 and once.shift == [0.0, 0.0] and once.miss is not None and np.hypot(*once.miss) > 0.02
+    assert once.replays == 1 and once.shift == [0.0, 0.0, 0.0] and once.miss is not None and np.hypot(*once.miss) > 0.02
+    assert not once.success and knocked(once.demonstration, cup) is not None
     aimed = transfer_episode(water_demo, base_scene("water"), cup, 0, "functional", aim=2, centre_m=0.01)
-    assert aimed.success and aimed.replays > 1 and np.hypot(*aimed.shift) > 0.01
-    assert aimed.miss is not None and np.hypot(*aimed.miss) < np.hypot(*once.miss) / 2  # 0.5 cm from the centre here
+    assert aimed.success and aimed.replays > 1 and np.hypot(*aimed.shift[:2]) > 0.01
+    assert aimed.shift[2] == pytest.approx(LIFT_M) and knocked(aimed.demonstration, cup) is None  # raised clear
+    assert aimed.miss is not None and np.hypot(*aimed.miss) < np.hypot(*once.miss) / 2
 
 
 def test_monolithic_keeps_the_task_as_one_step(put_in_demo) -> None:  # type: ignore[no-untyped-def]
