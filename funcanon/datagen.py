@@ -55,6 +55,7 @@ from funcanon.transfer import (
     matrices,
     matrix,
     object_frame,
+    observed_frame,
     rot6d,
     surface_cloud,
     to_pose7,
@@ -66,8 +67,8 @@ MESH_POINTS = 1024
 POURING = {TASK_VERBS['pour'], TASK_VERBS['water']}  # the verbs whose replay may be aimed again
 # 2: a kettle's pours start from the water task's demonstrations; 3: a missed pour is aimed again; 4: so is one that
 # landed off the centre of the opening; 5: one that knocked its receiving object is not kept, and is replayed again
-# raised by LIFT_M
-FORMAT_VERSION = 5
+# raised by LIFT_M; 6: relative poses in a symmetric object's frame at world heading 0 (`observed_frame`)
+FORMAT_VERSION = 6
 # how far a kept demonstration may push its receiving object: the policy learns the actor's poses in that object's
 # frame, and where the object was knocked the frame moved under them (data format 4 kept such pours: README)
 STILL_M, STILL_DEG = 0.005, 5.0
@@ -231,7 +232,8 @@ def _step_targets(world: World, st: StepTrajectory, actor: ProceduralObject | No
 
 def episode_arrays(demo: Demonstration, scene: Scene, variant: str, monolithic: bool = False) -> dict[str, np.ndarray]:
     """A validated demonstration as the data set stores it: per AVO step (or, `monolithic`, the whole task as
-    one step of the gripper in the task's last object's frame) the actor's frame in the object's frame."""
+    one step of the gripper in the task's last object's frame) the actor's frame in the object's frame, as the policy
+    reads it (`observed_frame`: a symmetric object's at world heading 0)."""
     by_name = {o.category: o for o in scene.objects.values()}
     segs = segment(demo)
     if monolithic:
@@ -244,13 +246,16 @@ def episode_arrays(demo: Demonstration, scene: Scene, variant: str, monolithic: 
     for k, (verb, a, o, start, end) in enumerate(cuts):
         sl = slice(start, end + 1)
         actor = None if a == GRIPPER else by_name[a]
+        o_frame = _frame(by_name[o], verb, "passive", variant)
         st = express(verb, a, o, ee[sl], None if actor is None else demo.object_poses(a)[sl], demo.object_poses(o)[sl],
-                     _frame(actor, verb, "active", variant), _frame(by_name[o], verb, "passive", variant), closed[sl])
+                     _frame(actor, verb, "active", variant), o_frame, closed[sl])
+        seen = [observed_frame(m @ o_frame.matrix, o_frame.symmetric) for m in matrices(demo.object_poses(o)[sl])]
+        relative = np.linalg.inv(np.stack(seen)) @ st.actor_world
         meta = {"verb": verb, "actor": a, "object": o,
                 "actor_category": a if actor is None else actor.category, "object_category": by_name[o].category,
                 "actor_mesh_sha256": None if actor is None else mesh_sha256(actor.mesh),
                 "object_mesh_sha256": mesh_sha256(by_name[o].mesh)}
-        out.update({f"step{k}/relative": rot6d(st.relative), f"step{k}/actor_world": to_pose7(st.actor_world),
+        out.update({f"step{k}/relative": rot6d(relative), f"step{k}/actor_world": to_pose7(st.actor_world),
                     f"step{k}/object_world": to_pose7(matrices(demo.object_poses(o)[sl])), f"step{k}/ee": ee[sl],
                     f"step{k}/gripper": opening[sl], f"step{k}/gripper_closed": closed[sl],
                     f"step{k}/progress": st.progress, f"step{k}/meta": np.asarray(json.dumps(meta))})

@@ -105,6 +105,13 @@ def with_yaw(m: np.ndarray, yaw: float) -> np.ndarray:
     return out
 
 
+def observed_frame(object_world: np.ndarray, symmetric: bool) -> np.ndarray:
+    """An object's frame in the world (4x4) as the policy reads poses in it: one whose yaw is free (a cup's
+    opening) at heading 0, for its yaw is no property of the object and the same pour should read the same however
+    the cup stands; any other as it is."""
+    return with_yaw(object_world, 0.0) if symmetric else object_world
+
+
 @dataclass
 class StepTrajectory:
     """One demonstration step in its frames: the actor's frame in the object's frame over time, the same in the

@@ -20,6 +20,7 @@ from funcanon.datagen import (
     Settings,
     base_scene,
     episode_arrays,
+    frame_of,
     generate,
     knocked,
     source_task,
@@ -28,6 +29,7 @@ from funcanon.datagen import (
     transfer_episode,
 )
 from funcanon.sim.tasks import Scene, instance, run_episode, sample_scene
+from funcanon.transfer import matrix
 
 
 @pytest.fixture(scope="module")
@@ -63,6 +65,24 @@ def test_a_demonstration_that_knocks_its_receiving_object_is_not_kept(put_in_dem
         frames[k] = np.r_[frames[k][:3] + np.array([0.02, 0.0, 0.0]), turn.as_quat()]
     assert pushed.strayed("bowl") == pytest.approx((0.02, 20.0), abs=1e-3)
     assert knocked(pushed, scene) == "it knocked the bowl (20 mm, 20 degrees)"
+
+
+def test_the_data_reads_a_bowl_the_same_however_it_stands(put_in_demo) -> None:  # type: ignore[no-untyped-def]
+    scene = base_scene("put_in")
+    turned = copy.deepcopy(put_in_demo)  # the bowl turned 1 rad about its opening's axis: no other bowl to a policy
+    frame, turn = frame_of("bowl", scene.objects["receptacle"].seed, "place", "passive", "functional"), np.eye(4)
+    turn[:3, :3] = Rotation.from_euler("z", 1.0).as_matrix()
+    bodies = []
+    for pose in turned.objects["bowl"]:
+        body = matrix(pose[:3], pose[3:])
+        axis = np.eye(4)
+        axis[:3, 3] = (body @ frame.matrix)[:3, 3]
+        moved = axis @ turn @ np.linalg.inv(axis) @ body
+        bodies.append(np.r_[moved[:3, 3], Rotation.from_matrix(moved[:3, :3]).as_quat()])
+    turned.objects["bowl"] = bodies
+    a, b = episode_arrays(put_in_demo, scene, "functional"), episode_arrays(turned, scene, "functional")
+    assert np.allclose(a["step1/relative"], b["step1/relative"], atol=1e-6)  # the place, in the bowl's frame
+    assert not np.allclose(a["step1/object_world"], b["step1/object_world"])
 
 
 @pytest.fixture(scope="module")

@@ -128,3 +128,22 @@ def test_the_observer_keeps_poses_one_frame_apart_as_the_policy_learnt() -> None
         follow(w, targets, np.zeros(8, bool), on_frame=lambda: (calls.append(1), observer()))
         step = np.linalg.norm(observer.poses()[1, :3] - observer.poses()[0, :3])
     assert len(calls) == 8 and 0.004 < step < 0.02, step  # one frame's 1 cm, not the chunk's 8
+
+
+def test_the_observer_reads_a_symmetric_frame_as_a_format_6_policy_learnt() -> None:
+    """A checkpoint trained on data format 6 reads a can's (symmetric) frame at world heading 0: the gripper's
+    pose in it is the same however the can was turned; one of an older format reads it at the can's own yaw."""
+    from funcanon.objects import make_object
+    from funcanon.policy.executor import StepObserver, Trackers
+    from funcanon.sim.world import World
+
+    seen: dict[tuple[float, bool], np.ndarray] = {}
+    for yaw in (0.0, 2.0):
+        with World(seed=0) as w:
+            w.add_object("can", make_object("can", 1), (0.1, 0.1), yaw=yaw)
+            w.step(60)
+            trackers = Trackers(w, ["can"], "ground_truth", 0.0, 0.0, 0, {})
+            for free in (False, True):
+                seen[yaw, free] = StepObserver(w, trackers, "can", np.eye(4), None, None, 2, free).poses()[-1]
+    assert np.allclose(seen[0.0, True], seen[2.0, True], atol=2e-3)
+    assert not np.allclose(seen[0.0, False], seen[2.0, False], atol=2e-3)

@@ -3,6 +3,7 @@ checkpoints (resume, determinism, refusals)."""
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -12,7 +13,7 @@ import pytest
 import torch
 
 from funcanon.policy.config import ACTION_DIM, PolicyConfig
-from funcanon.policy.dataset import PolicyDataset, Step, load_steps, perturb
+from funcanon.policy.dataset import PolicyDataset, Step, load_steps, perturb, symmetric_yaw
 from funcanon.policy.encoders import PointCloudEncoder, ball_query, farthest_point_sample
 from funcanon.policy.model import FuncDiffuser, Normalizer, Observation
 from funcanon.policy.train import FORMAT, CheckpointError, fit_normalizers, frozen_policy, load_policy
@@ -206,6 +207,14 @@ def test_training_is_deterministic_and_resumes_to_the_same_weights(tiny_data: Pa
     assert (tmp_path / "a" / "loss.png").stat().st_size > 1000
     model = load_policy(straight)
     assert model.config.down_dims == SMALL.down_dims
+    assert model.config.symmetric_yaw == "world"  # the data set is of format 6: a bowl's frame at world heading 0
+
+
+def test_the_checkpoint_reads_symmetric_frames_as_its_data_did(tmp_path: Path) -> None:
+    for version, reading in ((5, "body"), (6, "world")):
+        (tmp_path / "index.json").write_text(json.dumps({"settings": {"format_version": version}, "jobs": {}}))
+        assert symmetric_yaw(tmp_path) == reading
+    assert PolicyConfig.from_dict({}).symmetric_yaw == "body"  # a checkpoint from before the setting
 
 
 def test_a_frozen_policy_is_made_once_per_version_of_its_checkpoint(tiny_data: Path, tmp_path: Path) -> None:

@@ -20,6 +20,7 @@ from funcanon.transfer import (
     held_poses,
     matrix,
     object_frame,
+    observed_frame,
     rot6d,
     to_pose7,
     transfer,
@@ -74,6 +75,14 @@ def test_symmetric_frames_keep_the_source_heading_and_may_turn() -> None:
     assert np.isclose(np.linalg.norm(d0), np.linalg.norm(d1)) and abs(float(d0 @ d1)) < 1e-9
     assert free_turns(st, True)[0] == 0.0 and len(free_turns(st, True)) == 12
     assert free_turns(st, False) == [0.0] and free_turns(st, True, form="translation") == [0.0]
+
+
+def test_the_policy_reads_a_symmetric_frame_at_world_heading_zero() -> None:
+    frames = [matrix(np.array([0.1, -0.2, 0.05]), Rotation.from_euler("z", yaw).as_quat()) for yaw in (0.3, -2.0)]
+    seen = [observed_frame(f, symmetric=True) for f in frames]
+    assert np.allclose(seen[0], seen[1]) and np.allclose(seen[0][:3, :3], np.eye(3))  # however the cup stands
+    assert np.allclose(seen[0][:3, 3], [0.1, -0.2, 0.05])
+    assert np.allclose(observed_frame(frames[1], symmetric=False), frames[1])  # a mug's yaw is its handle's
 
 
 def test_a_parallel_gripper_may_flip() -> None:

@@ -8,6 +8,7 @@ import json
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -53,6 +54,21 @@ def verb_embedding(verb: str) -> np.ndarray:
     return embed([verb])[0]
 
 
+def read_index(data: Path) -> dict[str, Any]:
+    """A data set's index.json."""
+    index_path = data / "index.json"
+    if not index_path.exists():
+        raise DataError(f"{data} is not a data set: no index.json (make one with `funcanon datagen`)")
+    index: dict[str, Any] = json.loads(index_path.read_text())
+    return index
+
+
+def symmetric_yaw(data: Path) -> str:
+    """How a data set's poses read a symmetric object's frame (PolicyConfig.symmetric_yaw): at world heading 0
+    from data format 6 on, at the object's own yaw before."""
+    return "world" if read_index(data).get("settings", {}).get("format_version", 0) >= 6 else "body"
+
+
 @dataclass
 class Step:
     verb: str
@@ -64,10 +80,7 @@ class Step:
 
 def load_steps(data: Path, n_points: int) -> list[Step]:
     """Every AVO step of every validated episode of a data set."""
-    index_path = data / "index.json"
-    if not index_path.exists():
-        raise DataError(f"{data} is not a data set: no index.json (make one with `funcanon datagen`)")
-    index = json.loads(index_path.read_text())
+    index = read_index(data)
     meshes: dict[str, dict[str, np.ndarray]] = {}
 
     def mesh(sha: str) -> dict[str, np.ndarray]:

@@ -28,7 +28,7 @@ from funcanon.sim.replay import follow, grasp_transform
 from funcanon.sim.tasks import Scene, build_world, sample_scene, shortfall, succeeded
 from funcanon.sim.tracking import DepthTracker, GroundTruthTracker, PoseTracker
 from funcanon.sim.world import World
-from funcanon.transfer import matrix
+from funcanon.transfer import matrix, observed_frame
 
 INSTRUCTIONS = {"put_in": "put the {object} in the {receptacle}",
                 "pour": "pour water from the {actor} into the {target}",
@@ -89,9 +89,10 @@ class StepObserver:
     data's rate (once per carried-out pose, 10 Hz): the policy learnt from consecutive frames of that rate."""
 
     def __init__(self, world: World, trackers: Trackers, obj: str, o_frame: np.ndarray, actor: str | None,
-                 a_frame: np.ndarray | None, horizon: int) -> None:
+                 a_frame: np.ndarray | None, horizon: int, free_yaw: bool = False) -> None:
         self.world, self.trackers = world, trackers
         self.obj, self.o_frame, self.actor, self.a_frame = obj, o_frame, actor, a_frame
+        self.free_yaw = free_yaw  # the object's frame read at world heading 0 (`observed_frame`)
         self.history: deque[np.ndarray] = deque(maxlen=horizon)
         self.object_world = np.eye(4)
         self()
@@ -99,7 +100,7 @@ class StepObserver:
     def __call__(self) -> None:
         """Observe once: the object's frame from its tracker, the actor's (the gripper's TCP, or the held object's
         frame from its tracker)."""
-        self.object_world = self.trackers.pose(self.obj) @ self.o_frame
+        self.object_world = observed_frame(self.trackers.pose(self.obj) @ self.o_frame, self.free_yaw)
         if self.actor is None or self.a_frame is None:
             actor_world = matrix(*self.world.ee_pose())
         else:
@@ -173,7 +174,8 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
             a_cloud = gripper_cloud(cfg.n_points) if a_perc is None else a_perc.cloud
             observer = StepObserver(world, trackers, obj.category, o_perc.frame.matrix,
                                     None if actor is None else actor.category,
-                                    None if a_perc is None else a_perc.frame.matrix, cfg.obs_horizon)
+                                    None if a_perc is None else a_perc.frame.matrix, cfg.obs_horizon,
+                                    cfg.symmetric_yaw == "world" and o_perc.frame.symmetric)
             start, chunks = world.steps, 0
             follower = ChunkFollower(cfg.n_action_steps)
             while not follower.done and (world.steps - start) * world.time_step < step_limit_s:

@@ -8,6 +8,7 @@ import json
 import os
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,7 @@ from diffusers.optimization import get_cosine_schedule_with_warmup
 from diffusers.training_utils import EMAModel
 
 from funcanon.policy.config import PolicyConfig
-from funcanon.policy.dataset import PolicyDataset, as_observation, load_steps
+from funcanon.policy.dataset import PolicyDataset, as_observation, load_steps, symmetric_yaw
 from funcanon.policy.model import FuncDiffuser
 
 FORMAT = "funcanon-policy-2"  # 2: ReLU in the set abstraction (same shapes as 1, other activations)
@@ -52,7 +53,7 @@ def train(data: Path, out: Path, steps: int = 4000, seed: int = 0, config: Polic
           progress: Callable[[int, int, float], None] | None = None) -> Path:
     """Train on a data set; writes `out/checkpoint.pt` (resumable), `out/model.pt` (EMA weights, config,
     normalisers), `out/loss.png` and `out/train.json`. Returns the path of model.pt."""
-    config = config or PolicyConfig()
+    config = replace(config or PolicyConfig(), symmetric_yaw=symmetric_yaw(data))
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
