@@ -34,7 +34,7 @@ from funcanon.bench import commit  # noqa: E402
 from funcanon.bench.tables import one_torch_thread  # noqa: E402
 from funcanon.datagen import Job, Settings, file_sha256, target_scene  # noqa: E402
 from funcanon.policy.config import DEFAULT_CKPT, PolicyConfig  # noqa: E402
-from funcanon.policy.dataset import verb_embedding  # noqa: E402
+from funcanon.policy.dataset import symmetric_yaw, verb_embedding  # noqa: E402
 from funcanon.policy.model import Observation  # noqa: E402
 from funcanon.sim.tasks import Scene  # noqa: E402
 
@@ -94,7 +94,8 @@ def episode(job: tuple[str, str, str]) -> dict[str, Any]:
         outcome: tuple[Any, ...] = (e.success, e.subtask_success, failure, e.instances, [])
     elif ckpt in RECORDED:
         scene, seed, level = training_scene(Path(scenes), which)
-        recorded = RecordedChunks(Path(scenes) / _index(Path(scenes))["jobs"][which]["file"], PolicyConfig(),
+        config = PolicyConfig(symmetric_yaw=symmetric_yaw(Path(scenes)))  # the frames the data's poses are in
+        recorded = RecordedChunks(Path(scenes) / _index(Path(scenes))["jobs"][which]["file"], config,
                                   "time" if ckpt == RECORDED[0] else "state")
         r = run_policy_episode(recorded, "pour", level, seed, "train",  # type: ignore[arg-type]
                                step_limit_s=STEP_LIMIT_S, scene=scene)
