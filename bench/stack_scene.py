@@ -34,7 +34,14 @@ from funcanon.bench import commit  # noqa: E402
 from funcanon.bench.tables import one_torch_thread  # noqa: E402
 from funcanon.datagen import Job, Settings, file_sha256, target_scene  # noqa: E402
 from funcanon.policy.config import DEFAULT_CKPT, PolicyConfig  # noqa: E402
-from funcanon.policy.dataset import symmetric_yaw, verb_embedding  # noqa: E402
+from funcanon.policy.dataset import (  # noqa: E402
+    PolicyDataset,
+    Step,
+    episode_steps,
+    read_index,
+    symmetric_yaw,
+    verb_embedding,
+)
 from funcanon.policy.model import Observation  # noqa: E402
 from funcanon.sim.tasks import Scene  # noqa: E402
 
@@ -54,21 +61,17 @@ class RecordedChunks(torch.nn.Module):
         super().__init__()
         self.config, self.by = config, by
         self._device = torch.nn.Parameter(torch.zeros(1), requires_grad=False)  # PolicyRunner reads its device
-        self.steps: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (verb embedding, relative, actions)
-        with np.load(episode) as z:
-            k = 0
-            while f"step{k}/meta" in z.files:
-                verb = json.loads(str(z[f"step{k}/meta"]))["verb"]
-                relative = z[f"step{k}/relative"]
-                actions = np.c_[relative, z[f"step{k}/gripper_closed"], z[f"step{k}/progress"]]
-                self.steps.append((verb_embedding(verb), relative, actions))
-                k += 1
-        self.calls = [0] * len(self.steps)
+        none = np.zeros((0, 4), np.float32)  # the clouds: the recording does not need them
+        steps = [Step(meta["verb"], relative, channels, none, none)
+                 for meta, relative, channels in episode_steps(episode)]
+        self.windows = PolicyDataset(steps, config, augment=False)
+        self.verbs = [verb_embedding(s.verb) for s in steps]
+        self.calls = [0] * len(steps)
 
     def sample(self, obs: Observation, generator: torch.Generator | None = None) -> torch.Tensor:
         verb = obs.verb[0].numpy()
-        k = int(np.argmin([np.abs(v - verb).max() for v, _, _ in self.steps]))
-        _, relative, actions = self.steps[k]
+        k = int(np.argmin([np.abs(v - verb).max() for v in self.verbs]))
+        relative = self.windows.steps[k].relative
         if self.by == "time":
             t = min(self.calls[k] * self.config.n_action_steps, len(relative) - 1)
         else:
@@ -76,8 +79,7 @@ class RecordedChunks(torch.nn.Module):
             t = int(np.argmin(np.linalg.norm(relative[:, :3] - seen[:3], axis=1)
                               + 0.1 * np.linalg.norm(relative[:, 3:] - seen[3:], axis=1)))
         self.calls[k] += 1
-        idx = np.clip(np.arange(t + 1, t + 1 + self.config.horizon), 0, len(relative) - 1)
-        return torch.as_tensor(actions[idx], dtype=torch.float32)[None]
+        return torch.as_tensor(self.windows.window(k, t)[1], dtype=torch.float32)[None]
 
 
 def episode(job: tuple[str, str, str]) -> dict[str, Any]:
@@ -113,10 +115,7 @@ def episode(job: tuple[str, str, str]) -> dict[str, Any]:
     return {"ckpt": ckpt, "scenes": scenes, "episode": which, **dict(zip(keys, outcome, strict=True))}
 
 
-@cache
-def _index(data: Path) -> dict[str, Any]:
-    index: dict[str, Any] = json.loads((data / "index.json").read_text())
-    return index
+_index = cache(read_index)  # read once per process: every episode looks its job up
 
 
 def training_jobs(data: Path) -> list[str]:

@@ -78,6 +78,19 @@ class Step:
     object_cloud: np.ndarray  # (n, 4)
 
 
+def episode_steps(path: Path) -> list[tuple[dict[str, Any], np.ndarray, np.ndarray]]:
+    """The AVO steps of one episode file, in order: (meta, relative poses (T, 9), gripper and progress (T, 2))."""
+    out = []
+    with np.load(path) as z:
+        k = 0
+        while f"step{k}/meta" in z.files:
+            channels = np.c_[z[f"step{k}/gripper_closed"].astype(np.float32), z[f"step{k}/progress"]]
+            out.append((json.loads(str(z[f"step{k}/meta"])), z[f"step{k}/relative"].astype(np.float32),
+                        channels.astype(np.float32)))
+            k += 1
+    return out
+
+
 def load_steps(data: Path, n_points: int) -> list[Step]:
     """Every AVO step of every validated episode of a data set."""
     index = read_index(data)
@@ -104,16 +117,11 @@ def load_steps(data: Path, n_points: int) -> list[Step]:
     for entry in index["jobs"].values():
         if not entry.get("file"):
             continue
-        with np.load(data / entry["file"]) as z:
-            k = 0
-            while f"step{k}/meta" in z.files:
-                meta = json.loads(str(z[f"step{k}/meta"]))
-                verb = meta["verb"]
-                actor = None if meta["actor"] == GRIPPER else meta["actor_mesh_sha256"]
-                channels = np.c_[z[f"step{k}/gripper_closed"].astype(np.float32), z[f"step{k}/progress"]]
-                steps.append(Step(verb, z[f"step{k}/relative"].astype(np.float32), channels.astype(np.float32),
-                                  cloud(actor, verb, "active"), cloud(meta["object_mesh_sha256"], verb, "passive")))
-                k += 1
+        for meta, relative, channels in episode_steps(data / entry["file"]):
+            verb = meta["verb"]
+            actor = None if meta["actor"] == GRIPPER else meta["actor_mesh_sha256"]
+            steps.append(Step(verb, relative, channels, cloud(actor, verb, "active"),
+                              cloud(meta["object_mesh_sha256"], verb, "passive")))
     if not steps:
         raise DataError(f"{data} holds no validated episode to train on")
     return steps
