@@ -67,8 +67,9 @@ MESH_POINTS = 1024
 POURING = {TASK_VERBS['pour'], TASK_VERBS['water']}  # the verbs whose replay may be aimed again
 # 2: a kettle's pours start from the water task's demonstrations; 3: a missed pour is aimed again; 4: so is one that
 # landed off the centre of the opening; 5: one that knocked its receiving object is not kept, and is replayed again
-# raised by LIFT_M; 6: relative poses in a symmetric object's frame at world heading 0 (`observed_frame`)
-FORMAT_VERSION = 6
+# raised by LIFT_M; 6: relative poses in a symmetric object's frame at world heading 0 (`observed_frame`); 7: the
+# expert grasps a round object facing along the direction from the robot's base, not at its body's random yaw
+FORMAT_VERSION = 7
 # how far a kept demonstration may push its receiving object: the policy learns the actor's poses in that object's
 # frame, and where the object was knocked the frame moved under them (data format 4 kept such pours: README)
 STILL_M, STILL_DEG = 0.005, 5.0

@@ -18,7 +18,7 @@ import trimesh
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from funcanon.geometry import wrap
+from funcanon.geometry import principal_heading, wrap
 from funcanon.objects.families import ProceduralObject
 from funcanon.sim.cavity import Cavity
 from funcanon.sim.world import DOWN, ROBOT_BASE, World
@@ -34,15 +34,22 @@ def world_points(world: World, name: str, local: np.ndarray) -> np.ndarray:
     return Rotation.from_quat(quat).apply(local) + pos
 
 
-def _top_down(world: World, name: str, closing_local: np.ndarray) -> Rotation:
+def top_down(world: World, name: str, closing_local: np.ndarray | None) -> Rotation:
     """The gripper pointing down with its fingers closing along a horizontal direction of the object, turned by
-    a half turn if that is nearer the direction from the robot's base (the fingers are symmetric)."""
+    a half turn if that is nearer the direction from the robot's base (the fingers are symmetric). With no
+    direction (a round footprint) the hand faces along the direction from the robot's base: the grasp then
+    depends on where the object stands, not on its yaw, which nothing on a round object shows."""
     pos, quat = world.pose(name)
+    radial = float(np.arctan2(pos[1] - ROBOT_BASE[1], pos[0] - ROBOT_BASE[0]))
+    if closing_local is None:
+        return Rotation.from_euler("z", radial) * DOWN
     closing = Rotation.from_quat(quat).apply(np.array([closing_local[0], closing_local[1], 0.0]))
     yaw = float(np.arctan2(closing[1], closing[0])) + np.pi / 2  # DOWN closes its fingers along world -y
-    radial = float(np.arctan2(pos[1] - ROBOT_BASE[1], pos[0] - ROBOT_BASE[0]))
     yaw = min((yaw, yaw + np.pi), key=lambda a: abs(wrap(a - radial)))
     return Rotation.from_euler("z", radial + wrap(yaw - radial)) * DOWN
+
+
+ROUND = 0.9  # a footprint whose minor-to-major variance ratio is above this has no narrowest direction
 
 
 def closing_direction(obj: ProceduralObject) -> np.ndarray:
@@ -50,6 +57,11 @@ def closing_direction(obj: ProceduralObject) -> np.ndarray:
     xy = obj.mesh.vertices[:, :2] - obj.mesh.vertices[:, :2].mean(axis=0)
     _, vecs = np.linalg.eigh(xy.T @ xy)
     return np.asarray(vecs[:, 0])
+
+
+def grasp_closing(obj: ProceduralObject) -> np.ndarray | None:
+    """Where the fingers close on the object (object frame), or None for a round footprint (any way will do)."""
+    return None if principal_heading(obj.mesh.vertices[:, :2])[1] > ROUND else closing_direction(obj)
 
 
 def grasp_width(obj: ProceduralObject) -> float:
@@ -84,7 +96,7 @@ def put_in_expert(world: World, a: str, obj: ProceduralObject, b: str, receptacl
     top_b = float(receptacle.mesh.bounds[1, 2])
     centre_local = np.array([*obj.mesh.bounds.mean(axis=0)[:2], 0.0])
     centre = world_points(world, a, centre_local)
-    quat = _top_down(world, a, closing_direction(obj)).as_quat()
+    quat = top_down(world, a, grasp_closing(obj)).as_quat()
     grip_z = max(h - 0.03, 0.5 * h)
     world.command_gripper(False)
     world.move_to(centre + _up(h + 0.12), quat, max_steps=720)
@@ -323,7 +335,7 @@ def pour_expert(world: World, a: str, actor: ProceduralObject, b: str, target: P
     (sub-task 1). Whether the pour succeeded is the task's to judge, from the particles."""
     grasp = handle_grasp(actor)
     point = world_points(world, a, grasp.point)
-    quat = _top_down(world, a, np.array([-grasp.direction[1], grasp.direction[0]])).as_quat()
+    quat = top_down(world, a, np.array([-grasp.direction[1], grasp.direction[0]])).as_quat()
     world.command_gripper(False)
     world.move_to(point + _up(0.12), quat, max_steps=720)
     world.move_to(point, quat)
