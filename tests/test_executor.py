@@ -111,7 +111,8 @@ def test_the_observer_keeps_poses_one_frame_apart_as_the_policy_learnt() -> None
     """Regression: the history held one pose per chunk (0.8 s apart) where training windows hold consecutive
     frames (0.1 s): the policy saw eight times the speed. Now every carried-out frame is observed."""
     from funcanon.objects import make_object
-    from funcanon.policy.executor import StepObserver, Trackers
+    from funcanon.policy.executor import Trackers, tracked
+    from funcanon.robot.control import StepObserver
     from funcanon.sim.replay import follow
     from funcanon.sim.world import World
     from funcanon.transfer import matrix
@@ -119,8 +120,8 @@ def test_the_observer_keeps_poses_one_frame_apart_as_the_policy_learnt() -> None
     with World(seed=0) as w:
         w.add_object("can", make_object("can", 1), (0.1, 0.1))
         w.step(60)
-        observer = StepObserver(w, Trackers(w, ["can"], "ground_truth", 0.0, 0.0, 0, {}), "can", np.eye(4), None,
-                                None, horizon=2)
+        observer = StepObserver(tracked(w, Trackers(w, ["can"], "ground_truth", 0.0, 0.0, 0, {}), "can", None),
+                                np.eye(4), None, horizon=2)
         calls = []
         start = matrix(*w.ee_pose())
         targets = np.stack([start @ matrix(np.array([0.0, 0.01 * (k + 1), 0.0]), np.array([0.0, 0.0, 0.0, 1.0]))
@@ -134,7 +135,8 @@ def test_the_observer_reads_a_symmetric_frame_as_a_format_6_policy_learnt() -> N
     """A checkpoint trained on data format 6 reads a can's (symmetric) frame at world heading 0: the gripper's
     pose in it is the same however the can was turned; one of an older format reads it at the can's own yaw."""
     from funcanon.objects import make_object
-    from funcanon.policy.executor import StepObserver, Trackers
+    from funcanon.policy.executor import Trackers, tracked
+    from funcanon.robot.control import StepObserver
     from funcanon.sim.world import World
 
     seen: dict[tuple[float, bool], np.ndarray] = {}
@@ -144,6 +146,6 @@ def test_the_observer_reads_a_symmetric_frame_as_a_format_6_policy_learnt() -> N
             w.step(60)
             trackers = Trackers(w, ["can"], "ground_truth", 0.0, 0.0, 0, {})
             for free in (False, True):
-                seen[yaw, free] = StepObserver(w, trackers, "can", np.eye(4), None, None, 2, free).poses()[-1]
+                seen[yaw, free] = StepObserver(tracked(w, trackers, "can", None), np.eye(4), None, 2, free).poses()[-1]
     assert np.allclose(seen[0.0, True], seen[2.0, True], atol=2e-3)
     assert not np.allclose(seen[0.0, False], seen[2.0, False], atol=2e-3)

@@ -6,8 +6,7 @@ poses: `chunking`); the progress channel ends a step, and every step has a time 
 from __future__ import annotations
 
 import time
-from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,14 +20,14 @@ from funcanon.policy.chunking import ChunkFollower
 from funcanon.policy.dataset import gripper_cloud, verb_embedding
 from funcanon.policy.model import FuncDiffuser, Observation
 from funcanon.policy.perception import perceive
-from funcanon.robot.control import chunk_targets, relative_pose
+from funcanon.robot.control import StepObserver, chunk_targets
 from funcanon.schemas import GRIPPER, RELEASE_AFTER, AVOStep
 from funcanon.sim.camera import Camera, Recorder
 from funcanon.sim.replay import follow, grasp_transform
 from funcanon.sim.tasks import Scene, build_world, sample_scene, shortfall, succeeded
 from funcanon.sim.tracking import DepthTracker, GroundTruthTracker, PoseTracker
 from funcanon.sim.world import World
-from funcanon.transfer import matrix, observed_frame
+from funcanon.transfer import matrix
 
 INSTRUCTIONS = {"put_in": "put the {object} in the {receptacle}",
                 "pour": "pour water from the {actor} into the {target}",
@@ -84,33 +83,14 @@ class Trackers:
         return tracker.track(rgb, depth, guess, ignore=seg == self.world.robot)
 
 
-class StepObserver:
-    """A step's frames in the world and the recent history of the actor's frame in the object's, observed at the
-    data's rate (once per carried-out pose, 10 Hz): the policy learnt from consecutive frames of that rate."""
-
-    def __init__(self, world: World, trackers: Trackers, obj: str, o_frame: np.ndarray, actor: str | None,
-                 a_frame: np.ndarray | None, horizon: int, free_yaw: bool = False) -> None:
-        self.world, self.trackers = world, trackers
-        self.obj, self.o_frame, self.actor, self.a_frame = obj, o_frame, actor, a_frame
-        self.free_yaw = free_yaw  # the object's frame read at world heading 0 (`observed_frame`)
-        self.history: deque[np.ndarray] = deque(maxlen=horizon)
-        self.object_world = np.eye(4)
-        self()
-
-    def __call__(self) -> None:
-        """Observe once: the object's frame from its tracker, the actor's (the gripper's TCP, or the held object's
-        frame from its tracker)."""
-        self.object_world = observed_frame(self.trackers.pose(self.obj) @ self.o_frame, self.free_yaw)
-        if self.actor is None or self.a_frame is None:
-            actor_world = matrix(*self.world.ee_pose())
-        else:
-            actor_world = self.trackers.pose(self.actor) @ self.a_frame
-        self.history.append(relative_pose(self.object_world, actor_world))
-
-    def poses(self) -> np.ndarray:
-        """(horizon, 9): the observed relative poses, oldest first, padded back with the oldest."""
-        h = list(self.history)
-        return np.stack([h[0]] * (self.history.maxlen - len(h)) + h)  # type: ignore[operator]
+def tracked(world: World, trackers: Trackers, obj: str, actor: str | None
+            ) -> Callable[[], tuple[np.ndarray, np.ndarray]]:
+    """A StepObserver's source in the sim: the object's body pose from its tracker, and the actor's from its tracker
+    or, for the gripper, the TCP's pose."""
+    def read() -> tuple[np.ndarray, np.ndarray]:
+        o = trackers.pose(obj)
+        return o, matrix(*world.ee_pose()) if actor is None else trackers.pose(actor)
+    return read
 
 
 class PolicyRunner:
@@ -172,10 +152,9 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
                                                             variant, cfg.n_points)
             o_perc = perceive(obj.mesh, obj.category, step.action, "passive", variant, cfg.n_points)
             a_cloud = gripper_cloud(cfg.n_points) if a_perc is None else a_perc.cloud
-            observer = StepObserver(world, trackers, obj.category, o_perc.frame.matrix,
-                                    None if actor is None else actor.category,
-                                    None if a_perc is None else a_perc.frame.matrix, cfg.obs_horizon,
-                                    cfg.symmetric_yaw == "world" and o_perc.frame.symmetric)
+            observer = StepObserver(tracked(world, trackers, obj.category, None if actor is None else actor.category),
+                                    o_perc.frame.matrix, None if a_perc is None else a_perc.frame.matrix,
+                                    cfg.obs_horizon, cfg.symmetric_yaw == "world" and o_perc.frame.symmetric)
             start, chunks = world.steps, 0
             follower = ChunkFollower(cfg.n_action_steps)
             while not follower.done and (world.steps - start) * world.time_step < step_limit_s:

@@ -12,7 +12,7 @@ import os
 import threading
 import time
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from funcanon.robot.safety import SafetyLayer, Verdict
-from funcanon.transfer import matrix, rot6d
+from funcanon.transfer import matrix, observed_frame, rot6d
 
 
 class Driver(Protocol):
@@ -48,6 +48,32 @@ def from_rot6d(v: np.ndarray) -> np.ndarray:
 def relative_pose(object_world: np.ndarray, actor_world: np.ndarray) -> np.ndarray:
     """(9,): the actor's functional frame in the object's, position + rot6d: what the policy observes."""
     return np.asarray(rot6d((np.linalg.inv(object_world) @ actor_world)[None])[0])
+
+
+class StepObserver:
+    """A step's frames in the world and the recent history of the actor's frame in the object's, observed at the
+    data's rate (once per carried-out pose, 10 Hz): the policy learnt from consecutive frames of that rate. `read`
+    gives the object's body pose and the actor's (the TCP's when `a_frame` is None), in the world; with `free_yaw`
+    the object's frame is read at world heading 0 (`observed_frame`, a symmetric frame as a policy of data
+    format 6 or later learnt it)."""
+
+    def __init__(self, read: Callable[[], tuple[np.ndarray, np.ndarray]], o_frame: np.ndarray,
+                 a_frame: np.ndarray | None, horizon: int, free_yaw: bool = False) -> None:
+        self.read, self.o_frame, self.a_frame, self.free_yaw = read, o_frame, a_frame, free_yaw
+        self.history: deque[np.ndarray] = deque(maxlen=horizon)
+        self.object_world = np.eye(4)
+        self()
+
+    def __call__(self) -> None:
+        """Observe once: `object_world` is then the object's (observed) frame in the world."""
+        obj, actor = self.read()
+        self.object_world = observed_frame(obj @ self.o_frame, self.free_yaw)
+        self.history.append(relative_pose(self.object_world, actor if self.a_frame is None else actor @ self.a_frame))
+
+    def poses(self) -> np.ndarray:
+        """(horizon, 9): the observed relative poses, oldest first, padded back with the oldest."""
+        h = list(self.history)
+        return np.stack([h[0]] * (self.history.maxlen - len(h)) + h)  # type: ignore[operator]
 
 
 def chunk_targets(object_world: np.ndarray, poses: np.ndarray, actor_frame: np.ndarray | None = None,

@@ -19,7 +19,7 @@ import httpx
 import numpy as np
 
 from funcanon.policy.chunking import ChunkFollower
-from funcanon.robot.control import ControlLoop, StreamClosed, chunk_targets, interpolate, relative_pose
+from funcanon.robot.control import ControlLoop, StepObserver, StreamClosed, chunk_targets, interpolate
 from funcanon.robot.franka import FrankaDriver
 from funcanon.robot.safety import Limits, SafetyLayer
 from funcanon.schemas import GRIPPER, RELEASE_AFTER
@@ -34,8 +34,6 @@ log = logging.getLogger("funcanon.gateway")
 TASK_OF_VERB = {"pour": "pour", "water": "water", "place": "put_in", "insert": "put_in"}  # the sim task a plan needs
 TERMINAL = ("succeeded", "completed", "failed", "cancelled")  # completed: ran to its end, no sensor checked it
 POLICY_HZ = 10.0  # the rate of a chunk's poses
-OBS_HORIZON = 2
-CARRIED_OUT = 8  # poses of each chunk carried out before the next is asked for
 SETTLE_STILL = 6  # observations 20 ms apart within 1 mm of each other: the hand has stopped (see Runner._settle)
 
 
@@ -77,6 +75,7 @@ class Runner:
     def __init__(self, task: Task, settings: GatewaySettings, estopped: threading.Event) -> None:
         self.task, self.s, self.estopped = task, settings, estopped
         self.loop: ControlLoop | None = None
+        self.info = policy_pb2.PolicyInfo()  # the served checkpoint's configuration, asked for when the task starts
         self.http = httpx.Client(timeout=60)
         self.policy_channel = grpc.insecure_channel(settings.policy_target, options=KEEPALIVE)
         self.policy = policy_pb2_grpc.PolicyServiceStub(self.policy_channel)
@@ -114,6 +113,7 @@ class Runner:
         try:
             self._set("running")
             driver = self._driver()
+            self.info = self.policy.Info(policy_pb2.InfoRequest(), timeout=self.s.chunk_timeout_s)
             scene = {o.name: o for o in driver.scene}
             # the sim names its objects by category; a real scene's names are the user's
             words = [o.category for o in driver.scene] if isinstance(driver, SimDriver) else list(scene)
@@ -177,13 +177,14 @@ class Runner:
             raise TaskFailed(f"the decomposer refused the instruction: {r.json().get('detail', r.text)}")
         return list(r.json()["steps"])
 
-    def _frame(self, obj: SceneItem, verb: str, role: str) -> np.ndarray:
+    def _frame(self, obj: SceneItem, verb: str, role: str) -> tuple[np.ndarray, bool]:
+        """The object's functional frame in its body frame, and whether the frame is symmetric (its yaw free)."""
         r = self.http.post(f"{self.s.aligner_url}/align", data={"mesh_key": obj.mesh_key, "action": verb,
                                                                  "role": role, "category": obj.category})
         if r.status_code != 200:
             raise TaskFailed(f"the aligner could not align the {obj.category}: {r.json().get('detail', r.text)}")
         f = r.json()["frame"]
-        return matrix(np.array(f["position"]), np.array(f["quat_xyzw"]))
+        return matrix(np.array(f["position"]), np.array(f["quat_xyzw"])), bool(r.json()["symmetric"])
 
     def _check(self) -> None:
         if self.task.cancel.is_set():
@@ -235,8 +236,8 @@ class Runner:
             raise TaskFailed(f"step {step['step']}: the plan names an object the scene does not have")
         obj = scene[obj_name]
         actor = None if actor_name == GRIPPER else scene[actor_name]
-        o_frame = self._frame(obj, verb, "passive")
-        a_frame = None if actor is None else self._frame(actor, verb, "active")
+        o_frame, o_symmetric = self._frame(obj, verb, "passive")
+        a_frame = None if actor is None else self._frame(actor, verb, "active")[0]
         if actor is not None and grasp is None:
             raise TaskFailed(f"step {step['step']}: the {actor.category} is not held")
         requests: queue.Queue[policy_pb2.PolicyObservation | None] = queue.Queue()
@@ -255,30 +256,27 @@ class Runner:
 
         stream = self.policy.StreamActions(outgoing(), timeout=self.s.step_limit_s + 30)
         threading.Thread(target=read, args=(stream,), daemon=True).start()
-        history: deque[np.ndarray] = deque(maxlen=OBS_HORIZON)
 
-        def observe() -> np.ndarray:  # the object's frame in the world; the relative pose goes into the history
+        def bodies() -> tuple[np.ndarray, np.ndarray]:  # the object's body pose and the actor's (or the TCP's)
             state = driver.observe()
-            o_world = state.objects[obj_name] @ o_frame
-            a_world = state.ee if actor is None else state.objects[actor_name] @ a_frame
-            history.append(relative_pose(o_world, a_world))
-            return o_world
+            return state.objects[obj_name], state.ee if actor is None else state.objects[actor_name]
 
+        # the object's frame read as the served checkpoint learnt it (PolicyConfig.symmetric_yaw)
+        observe = StepObserver(bodies, o_frame, a_frame, self.info.obs_horizon,
+                               o_symmetric and self.info.symmetric_yaw == "world")
         t0, k = time.monotonic(), 0
         hand_from = driver.observe().ee[:3, 3]
-        follower = ChunkFollower(CARRIED_OUT)
+        follower = ChunkFollower(self.info.n_action_steps)
         latencies: list[float] = []
-        o_world = observe()
+        o_world = observe.object_world
         try:
             while not follower.done:
                 self._check()
                 if time.monotonic() - t0 > self.s.step_limit_s:
                     raise TaskFailed(f"step {step['step']} ({verb}) ran past its {self.s.step_limit_s:.0f} s limit")
-                while len(history) < OBS_HORIZON:
-                    history.appendleft(history[0])
                 asked = time.monotonic()
                 requests.put(policy_pb2.PolicyObservation(
-                    relative_pose=np.concatenate(history).tolist(), verb=verb, object_mesh_key=obj.mesh_key,
+                    relative_pose=observe.poses().ravel().tolist(), verb=verb, object_mesh_key=obj.mesh_key,
                     actor_mesh_key="" if actor is None else actor.mesh_key, object_category=obj.category,
                     actor_category="" if actor is None else actor.category, timestamp=time.time(), step_index=k,
                     seed=k))
@@ -302,7 +300,8 @@ class Runner:
                     self._wait_idle(self.s.lead_s + 1.0 / POLICY_HZ)
                     observe()
                     self._wait_idle(self.s.lead_s)
-                    o_world = observe()
+                    observe()
+                    o_world = observe.object_world
                 k += 1
             self._wait_idle(0.0)
         finally:

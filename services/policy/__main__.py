@@ -5,6 +5,7 @@ workers (`python -m services.policy.worker`); FUNCANON_QUEUE=local answers them 
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import signal
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -16,6 +17,7 @@ from funcanon.policy.train import load_policy
 from services.common.cache import ByteStore
 from services.common.logging import configure_logging
 from services.policy.app import create_app
+from services.policy.convert import to_info
 from services.policy.dispatch import Dispatcher, LocalDispatcher, RedisDispatcher
 from services.policy.grpc_server import drain, serve
 from services.policy.settings import PolicySettings
@@ -38,13 +40,17 @@ async def main() -> None:
     store = ByteStore(s.redis_url)
     dispatcher: Dispatcher
     if s.queue == "local":
-        dispatcher = LocalDispatcher(build_policy(s, store), s)
+        policy = build_policy(s, store)
+        config = policy.model.config
+        dispatcher = LocalDispatcher(policy, s)
     else:
         client = aioredis.Redis.from_url(s.redis_url, socket_timeout=5, socket_connect_timeout=2)
-        dispatcher = RedisDispatcher(client, s, load_policy(s.ckpt).config.obs_horizon)
+        config = load_policy(s.ckpt).config
+        dispatcher = RedisDispatcher(client, s, config.obs_horizon)
+    info = to_info(config, hashlib.sha256(s.ckpt.read_bytes()).hexdigest())
     await dispatcher.start()
-    server, _, _ = await serve(dispatcher, s, s.host, s.grpc_port)
-    app = create_app(s, dispatcher, readiness={"redis": store.ping})
+    server, _, _ = await serve(dispatcher, s, info, s.host, s.grpc_port)
+    app = create_app(s, dispatcher, info, readiness={"redis": store.ping})
     http = _Server(uvicorn.Config(app, host=s.host, port=s.port, log_config=None))
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):

@@ -1,10 +1,12 @@
-"""HTTP mirror of the policy service: POST /policy/predict, on the same dispatcher as the gRPC front-end."""
+"""HTTP mirror of the policy service: POST /policy/predict and GET /policy/info, on the same dispatcher and
+checkpoint as the gRPC front-end."""
 
 from __future__ import annotations
 
 from typing import Any
 
 from fastapi import FastAPI, HTTPException
+from google.protobuf.json_format import MessageToDict
 from prometheus_client import Gauge
 from pydantic import BaseModel, Field
 
@@ -30,7 +32,7 @@ class PredictBody(BaseModel):
     timeout_ms: float = Field(2000.0, gt=0, le=60_000, description="the request's deadline")
 
 
-def create_app(settings: PolicySettings, dispatcher: Dispatcher,
+def create_app(settings: PolicySettings, dispatcher: Dispatcher, info: policy_pb2.PolicyInfo,
                readiness: dict[str, ReadinessCheck] | None = None) -> FastAPI:
     app = create_service_app("policy", settings, readiness=readiness)
     registry = app.state.metrics.registry
@@ -38,6 +40,11 @@ def create_app(settings: PolicySettings, dispatcher: Dispatcher,
           registry=registry).set_function(lambda: float(getattr(dispatcher, "duplicates", 0)))
     Gauge("funcanon_policy_pending_calls", "calls waiting for a chunk", registry=registry).set_function(
         lambda: float(len(getattr(dispatcher, "pending", ()))))
+
+    @app.get("/policy/info")
+    async def policy_info() -> dict[str, Any]:
+        """The served checkpoint's configuration, as PolicyInfo in policy.proto."""
+        return MessageToDict(info, preserving_proto_field_name=True, always_print_fields_with_no_presence=True)
 
     @app.post("/policy/predict", responses={200: {}, 404: {}, 422: {}, 503: {}, 504: {}})
     async def predict(body: PredictBody) -> dict[str, Any]:

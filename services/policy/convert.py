@@ -7,7 +7,7 @@ from typing import ClassVar
 import grpc
 import numpy as np
 
-from funcanon.policy.config import POSE_DIM
+from funcanon.policy.config import POSE_DIM, PolicyConfig
 from funcanon.policy.inference import Chunk, ChunkRequest, RequestError
 from services.gen.funcanon.v1 import policy_pb2
 
@@ -44,6 +44,13 @@ def to_proto(chunk: Chunk, obs: policy_pb2.PolicyObservation) -> policy_pb2.Acti
                                   horizon=len(chunk.poses), poses=chunk.poses.ravel().tolist(),
                                   gripper=chunk.gripper.tolist(), progress=chunk.progress.tolist(),
                                   batch_size=chunk.batch_size, compute_ms=chunk.compute_ms)
+
+
+def to_info(config: PolicyConfig, checkpoint_sha256: str) -> policy_pb2.PolicyInfo:
+    """What a client needs of the served checkpoint's configuration."""
+    return policy_pb2.PolicyInfo(obs_horizon=config.obs_horizon, horizon=config.horizon,
+                                 n_action_steps=config.n_action_steps, symmetric_yaw=config.symmetric_yaw,
+                                 checkpoint_sha256=checkpoint_sha256)
 
 
 def status_of(error: Exception) -> PolicyError:

@@ -1,4 +1,4 @@
-"""gRPC front-end of the policy: PolicyService (Predict, StreamActions) over a Dispatcher, with health checking,
+"""gRPC front-end of the policy: PolicyService (Predict, StreamActions, Info) over a Dispatcher, with health checking,
 reflection and keepalive. Every call needs a deadline; bad observations get INVALID_ARGUMENT, unknown mesh keys
 NOT_FOUND; stopping drains the calls in flight."""
 
@@ -23,8 +23,8 @@ SERVICE = policy_pb2.DESCRIPTOR.services_by_name["PolicyService"].full_name
 
 
 class PolicyServicer(policy_pb2_grpc.PolicyServiceServicer):
-    def __init__(self, dispatcher: Dispatcher, settings: PolicySettings) -> None:
-        self.dispatcher, self.s = dispatcher, settings
+    def __init__(self, dispatcher: Dispatcher, settings: PolicySettings, info: policy_pb2.PolicyInfo) -> None:
+        self.dispatcher, self.s, self.info = dispatcher, settings, info
         self.dropped = 0  # stream chunks dropped as stale or for a slow client
 
     @staticmethod
@@ -34,6 +34,10 @@ class PolicyServicer(policy_pb2_grpc.PolicyServiceServicer):
             await context.abort(grpc.StatusCode.INVALID_ARGUMENT,
                                 "set a deadline on the call: the policy service refuses calls without one")
         return float(remaining)
+
+    async def Info(self, request: policy_pb2.InfoRequest, context: grpc.aio.ServicerContext
+                   ) -> policy_pb2.PolicyInfo:
+        return self.info
 
     async def Predict(self, request: policy_pb2.PredictRequest, context: grpc.aio.ServicerContext
                       ) -> policy_pb2.ActionChunk:
@@ -102,11 +106,11 @@ class PolicyServicer(policy_pb2_grpc.PolicyServiceServicer):
                 task.cancel()
 
 
-async def serve(dispatcher: Dispatcher, settings: PolicySettings, host: str, port: int
-                ) -> tuple[grpc.aio.Server, int, PolicyServicer]:
+async def serve(dispatcher: Dispatcher, settings: PolicySettings, info: policy_pb2.PolicyInfo, host: str,
+                port: int) -> tuple[grpc.aio.Server, int, PolicyServicer]:
     """Start the server on the running loop; returns it, the bound port (0 picks one) and the servicer."""
     server = grpc.aio.server(options=KEEPALIVE)
-    servicer = PolicyServicer(dispatcher, settings)
+    servicer = PolicyServicer(dispatcher, settings, info)
     policy_pb2_grpc.add_PolicyServiceServicer_to_server(servicer, server)
     health = add_health_and_reflection(server, [SERVICE], aio=True)
     bound = server.add_insecure_port(f"{host}:{port}")

@@ -10,7 +10,15 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from funcanon.robot.control import Command, ControlLoop, StreamClosed, chunk_targets, interpolate, relative_pose
+from funcanon.robot.control import (
+    Command,
+    ControlLoop,
+    StepObserver,
+    StreamClosed,
+    chunk_targets,
+    interpolate,
+    relative_pose,
+)
 from funcanon.robot.safety import SafetyLayer
 from funcanon.transfer import matrix
 
@@ -57,6 +65,26 @@ def test_chunk_targets_invert_the_relative_pose() -> None:
         chunk_targets(o, relative_pose(o, a)[None], actor_frame)
     held = chunk_targets(o, relative_pose(o, a)[None], actor_frame, grasp)[0]
     assert np.allclose(held, a @ np.linalg.inv(actor_frame), atol=1e-9)
+
+
+def test_the_step_observer_reads_frames_from_any_source_as_the_checkpoint_learnt_them() -> None:
+    """What the gateway feeds it from a driver's poses: the relative pose of the actor's frame in the object's,
+    the history padded back with the oldest, a symmetric frame's yaw read at world heading 0 when told so."""
+    o_frame = matrix(np.array([0.0, 0.0, 0.08]), np.array([0.0, 0.0, 0.0, 1.0]))
+    a_frame = matrix(np.array([0.03, 0.0, 0.1]), np.array([0.0, 0.0, 0.0, 1.0]))
+    actor = matrix(np.array([0.2, 0.1, 0.25]), DOWN)
+    seen = {}
+    for yaw in (0.0, 2.0):
+        body = matrix(np.array([0.1, -0.1, 0.0]), Rotation.from_euler("z", yaw).as_quat())
+        for free in (False, True):
+            observer = StepObserver(lambda b=body: (b, actor), o_frame, a_frame, horizon=3, free_yaw=free)
+            poses = observer.poses()
+            assert poses.shape == (3, 9) and np.allclose(poses[0], poses[2])  # one observation, padded
+            seen[yaw, free] = poses[-1]
+    body0 = matrix(np.array([0.1, -0.1, 0.0]), np.array([0.0, 0.0, 0.0, 1.0]))
+    assert np.allclose(seen[0.0, False], relative_pose(body0 @ o_frame, actor @ a_frame), atol=1e-9)
+    assert np.allclose(seen[0.0, True], seen[2.0, True], atol=1e-9)  # the cup's turn does not show
+    assert not np.allclose(seen[0.0, False], seen[2.0, False], atol=1e-3)  # read at the body's yaw, it does
 
 
 def test_interpolate_spans_each_target() -> None:

@@ -4,6 +4,7 @@ the dead-letter stream and a Redis restart are provoked on purpose."""
 
 from __future__ import annotations
 
+import hashlib
 import math
 import signal
 import time
@@ -28,7 +29,8 @@ from services.common.processes import RedisServer, free_port, start_module, wait
 from services.gen.funcanon.v1 import policy_pb2, policy_pb2_grpc
 from services.policy.streams import DEAD, GROUP, REPLIES, STREAM, ensure_group
 
-SMALL = PolicyConfig(n_points=64, down_dims=(16, 32), cloud_features=16, pose_features=16, verb_features=8)
+SMALL = PolicyConfig(n_points=64, down_dims=(16, 32), cloud_features=16, pose_features=16, verb_features=8,
+                     n_action_steps=6, symmetric_yaw="world")
 POSE = [0.1, 0.0, 0.2, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0] * 2
 
 
@@ -103,6 +105,17 @@ def test_predict_returns_a_stamped_chunk(stack: Stack) -> None:
     assert chunk.observation_timestamp == 12.5 and chunk.step_index == 3 and chunk.batch_size >= 1
     again = stack.predict(stack.obs(seed=4))
     assert np.allclose(chunk.poses, again.poses, atol=1e-4)  # same seed, same chunk
+
+
+def test_info_reports_the_served_checkpoints_configuration(stack: Stack) -> None:
+    info = stack.stub.Info(policy_pb2.InfoRequest(), timeout=10)
+    sha = hashlib.sha256((stack.tmp / "model.pt").read_bytes()).hexdigest()
+    assert (info.obs_horizon, info.horizon, info.n_action_steps, info.symmetric_yaw, info.checkpoint_sha256) == \
+        (SMALL.obs_horizon, SMALL.horizon, 6, "world", sha)  # what the gateway feeds the policy by
+    r = httpx.get(f"http://127.0.0.1:{stack.http_port}/policy/info", timeout=10)
+    assert r.status_code == 200 and r.json() == {"obs_horizon": SMALL.obs_horizon, "horizon": SMALL.horizon,
+                                                 "n_action_steps": 6, "symmetric_yaw": "world",
+                                                 "checkpoint_sha256": sha}
 
 
 def test_concurrent_requests_share_forward_passes_and_each_gets_its_own_answer(stack: Stack) -> None:

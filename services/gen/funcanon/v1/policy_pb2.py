@@ -24,25 +24,29 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n%services/gen/funcanon/v1/policy.proto\x12\x0b\x66uncanon.v1\"\xcf\x01\n\x11PolicyObservation\x12\x15\n\rrelative_pose\x18\x01 \x03(\x02\x12\x16\n\x0e\x61\x63tor_mesh_key\x18\x02 \x01(\t\x12\x17\n\x0fobject_mesh_key\x18\x03 \x01(\t\x12\x0c\n\x04verb\x18\x04 \x01(\t\x12\x11\n\ttimestamp\x18\x05 \x01(\x01\x12\x12\n\nstep_index\x18\x06 \x01(\x04\x12\x16\n\x0e\x61\x63tor_category\x18\x07 \x01(\t\x12\x17\n\x0fobject_category\x18\x08 \x01(\t\x12\x0c\n\x04seed\x18\t \x01(\x04\"E\n\x0ePredictRequest\x12\x33\n\x0bobservation\x18\x01 \x01(\x0b\x32\x1e.funcanon.v1.PolicyObservation\"\xab\x01\n\x0b\x41\x63tionChunk\x12\x1d\n\x15observation_timestamp\x18\x01 \x01(\x01\x12\x12\n\nstep_index\x18\x02 \x01(\x04\x12\x0f\n\x07horizon\x18\x03 \x01(\r\x12\r\n\x05poses\x18\x04 \x03(\x02\x12\x0f\n\x07gripper\x18\x05 \x03(\x02\x12\x10\n\x08progress\x18\x06 \x03(\x02\x12\x12\n\nbatch_size\x18\x07 \x01(\r\x12\x12\n\ncompute_ms\x18\x08 \x01(\x01\"|\n\rQueuedRequest\x12\x12\n\nrequest_id\x18\x01 \x01(\t\x12\x10\n\x08reply_to\x18\x02 \x01(\t\x12\x10\n\x08\x64\x65\x61\x64line\x18\x03 \x01(\x01\x12\x33\n\x0bobservation\x18\x04 \x01(\x0b\x32\x1e.funcanon.v1.PolicyObservation\",\n\x0bWorkerError\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t\"\x81\x01\n\x0bWorkerReply\x12\x12\n\nrequest_id\x18\x01 \x01(\t\x12)\n\x05\x63hunk\x18\x02 \x01(\x0b\x32\x18.funcanon.v1.ActionChunkH\x00\x12)\n\x05\x65rror\x18\x03 \x01(\x0b\x32\x18.funcanon.v1.WorkerErrorH\x00\x42\x08\n\x06result2\xa0\x01\n\rPolicyService\x12@\n\x07Predict\x12\x1b.funcanon.v1.PredictRequest\x1a\x18.funcanon.v1.ActionChunk\x12M\n\rStreamActions\x12\x1e.funcanon.v1.PolicyObservation\x1a\x18.funcanon.v1.ActionChunk(\x01\x30\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n%services/gen/funcanon/v1/policy.proto\x12\x0b\x66uncanon.v1\"\r\n\x0bInfoRequest\"|\n\nPolicyInfo\x12\x13\n\x0bobs_horizon\x18\x01 \x01(\r\x12\x0f\n\x07horizon\x18\x02 \x01(\r\x12\x16\n\x0en_action_steps\x18\x03 \x01(\r\x12\x15\n\rsymmetric_yaw\x18\x04 \x01(\t\x12\x19\n\x11\x63heckpoint_sha256\x18\x05 \x01(\t\"\xcf\x01\n\x11PolicyObservation\x12\x15\n\rrelative_pose\x18\x01 \x03(\x02\x12\x16\n\x0e\x61\x63tor_mesh_key\x18\x02 \x01(\t\x12\x17\n\x0fobject_mesh_key\x18\x03 \x01(\t\x12\x0c\n\x04verb\x18\x04 \x01(\t\x12\x11\n\ttimestamp\x18\x05 \x01(\x01\x12\x12\n\nstep_index\x18\x06 \x01(\x04\x12\x16\n\x0e\x61\x63tor_category\x18\x07 \x01(\t\x12\x17\n\x0fobject_category\x18\x08 \x01(\t\x12\x0c\n\x04seed\x18\t \x01(\x04\"E\n\x0ePredictRequest\x12\x33\n\x0bobservation\x18\x01 \x01(\x0b\x32\x1e.funcanon.v1.PolicyObservation\"\xab\x01\n\x0b\x41\x63tionChunk\x12\x1d\n\x15observation_timestamp\x18\x01 \x01(\x01\x12\x12\n\nstep_index\x18\x02 \x01(\x04\x12\x0f\n\x07horizon\x18\x03 \x01(\r\x12\r\n\x05poses\x18\x04 \x03(\x02\x12\x0f\n\x07gripper\x18\x05 \x03(\x02\x12\x10\n\x08progress\x18\x06 \x03(\x02\x12\x12\n\nbatch_size\x18\x07 \x01(\r\x12\x12\n\ncompute_ms\x18\x08 \x01(\x01\"|\n\rQueuedRequest\x12\x12\n\nrequest_id\x18\x01 \x01(\t\x12\x10\n\x08reply_to\x18\x02 \x01(\t\x12\x10\n\x08\x64\x65\x61\x64line\x18\x03 \x01(\x01\x12\x33\n\x0bobservation\x18\x04 \x01(\x0b\x32\x1e.funcanon.v1.PolicyObservation\",\n\x0bWorkerError\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t\"\x81\x01\n\x0bWorkerReply\x12\x12\n\nrequest_id\x18\x01 \x01(\t\x12)\n\x05\x63hunk\x18\x02 \x01(\x0b\x32\x18.funcanon.v1.ActionChunkH\x00\x12)\n\x05\x65rror\x18\x03 \x01(\x0b\x32\x18.funcanon.v1.WorkerErrorH\x00\x42\x08\n\x06result2\xdb\x01\n\rPolicyService\x12@\n\x07Predict\x12\x1b.funcanon.v1.PredictRequest\x1a\x18.funcanon.v1.ActionChunk\x12M\n\rStreamActions\x12\x1e.funcanon.v1.PolicyObservation\x1a\x18.funcanon.v1.ActionChunk(\x01\x30\x01\x12\x39\n\x04Info\x12\x18.funcanon.v1.InfoRequest\x1a\x17.funcanon.v1.PolicyInfob\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'services.gen.funcanon.v1.policy_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_POLICYOBSERVATION']._serialized_start=55
-  _globals['_POLICYOBSERVATION']._serialized_end=262
-  _globals['_PREDICTREQUEST']._serialized_start=264
-  _globals['_PREDICTREQUEST']._serialized_end=333
-  _globals['_ACTIONCHUNK']._serialized_start=336
-  _globals['_ACTIONCHUNK']._serialized_end=507
-  _globals['_QUEUEDREQUEST']._serialized_start=509
-  _globals['_QUEUEDREQUEST']._serialized_end=633
-  _globals['_WORKERERROR']._serialized_start=635
-  _globals['_WORKERERROR']._serialized_end=679
-  _globals['_WORKERREPLY']._serialized_start=682
-  _globals['_WORKERREPLY']._serialized_end=811
-  _globals['_POLICYSERVICE']._serialized_start=814
-  _globals['_POLICYSERVICE']._serialized_end=974
+  _globals['_INFOREQUEST']._serialized_start=54
+  _globals['_INFOREQUEST']._serialized_end=67
+  _globals['_POLICYINFO']._serialized_start=69
+  _globals['_POLICYINFO']._serialized_end=193
+  _globals['_POLICYOBSERVATION']._serialized_start=196
+  _globals['_POLICYOBSERVATION']._serialized_end=403
+  _globals['_PREDICTREQUEST']._serialized_start=405
+  _globals['_PREDICTREQUEST']._serialized_end=474
+  _globals['_ACTIONCHUNK']._serialized_start=477
+  _globals['_ACTIONCHUNK']._serialized_end=648
+  _globals['_QUEUEDREQUEST']._serialized_start=650
+  _globals['_QUEUEDREQUEST']._serialized_end=774
+  _globals['_WORKERERROR']._serialized_start=776
+  _globals['_WORKERERROR']._serialized_end=820
+  _globals['_WORKERREPLY']._serialized_start=823
+  _globals['_WORKERREPLY']._serialized_end=952
+  _globals['_POLICYSERVICE']._serialized_start=955
+  _globals['_POLICYSERVICE']._serialized_end=1174
 # @@protoc_insertion_point(module_scope)

@@ -6,6 +6,24 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 
 DESCRIPTOR: _descriptor.FileDescriptor
 
+class InfoRequest(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...
+
+class PolicyInfo(_message.Message):
+    __slots__ = ("obs_horizon", "horizon", "n_action_steps", "symmetric_yaw", "checkpoint_sha256")
+    OBS_HORIZON_FIELD_NUMBER: _ClassVar[int]
+    HORIZON_FIELD_NUMBER: _ClassVar[int]
+    N_ACTION_STEPS_FIELD_NUMBER: _ClassVar[int]
+    SYMMETRIC_YAW_FIELD_NUMBER: _ClassVar[int]
+    CHECKPOINT_SHA256_FIELD_NUMBER: _ClassVar[int]
+    obs_horizon: int
+    horizon: int
+    n_action_steps: int
+    symmetric_yaw: str
+    checkpoint_sha256: str
+    def __init__(self, obs_horizon: _Optional[int] = ..., horizon: _Optional[int] = ..., n_action_steps: _Optional[int] = ..., symmetric_yaw: _Optional[str] = ..., checkpoint_sha256: _Optional[str] = ...) -> None: ...
+
 class PolicyObservation(_message.Message):
     __slots__ = ("relative_pose", "actor_mesh_key", "object_mesh_key", "verb", "timestamp", "step_index", "actor_category", "object_category", "seed")
     RELATIVE_POSE_FIELD_NUMBER: _ClassVar[int]

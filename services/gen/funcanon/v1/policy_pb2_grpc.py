@@ -44,6 +44,11 @@ class PolicyServiceStub(object):
                 request_serializer=services_dot_gen_dot_funcanon_dot_v1_dot_policy__pb2.PolicyObservation.SerializeToString,
                 response_deserializer=services_dot_gen_dot_funcanon_dot_v1_dot_policy__pb2.ActionChunk.FromString,
                 _registered_method=True)
+        self.Info = channel.unary_unary(
+                '/funcanon.v1.PolicyService/Info',
+                request_serializer=services_dot_gen_dot_funcanon_dot_v1_dot_policy__pb2.InfoRequest.SerializeToString,
+                response_deserializer=services_dot_gen_dot_funcanon_dot_v1_dot_policy__pb2.PolicyInfo.FromString,
+                _registered_method=True)
 
 
 class PolicyServiceServicer(object):
@@ -64,6 +69,14 @@ class PolicyServiceServicer(object):
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def Info(self, request, context):
+        """What a client must know to feed the checkpoint being served (its PolicyConfig): how many observations a
+        request carries, how many poses of a chunk to carry out, and how its poses read a symmetric object's frame.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_PolicyServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -76,6 +89,11 @@ def add_PolicyServiceServicer_to_server(servicer, server):
                     servicer.StreamActions,
                     request_deserializer=services_dot_gen_dot_funcanon_dot_v1_dot_policy__pb2.PolicyObservation.FromString,
                     response_serializer=services_dot_gen_dot_funcanon_dot_v1_dot_policy__pb2.ActionChunk.SerializeToString,
+            ),
+            'Info': grpc.unary_unary_rpc_method_handler(
+                    servicer.Info,
+                    request_deserializer=services_dot_gen_dot_funcanon_dot_v1_dot_policy__pb2.InfoRequest.FromString,
+                    response_serializer=services_dot_gen_dot_funcanon_dot_v1_dot_policy__pb2.PolicyInfo.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -132,6 +150,33 @@ class PolicyService(object):
             '/funcanon.v1.PolicyService/StreamActions',
             services_dot_gen_dot_funcanon_dot_v1_dot_policy__pb2.PolicyObservation.SerializeToString,
             services_dot_gen_dot_funcanon_dot_v1_dot_policy__pb2.ActionChunk.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def Info(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/funcanon.v1.PolicyService/Info',
+            services_dot_gen_dot_funcanon_dot_v1_dot_policy__pb2.InfoRequest.SerializeToString,
+            services_dot_gen_dot_funcanon_dot_v1_dot_policy__pb2.PolicyInfo.FromString,
             options,
             channel_credentials,
             insecure,
