@@ -227,6 +227,17 @@ class Runner:
         self._wait_idle()
         self.loop.end_stream()
 
+    def _observer(self, driver: SimDriver | FrankaTaskDriver, obj: str, o_frame: np.ndarray, o_symmetric: bool,
+                  actor: str | None, a_frame: np.ndarray | None) -> StepObserver:
+        """A step's observations from the driver's poses (the actor None: the gripper's TCP), the object's frame read
+        as the served checkpoint learnt it (PolicyConfig.symmetric_yaw), as many as it takes (obs_horizon)."""
+        def bodies() -> tuple[np.ndarray, np.ndarray]:
+            state = driver.observe()
+            return state.objects[obj], state.ee if actor is None else state.objects[actor]
+
+        return StepObserver(bodies, o_frame, a_frame, self.info.obs_horizon,
+                            o_symmetric and self.info.symmetric_yaw == "world")
+
     def _step(self, step: dict[str, Any], driver: SimDriver | FrankaTaskDriver, scene: dict[str, SceneItem],
               grasp: np.ndarray | None) -> np.ndarray | None:
         """One plan step closed loop; returns the grasp transform (measured when a grasp closes)."""
@@ -256,14 +267,7 @@ class Runner:
 
         stream = self.policy.StreamActions(outgoing(), timeout=self.s.step_limit_s + 30)
         threading.Thread(target=read, args=(stream,), daemon=True).start()
-
-        def bodies() -> tuple[np.ndarray, np.ndarray]:  # the object's body pose and the actor's (or the TCP's)
-            state = driver.observe()
-            return state.objects[obj_name], state.ee if actor is None else state.objects[actor_name]
-
-        # the object's frame read as the served checkpoint learnt it (PolicyConfig.symmetric_yaw)
-        observe = StepObserver(bodies, o_frame, a_frame, self.info.obs_horizon,
-                               o_symmetric and self.info.symmetric_yaw == "world")
+        observe = self._observer(driver, obj_name, o_frame, o_symmetric, None if actor is None else actor_name, a_frame)
         t0, k = time.monotonic(), 0
         hand_from = driver.observe().ee[:3, 3]
         follower = ChunkFollower(self.info.n_action_steps)
