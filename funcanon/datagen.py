@@ -68,14 +68,19 @@ POURING = {TASK_VERBS['pour'], TASK_VERBS['water']}  # the verbs whose replay ma
 # 2: a kettle's pours start from the water task's demonstrations; 3: a missed pour is aimed again; 4: so is one that
 # landed off the centre of the opening; 5: one that knocked its receiving object is not kept, and is replayed again
 # raised by LIFT_M; 6: relative poses in a symmetric object's frame at world heading 0 (`observed_frame`); 7: the
-# expert grasps a round object facing along the direction from the robot's base, not at its body's random yaw
-FORMAT_VERSION = 7
+# expert grasps a round object facing along the direction from the robot's base, not at its body's random yaw; 8: a
+# transferred grasp that closed above its object is replayed lowered (GRIP_DEPTH_M)
+FORMAT_VERSION = 8
 # how far a kept demonstration may push its receiving object: the policy learns the actor's poses in that object's
 # frame, and where the object was knocked the frame moved under them (data format 4 kept such pours: README)
 STILL_M, STILL_DEG = 0.005, 5.0
 # how much higher a pour that knocked its target is replayed: a watering can's pour carried onto a kettle by the
 # frames brings the hand that holds the handle down onto a cup's rim (4 cm clears it: README)
 LIFT_M = 0.04
+# where a transferred grasp's fingers closed above its object (a can's grasp carried by the frames onto a flat cookie
+# closes 2 cm over it), it is replayed lowered so that they close this far below the object's top, or halfway down
+# a lower one: the expert's grip
+GRIP_DEPTH_M = 0.03
 
 
 @cache
@@ -95,9 +100,10 @@ class TransferResult:
     residual: float  # the largest IK residual of the replay (m)
     seconds: float
     demonstration: Demonstration = field(repr=False)
-    replays: int = 1  # how many replays it took (more than one where a pour was aimed again)
+    replays: int = 1  # how many replays it took (more than one where a pour was aimed again or a grasp lowered)
     shift: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # m: how far the kept replay moved the pour
     miss: list[float] | None = None  # m: where its liquid came down against the opening's centre (a pour; None else)
+    lowered: float = 0.0  # m: how far the kept replay lowered the grasp
 
 
 def base_scene(task: str) -> Scene:
@@ -125,27 +131,33 @@ def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, 
     landed further than `centre_m` from the centre of the target's opening, it is replayed again up to `aim` times,
     the pouring step moved against the miss of the replay before: the open-loop counterpart of the expert's aim,
     which watches the stream (where the stream lands depends on the vessel, the tilt and the drop, which frames
-    alone do not carry). A replay that knocked the receiving object is replayed raised by LIFT_M as well. Of the
-    replays that succeeded, the one that landed nearest the centre is kept."""
+    alone do not carry). A replay that knocked the receiving object is replayed raised by LIFT_M as well, and one
+    whose grasp closed above its object lowered to the expert's grip (GRIP_DEPTH_M), within the same `aim`
+    replays. Of the replays that succeeded, the one that landed nearest the centre is kept."""
     t0 = time.perf_counter()
     role_of = {source_scene.name(r): r for r in source_scene.objects}
     steps = _source_steps(source, source_scene, role_of, target, variant)
-    shift, replays, kept = np.zeros(3), 0, None
+    shift, lowered, replays, kept = np.zeros(3), 0.0, 0, None
     while True:
         replays += 1
-        done, held, worst, demo, miss = _replay(steps, role_of, target, seed, variant, form, threshold, shift,
-                                                source.hz, bool(np.asarray(source.gripper_closed)[-1]))
-        off = np.inf if miss is None else float(np.hypot(*miss))
-        if kept is None or (done and (not kept[0] or off < kept[-1])):  # the success that landed nearest the centre
-            kept = (done, held, worst, demo, shift, miss, off)
-        if miss is None or replays > aim or (done and off <= centre_m):
+        r = _replay(steps, role_of, target, seed, variant, form, threshold, shift, lowered, source.hz,
+                    bool(np.asarray(source.gripper_closed)[-1]))
+        off = np.inf if r.miss is None else float(np.hypot(*r.miss))
+        if kept is None or (r.done and (not kept[0].done or off < kept[-1])):  # the success nearest the centre
+            kept = (r, shift, lowered, off)
+        if replays > aim:
             break
-        lift = LIFT_M if held and knocked(demo, target) is not None else 0.0
-        shift = shift + np.r_[-miss, lift]
-    done, held, worst, demo, shift, miss, _ = kept
+        if r.closed_high > 0.0:  # the fingers closed above the object: lower the grasp and try again
+            lowered += r.closed_high
+            continue
+        if r.miss is None or (r.done and off <= centre_m):
+            break
+        lift = LIFT_M if r.held and knocked(r.demo, target) is not None else 0.0
+        shift = shift + np.r_[-r.miss, lift]
+    r, shift, lowered, _ = kept
     metres = (lambda v: [round(float(x), 4) for x in v])  # noqa: E731
-    return TransferResult(done, [held, done], round(worst, 4), round(time.perf_counter() - t0, 2), demo, replays,
-                          metres(shift), None if miss is None else metres(miss))
+    return TransferResult(r.done, [r.held, r.done], round(r.worst, 4), round(time.perf_counter() - t0, 2), r.demo,
+                          replays, metres(shift), None if r.miss is None else metres(r.miss), round(lowered, 4))
 
 
 def _source_steps(source: Demonstration, source_scene: Scene, role_of: dict[str, str], target: Scene, variant: str
@@ -168,15 +180,27 @@ def _source_steps(source: Demonstration, source_scene: Scene, role_of: dict[str,
     return steps
 
 
+@dataclass
+class Replay:
+    """One open-loop replay: success, whether every grasp held, the largest IK residual (m), the recorded
+    demonstration; for a pour that held, where the liquid that left the vessel came down against the centre of the
+    target's opening (mean, m; None otherwise); for a grasp that did not hold, how far above the expert's grip its
+    fingers closed (m; 0 where they closed low enough)."""
+
+    done: bool
+    held: bool
+    worst: float
+    demo: Demonstration
+    miss: np.ndarray | None
+    closed_high: float = 0.0
+
+
 def _replay(steps: list[StepTrajectory], role_of: dict[str, str], target: Scene, seed: int, variant: str, form: str,
-            threshold: float, shift: np.ndarray, hz: float, release: bool
-            ) -> tuple[bool, bool, float, Demonstration, np.ndarray | None]:
-    """One open-loop replay of `steps` on `target` (the pouring steps moved by `shift`, m: x, y and up).
-    Returns success, whether every grasp held, the largest IK residual, the recorded demonstration, and for a
-    pour that held, where the liquid that left the vessel came down against the centre of the target's opening
-    (mean, m; None otherwise)."""
+            threshold: float, shift: np.ndarray, lowered: float, hz: float, release: bool) -> Replay:
+    """One open-loop replay of `steps` on `target`, the pouring steps moved by `shift` (m: x, y and up) and the
+    grasps lowered by `lowered` (m)."""
     rng = np.random.default_rng(seed)
-    held, worst, miss = True, 0.0, None
+    held, worst, miss, closed_high = True, 0.0, None, 0.0
     with build_world(target, seed, rng) as world:
         demo = record_demonstration(world, target.task, hz)
         for st in steps:
@@ -185,7 +209,7 @@ def _replay(steps: list[StepTrajectory], role_of: dict[str, str], target: Scene,
             o_frame = _frame(obj, st.verb, "passive", variant)
             o_world = matrix(*world.pose(obj.category)) @ o_frame.matrix
             a_frame, k0 = _frame(actor, st.verb, "active", variant), approach_end(st)
-            move = shift if st.verb in POURING else np.zeros(3)
+            move = shift if st.verb in POURING else np.r_[0.0, 0.0, -lowered] if st.verb == "grasp" else np.zeros(3)
             # the freedoms a transfer has: the turn of a symmetric object, the flip of a parallel gripper
             options = [(t, f) for t in free_turns(st, o_frame.symmetric, form) for f in gripper_flips(st.actor)]
             args = (world, st, actor, a_frame, o_world, o_frame, form)
@@ -198,6 +222,7 @@ def _replay(steps: list[StepTrajectory], role_of: dict[str, str], target: Scene,
             worst = max(worst, follow(world, targets, st.gripper_closed[k0:], hz))
             if st.verb == "grasp" and world.held() != obj.category:
                 held = False
+                closed_high = _closed_above(world, obj, targets, st.gripper_closed[k0:])
                 break
         if held:  # the demonstration's last command (a place lets go after its step ends)
             world.command_gripper(release)
@@ -205,7 +230,19 @@ def _replay(steps: list[StepTrajectory], role_of: dict[str, str], target: Scene,
         done = held and succeeded(world, target, threshold) and knocked(demo, target) is None
         if held and target.task in ("pour", "water"):
             miss = _landing_miss(world, target)
-    return bool(done), held, worst, demo, miss
+    return Replay(bool(done), held, worst, demo, miss, closed_high)
+
+
+def _closed_above(world: World, obj: ProceduralObject, targets: np.ndarray, closed: np.ndarray) -> float:
+    """How far above the expert's grip of `obj` (GRIP_DEPTH_M below its top, or halfway down a lower object) the
+    TCP was sent where the gripper closed (m; 0 where it was no higher, or never closed). An object with a handle
+    is pinched by it, not gripped by its body: 0."""
+    closing = np.flatnonzero(np.asarray(closed, dtype=bool))
+    if len(closing) == 0 or bool(np.any(obj.labels == "handle")):
+        return 0.0
+    h = float(obj.mesh.bounds[1, 2])
+    grip = float(world.pose(obj.category)[0][2]) + max(h - GRIP_DEPTH_M, 0.5 * h)
+    return max(0.0, float(targets[closing[0], 2, 3]) - grip)
 
 
 def _landing_miss(world: World, scene: Scene) -> np.ndarray | None:
@@ -400,7 +437,8 @@ def run_job(settings: Settings, job: Job, out: Path) -> dict[str, Any]:
         r = transfer_episode(demo, base_scene(source), scene, tseed, settings.frames, settings.form, aim=settings.aim,
                              centre_m=settings.centre_m)
         result_demo, ok, sub = r.demonstration, r.success, r.subtask_success
-        entry.update(residual=r.residual, source=source, replays=r.replays, shift=r.shift, miss=r.miss)
+        entry.update(residual=r.residual, source=source, replays=r.replays, shift=r.shift, miss=r.miss,
+                     lowered=r.lowered)
     entry.update(success=ok, subtask_success=sub, seconds=round(time.perf_counter() - t0, 2),
                  instances={role: [o.category, o.seed] for role, o in scene.objects.items()})
     if not ok:

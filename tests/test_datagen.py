@@ -55,6 +55,15 @@ def test_a_failed_replay_is_reported_as_failed(put_in_demo) -> None:  # type: ig
     assert not r.success and r.subtask_success == [False, False]
 
 
+def test_a_grasp_that_closed_above_a_thin_object_is_replayed_lowered(put_in_demo) -> None:  # type: ignore[no-untyped-def]
+    scene = sample_scene("put_in", "category", "train", np.random.default_rng(100))
+    r = transfer_episode(put_in_demo, base_scene("put_in"), scene, 100, "functional", aim=1)
+    cookie = scene.objects["object"]
+    assert r.replays == 2 and r.success and r.subtask_success == [True, True]
+    # lowered by about the gap between the can's grip carried over and the expert's grip of the cookie
+    assert 0.01 < r.lowered < 0.04 and r.lowered > float(cookie.mesh.bounds[1, 2])
+
+
 def test_a_demonstration_that_knocks_its_receiving_object_is_not_kept(put_in_demo) -> None:  # type: ignore[no-untyped-def]
     scene = base_scene("put_in")
     assert knocked(put_in_demo, scene) is None  # the expert's put_in leaves the bowl where it stood
