@@ -169,7 +169,10 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
             done = follower.done
             entry: dict[str, object] = {"step": step.step, "action": step.action, "actor": step.actor,
                                         "object": step.object, "chunks": chunks, "leaps": follower.leaps,
-                                        "seconds": round((world.steps - start) * world.time_step, 2)}
+                                        "seconds": round((world.steps - start) * world.time_step, 2),
+                                        # where the step ended: the actor's frame in the object's (m), as last
+                                        # observed (a grasp that missed says by how much)
+                                        "ended_at": np.round(observer.poses()[-1, :3], 4).tolist()}
             if not done:
                 failure = f"step {step.step} ({step.action}) ran past its {step_limit_s:.0f} s limit"
             if step.action == "grasp":  # a grasp ends closed, as a place ends open
