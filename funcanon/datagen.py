@@ -36,7 +36,7 @@ from funcanon.objects.mesh_io import mesh_sha256
 from funcanon.schemas import GRIPPER
 from funcanon.sim import splits
 from funcanon.sim.cavity import Cavity
-from funcanon.sim.experts import low_spout, world_points
+from funcanon.sim.experts import grip_height, low_spout, world_points
 from funcanon.sim.recording import record_demonstration
 from funcanon.sim.replay import approach, follow, grasp_transform, reachable
 from funcanon.sim.tasks import POUR_THRESHOLD, TASKS, Scene, build_world, instance, run_episode, sample_scene, succeeded
@@ -69,7 +69,7 @@ POURING = {TASK_VERBS['pour'], TASK_VERBS['water']}  # the verbs whose replay ma
 # landed off the centre of the opening; 5: one that knocked its receiving object is not kept, and is replayed again
 # raised by LIFT_M; 6: relative poses in a symmetric object's frame at world heading 0 (`observed_frame`); 7: the
 # expert grasps a round object facing along the direction from the robot's base, not at its body's random yaw; 8: a
-# transferred grasp that closed above its object is replayed lowered (GRIP_DEPTH_M)
+# transferred grasp that closed above its object is replayed lowered to the expert's grip (`grip_height`)
 FORMAT_VERSION = 8
 # how far a kept demonstration may push its receiving object: the policy learns the actor's poses in that object's
 # frame, and where the object was knocked the frame moved under them (data format 4 kept such pours: README)
@@ -77,10 +77,6 @@ STILL_M, STILL_DEG = 0.005, 5.0
 # how much higher a pour that knocked its target is replayed: a watering can's pour carried onto a kettle by the
 # frames brings the hand that holds the handle down onto a cup's rim (4 cm clears it: README)
 LIFT_M = 0.04
-# where a transferred grasp's fingers closed above its object (a can's grasp carried by the frames onto a flat cookie
-# closes 2 cm over it), it is replayed lowered so that they close this far below the object's top, or halfway down
-# a lower one: the expert's grip
-GRIP_DEPTH_M = 0.03
 
 
 @cache
@@ -132,7 +128,7 @@ def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, 
     the pouring step moved against the miss of the replay before: the open-loop counterpart of the expert's aim,
     which watches the stream (where the stream lands depends on the vessel, the tilt and the drop, which frames
     alone do not carry). A replay that knocked the receiving object is replayed raised by LIFT_M as well, and one
-    whose grasp closed above its object lowered to the expert's grip (GRIP_DEPTH_M), within the same `aim`
+    whose grasp closed above its object lowered to the expert's grip (`grip_height`), within the same `aim`
     replays. Of the replays that succeeded, the one that landed nearest the centre is kept."""
     t0 = time.perf_counter()
     role_of = {source_scene.name(r): r for r in source_scene.objects}
@@ -234,14 +230,13 @@ def _replay(steps: list[StepTrajectory], role_of: dict[str, str], target: Scene,
 
 
 def _closed_above(world: World, obj: ProceduralObject, targets: np.ndarray, closed: np.ndarray) -> float:
-    """How far above the expert's grip of `obj` (GRIP_DEPTH_M below its top, or halfway down a lower object) the
-    TCP was sent where the gripper closed (m; 0 where it was no higher, or never closed). An object with a handle
-    is pinched by it, not gripped by its body: 0."""
+    """How far above the expert's grip of `obj` (`grip_height`) the TCP was sent where the gripper closed (m; 0
+    where it was no higher, or never closed): a can's grasp carried by the frames onto a flat cookie closes 2 cm
+    over it. An object with a handle is pinched by it, not gripped by its body: 0."""
     closing = np.flatnonzero(np.asarray(closed, dtype=bool))
     if len(closing) == 0 or bool(np.any(obj.labels == "handle")):
         return 0.0
-    h = float(obj.mesh.bounds[1, 2])
-    grip = float(world.pose(obj.category)[0][2]) + max(h - GRIP_DEPTH_M, 0.5 * h)
+    grip = float(world.pose(obj.category)[0][2]) + grip_height(obj)
     return max(0.0, float(targets[closing[0], 2, 3]) - grip)
 
 

@@ -90,6 +90,16 @@ def free_floor_point(receptacle: ProceduralObject, clearance: float) -> np.ndarr
     return np.array([best[0], best[1], floor_z])
 
 
+GRIP_DEPTH_M = 0.03  # how far below its top the fingers grip an object by its body
+
+
+def grip_height(obj: ProceduralObject) -> float:
+    """Where the fingers (the TCP) close on an object gripped by its body, above its base (m): GRIP_DEPTH_M below
+    its top, or halfway down a lower object."""
+    h = float(obj.mesh.bounds[1, 2])
+    return max(h - GRIP_DEPTH_M, 0.5 * h)
+
+
 def put_in_expert(world: World, a: str, obj: ProceduralObject, b: str, receptacle: ProceduralObject) -> bool:
     """Grasp object `a` and place it in receptacle `b`; returns whether the grasp held (sub-task 1)."""
     h = float(obj.mesh.bounds[1, 2])
@@ -97,7 +107,7 @@ def put_in_expert(world: World, a: str, obj: ProceduralObject, b: str, receptacl
     centre_local = np.array([*obj.mesh.bounds.mean(axis=0)[:2], 0.0])
     centre = world_points(world, a, centre_local)
     quat = top_down(world, a, grasp_closing(obj)).as_quat()
-    grip_z = max(h - 0.03, 0.5 * h)
+    grip_z = grip_height(obj)
     world.command_gripper(False)
     world.move_to(centre + _up(h + 0.12), quat, max_steps=720)
     world.move_to(centre + _up(grip_z), quat)
