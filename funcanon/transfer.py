@@ -105,6 +105,12 @@ def with_yaw(m: np.ndarray, yaw: float) -> np.ndarray:
     return out
 
 
+def free_yaw(symmetric_yaw: str, symmetric: bool) -> bool:
+    """Whether a policy that learnt `symmetric_yaw` (PolicyConfig: "world" or "body") reads a frame at world
+    heading 0 (`observed_frame`): a symmetric one, for a policy of data format 6 or later."""
+    return symmetric and symmetric_yaw == "world"
+
+
 def observed_frame(object_world: np.ndarray, symmetric: bool) -> np.ndarray:
     """An object's frame in the world (4x4) as the policy reads poses in it: one whose yaw is free (a cup's
     opening) at heading 0, for its yaw is no property of the object and the same pour should read the same however

@@ -27,7 +27,7 @@ from funcanon.sim.replay import follow, grasp_transform
 from funcanon.sim.tasks import Scene, build_world, sample_scene, shortfall, succeeded
 from funcanon.sim.tracking import DepthTracker, GroundTruthTracker, PoseTracker
 from funcanon.sim.world import World
-from funcanon.transfer import matrix
+from funcanon.transfer import free_yaw, matrix
 
 INSTRUCTIONS = {"put_in": "put the {object} in the {receptacle}",
                 "pour": "pour water from the {actor} into the {target}",
@@ -154,7 +154,7 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
             a_cloud = gripper_cloud(cfg.n_points) if a_perc is None else a_perc.cloud
             observer = StepObserver(tracked(world, trackers, obj.category, None if actor is None else actor.category),
                                     o_perc.frame.matrix, None if a_perc is None else a_perc.frame.matrix,
-                                    cfg.obs_horizon, cfg.symmetric_yaw == "world" and o_perc.frame.symmetric)
+                                    cfg.obs_horizon, free_yaw(cfg.symmetric_yaw, o_perc.frame.symmetric))
             start, chunks = world.steps, 0
             follower = ChunkFollower(cfg.n_action_steps)
             while not follower.done and (world.steps - start) * world.time_step < step_limit_s:

@@ -24,7 +24,7 @@ from funcanon.robot.franka import FrankaDriver
 from funcanon.robot.safety import Limits, SafetyLayer
 from funcanon.schemas import GRIPPER, RELEASE_AFTER
 from funcanon.sim.tasks import scene_categories
-from funcanon.transfer import matrix
+from funcanon.transfer import free_yaw, matrix
 from services.common.grpc_setup import KEEPALIVE
 from services.gateway.drivers import FrankaTaskDriver, SceneItem, SimDriver
 from services.gateway.settings import GatewaySettings
@@ -236,7 +236,7 @@ class Runner:
             return state.objects[obj], state.ee if actor is None else state.objects[actor]
 
         return StepObserver(bodies, o_frame, a_frame, self.info.obs_horizon,
-                            o_symmetric and self.info.symmetric_yaw == "world")
+                            free_yaw(self.info.symmetric_yaw, o_symmetric))
 
     def _step(self, step: dict[str, Any], driver: SimDriver | FrankaTaskDriver, scene: dict[str, SceneItem],
               grasp: np.ndarray | None) -> np.ndarray | None:
