@@ -100,17 +100,6 @@ def test_normalizer_round_trip_and_constant_dimensions() -> None:
     assert torch.allclose(n.inverse(y), x)
 
 
-def test_a_companded_dimension_round_trips_and_is_finer_near_zero() -> None:
-    x = torch.tensor([[-0.6, 0.1], [-0.01, 0.2], [0.0, 0.3], [0.02, 0.4], [0.8, 0.5]])
-    plain, warped = Normalizer(2).fit(x), Normalizer(2, (0.05,)).fit(x)
-    y = warped(x)
-    assert y[:, 0].min() == -1.0 and y[:, 0].max() == 1.0 and torch.allclose(y[:, 1], plain(x)[:, 1])
-    assert torch.allclose(warped.inverse(y), x, atol=1e-6)
-    step = torch.tensor([[0.01, 0.3]])  # 1 cm from the origin takes more of [-1, 1] than under the plain map
-    assert (warped(step) - warped(torch.tensor([[0.0, 0.3]])))[0, 0] > 3 * (plain(step) - plain(torch.tensor(
-        [[0.0, 0.3]])))[0, 0]
-
-
 def test_sampling_gives_chunks_and_training_lowers_the_loss() -> None:
     torch.manual_seed(0)
     model = FuncDiffuser(SMALL)

@@ -35,20 +35,16 @@ class PolicyConfig:
     # how the poses read a symmetric object's frame (a cup's opening): at the object's own yaw ("body", data formats
     # up to 5), or at world heading 0 ("world", format 6: `funcanon.transfer.observed_frame`); set from the data
     symmetric_yaw: str = "body"
-    # per position dimension (x, y, z of the relative pose), the scale (m) of the normalisers' log companding; ()
-    # for none (every checkpoint before 12-20's experiment): see `funcanon.policy.model.Normalizer`
-    compand_m: tuple[float, ...] = ()
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        d["down_dims"], d["compand_m"] = list(self.down_dims), list(self.compand_m)
+        d["down_dims"] = list(self.down_dims)
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> PolicyConfig:
         known = {k: v for k, v in d.items() if k in cls.__dataclass_fields__}
-        for name in ("down_dims", "compand_m"):
-            if name in known:
-                known[name] = tuple(known[name])
+        if "down_dims" in known:
+            known["down_dims"] = tuple(known["down_dims"])
         return cls(**known)

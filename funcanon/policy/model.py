@@ -19,31 +19,18 @@ VERB_EMBEDDING = 384  # MiniLM
 
 
 class Normalizer(nn.Module):
-    """Maps each dimension's [min, max] over the training data to [-1, 1]; constant dimensions pass unscaled. A
-    dimension with a compand scale s > 0 is first mapped by sign(x) log(1 + |x| / s): finer near 0 (the object's
-    functional frame, where a grasp closes and a spout must stand), coarser far from it (the approach)."""
+    """Maps each dimension's [min, max] over the training data to [-1, 1]; constant dimensions pass unscaled."""
 
     low: torch.Tensor
     high: torch.Tensor
-    compand: torch.Tensor
 
-    def __init__(self, dim: int, compand: tuple[float, ...] = ()) -> None:
+    def __init__(self, dim: int) -> None:
         super().__init__()
         self.register_buffer("low", torch.zeros(dim))
         self.register_buffer("high", torch.ones(dim))
-        scales = torch.zeros(dim)
-        scales[:len(compand)] = torch.tensor(compand, dtype=torch.float32)
-        self.register_buffer("compand", scales, persistent=False)  # from the configuration, not the weights
-
-    def _warp(self, x: torch.Tensor) -> torch.Tensor:
-        s = self.compand.clamp(min=1e-9)
-        return torch.where(self.compand > 0, torch.sign(x) * torch.log1p(x.abs() / s), x)
-
-    def _unwarp(self, y: torch.Tensor) -> torch.Tensor:
-        return torch.where(self.compand > 0, torch.sign(y) * self.compand * torch.expm1(y.abs()), y)
 
     def fit(self, x: torch.Tensor) -> Normalizer:
-        flat = self._warp(x.reshape(-1, x.shape[-1]))
+        flat = x.reshape(-1, x.shape[-1])
         low, high = flat.min(0).values, flat.max(0).values
         flat_range = (high - low) < 1e-6
         self.low.copy_(torch.where(flat_range, low - 1.0, low))
@@ -51,10 +38,10 @@ class Normalizer(nn.Module):
         return self
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return (self._warp(x) - self.low) / (self.high - self.low) * 2.0 - 1.0
+        return (x - self.low) / (self.high - self.low) * 2.0 - 1.0
 
     def inverse(self, x: torch.Tensor) -> torch.Tensor:
-        return self._unwarp((x + 1.0) / 2.0 * (self.high - self.low) + self.low)
+        return (x + 1.0) / 2.0 * (self.high - self.low) + self.low
 
 
 @dataclass
@@ -89,8 +76,8 @@ class FuncDiffuser(nn.Module):
         cond = config.pose_features + 2 * config.cloud_features + config.verb_features
         self.unet = ConditionalUnet1D(ACTION_DIM, cond, config.down_dims, config.kernel_size,
                                       config.diffusion_step_features)
-        self.pose_normalizer = Normalizer(POSE_DIM, config.compand_m)
-        self.action_normalizer = Normalizer(ACTION_DIM, config.compand_m)
+        self.pose_normalizer = Normalizer(POSE_DIM)
+        self.action_normalizer = Normalizer(ACTION_DIM)
         self.scheduler = DDIMScheduler(num_train_timesteps=config.train_timesteps, beta_schedule="squaredcos_cap_v2",
                                        prediction_type=config.prediction_type, clip_sample=True)
         self.cond_dim = cond
