@@ -3,8 +3,8 @@ against the recorded one, per verb — the position error over the executed part
 the share of wrong gripper commands — beside holding the present pose still. A policy that cannot reproduce its
 training windows will not succeed closed loop; one that can and still fails closed loop generalises poorly.
 
-Run: .venv/bin/python bench/policy_fit.py --data DIR [--ckpt PATH] [--windows 128]
-     writes bench/results/policy_fit.json
+Run: .venv/bin/python bench/policy_fit.py --data DIR [--ckpt PATH] [--windows 128] [--out FILE]
+     writes FILE (default bench/results/policy_fit.json)
 """
 
 from __future__ import annotations
@@ -67,13 +67,13 @@ def main() -> None:
     ap.add_argument("--data", type=Path, required=True, help="a `funcanon datagen` directory")
     ap.add_argument("--ckpt", type=Path, default=DEFAULT_CKPT)
     ap.add_argument("--windows", type=int, default=128)
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "policy_fit.json")
     args = ap.parse_args()
     result = {"bench": "policy_fit", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "checkpoint": str(args.ckpt), "data": str(args.data),
               "verbs": fit(load_policy(args.ckpt), args.data, args.windows)}
-    out = ROOT / "bench" / "results"
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "policy_fit.json").write_text(json.dumps(result, indent=1) + "\n")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(json.dumps(result, indent=1))
 
 
