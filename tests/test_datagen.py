@@ -116,12 +116,13 @@ def test_a_kettles_pour_starts_from_the_watering_cans_demonstration(water_demo) 
 
 def test_a_pour_is_aimed_again_towards_the_centre_of_the_opening(water_demo) -> None:  # type: ignore[no-untyped-def]
     # a cup is narrower than the plant pot the watering can poured into: the frames alone put the stream off its
-    # centre (5.4 cm here, beside the cup altogether on another machine, whose physics rounds differently), and the
-    # hand that holds the kettle's handle comes down onto the cup's rim and tips it over
+    # centre (5.4-5.9 cm on the machines it ran on, beside the cup altogether on another, whose physics rounds
+    # differently), and on the way to the centre the hand that holds the kettle's handle comes down onto the cup's
+    # rim and tips it over (on some machines already in the first replay): the replays after it are raised
     cup = Scene("pour", {"actor": instance("kettle", 0), "target": instance("cup", 0)})
     once = transfer_episode(water_demo, base_scene("water"), cup, 0, "functional", aim=0)
     assert once.replays == 1 and once.shift == [0.0, 0.0, 0.0] and once.miss is not None and np.hypot(*once.miss) > 0.02
-    assert not once.success and knocked(once.demonstration, cup) is not None
+    assert not once.success
     aimed = transfer_episode(water_demo, base_scene("water"), cup, 0, "functional", aim=2, centre_m=0.01)
     assert aimed.success and aimed.replays > 1 and np.hypot(*aimed.shift[:2]) > 0.01
     assert aimed.shift[2] == pytest.approx(LIFT_M) and knocked(aimed.demonstration, cup) is None  # raised clear
