@@ -3,7 +3,8 @@
 <= 15 ms on this CPU), the same with the cache empty (a primitive's first chunk), the throughput curve, and the
 floor the UNet's own matrix products set on this CPU.
 
-Run: .venv/bin/python bench/policy_latency.py [--ckpt PATH] ; writes bench/results/policy_latency.{json,png}
+Run: .venv/bin/python bench/policy_latency.py [--ckpt PATH] [--out FILE]
+     writes bench/results/policy_latency.{json,png} (or FILE and the PNG beside it)
 """
 
 from __future__ import annotations
@@ -97,6 +98,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--ckpt", type=Path, default=ROOT / "funcanon" / "policy" / "default" / "model.pt")
     ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "policy_latency.json")
     args = ap.parse_args()
     model = load_policy(args.ckpt) if args.ckpt.exists() else FuncDiffuser(PolicyConfig()).eval()
     plain = measure(model, 1, args.repeats, cold=True)  # the UNet eager and no cache: how sampling ran before
@@ -111,9 +113,8 @@ def main() -> None:
               "unet": "frozen TorchScript (freeze_for_inference)",
               "clouds": "features cached (a primitive's later chunks)",
               "batch1_cold_cache": cold, "batch1_eager_uncached": plain, "gemm_floor": floor, "rows": rows}
-    out = ROOT / "bench" / "results"
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "policy_latency.json").write_text(json.dumps(result, indent=1) + "\n")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1) + "\n")
     import matplotlib
 
     matplotlib.use("Agg")
@@ -130,7 +131,7 @@ def main() -> None:
     b.set_ylabel("chunks / s")
     fig.suptitle("FuncDiffuser, 10-step DDIM, CPU")
     fig.tight_layout()
-    fig.savefig(out / "policy_latency.png")
+    fig.savefig(args.out.with_suffix(".png"))
     print(json.dumps(result, indent=1))
 
 
