@@ -20,7 +20,7 @@ class PolicyConfig:
     pose_features: int = 64  # the paper's 3-layer MLP on the relative pose
     cloud_features: int = 128  # PointNet++ set abstraction, per cloud
     verb_features: int = 64
-    down_dims: tuple[int, ...] = (64, 128)
+    down_dims: tuple[int, ...] = (64, 128, 192)
     kernel_size: int = 5
     diffusion_step_features: int = 32
     train_timesteps: int = 100  # the paper: 100 training steps, 10 inference steps (DDIM)
