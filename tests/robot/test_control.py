@@ -175,47 +175,27 @@ def test_the_estop_does_not_wait_for_the_next_scheduled_cycle() -> None:
     assert all(ms is not None and ms < 10 for ms in latencies), latencies  # waiting out the period took up to 50
 
 
-class SlowOnce(Recorder):
-    """A driver whose tenth cycle takes `stall_s` (a sim waiting for a core)."""
-
-    def __init__(self, stall_s: float) -> None:
-        super().__init__()
-        self.stall_s, self.ticks = stall_s, 0
-
-    def tick(self) -> None:
-        self.ticks += 1
-        if self.ticks == 10:
-            time.sleep(self.stall_s)
-
-
-def test_a_slow_cycle_shows_in_the_jitter_and_is_caught_up() -> None:
+def test_jitter_counts_a_slow_cycle() -> None:
     """A cycle whose driver call overran the period delays the next command; the jitter is measured between the
-    commands sent, so it shows. The loop then keeps to its schedule by running the next cycles at 0.9 of the
-    period (no burst), so the rate loses nothing."""
-    loop = ControlLoop(SlowOnce(0.03), SafetyLayer(), rate_hz=100).start()
-    time.sleep(0.5)
+    commands sent, so it shows (a schedule that starts again after a late cycle would hide it from the lateness
+    of cycle starts, which the loop measured before)."""
+
+    class Slow(Recorder):
+        ticks = 0
+
+        def tick(self) -> None:
+            self.ticks += 1
+            if self.ticks == 10:
+                time.sleep(0.03)
+
+    loop = ControlLoop(Slow(), SafetyLayer(), rate_hz=100).start()
+    time.sleep(0.3)
     loop.stop()
     jitter = loop.stats.jitter_ms(loop.period)
     assert len(jitter) == loop.stats.cycles - 1 and jitter.max() >= 15  # the 30 ms cycle: 20 ms off the period
-    timing = loop.stats.timing()  # and the timing says where the time went: the driver's call, not a late wake
+    timing = loop.stats.timing()  # and the timing says where the rate went: the driver's call, not a late wake
+    assert timing["restarts"] >= 1 and timing["lost_ms"] >= 15  # type: ignore[operator]
     assert max(loop.stats.driver_s) >= 0.03 and len(loop.stats.woke_late) == loop.stats.cycles
-    assert timing["late_cycles"] >= 2 and timing["restarts"] == 0 and timing["lost_ms"] == 0, timing  # type: ignore[operator]
-    gaps = np.diff(loop.stats.sent_at)
-    slow = int(np.argmax(gaps))
-    assert gaps[slow + 1:].min() >= 0.9 * loop.period - 5e-4  # caught up without a burst
-    assert (gaps[slow + 1:] < 0.97 * loop.period).any()  # and caught up
-
-
-def test_a_stall_restarts_the_schedule_instead_of_bursting() -> None:
-    """Further behind than a few periods, catching up would run fast for too long: the schedule starts again and
-    the time dropped is counted as the rate's loss."""
-    loop = ControlLoop(SlowOnce(0.12), SafetyLayer(), rate_hz=100).start()
-    time.sleep(0.4)
-    loop.stop()
-    timing = loop.stats.timing()
-    assert timing["restarts"] == 1 and 90 <= timing["lost_ms"] <= 130, timing  # type: ignore[operator]
-    gaps = np.diff(loop.stats.sent_at)
-    assert gaps[int(np.argmax(gaps)) + 1:].min() >= 0.9 * loop.period - 5e-4
 
 
 def test_the_watchdog_does_not_wait_for_the_next_scheduled_cycle() -> None:
