@@ -25,6 +25,7 @@ POUR = {"instruction": "pour water from the kettle into the cup", "sim": {"seed"
 # the fault tests interrupt a step under way: on the mug the default policy's grasp runs for seconds, where on the
 # kettle it can fail within one, before the e-stop, the cancel or the kill lands
 LONG_POUR = {"instruction": "pour water from the mug into the bowl", "sim": {"seed": 5}}
+AT_ORIGIN = {"position": [0.6, 0.0, 0.0], "quat_xyzw": [0, 0, 0, 1]}  # a registered pose in front of the arm
 ARM = franky_sim_address(salt=1)  # where the stack's gateway finds the Franka (franky-sim, started when needed)
 
 
@@ -103,7 +104,14 @@ def test_bad_requests_get_a_reason(stack: tuple[str, list[Service], Path]) -> No
                                ({**POUR, "driver": "franka"}, 422, "scene"),  # a real arm needs the poses
                                ({**POUR, "driver": "franka", "scene": [{"name": "kettle", "category": "kettle",
                                                                        "mesh_key": "0" * 64}]}, 422, "pose"),
-                               ({**POUR, "sim": {"level": "galaxy"}}, 422, "level")]:
+                               ({**POUR, "sim": {"level": "galaxy"}}, 422, "level"),
+                               *[({**POUR, "driver": "franka", "scene": [{"name": "kettle", "category": "kettle",
+                                                                         **mesh, "pose": AT_ORIGIN}]}, 422, needle)
+                                 for mesh, needle in [({}, "mesh_key or the mesh file"),
+                                                      ({"mesh": "not base64!", "mesh_format": "obj"}, "base64"),
+                                                      ({"mesh": "aGk="}, "mesh_format is needed"),
+                                                      ({"mesh": "aGk=", "mesh_format": "dwg"}, "mesh_format"),
+                                                      ({"mesh": "aGk=", "mesh_format": "obj"}, "does not load")]]]:
         r = httpx.post(url + "/tasks", json=body, timeout=10)
         assert r.status_code == code and needle in r.text, (body, r.text)
     assert httpx.get(url + "/tasks/nope", timeout=10).status_code == 404
@@ -131,7 +139,10 @@ def test_cancel_ends_the_task(stack: tuple[str, list[Service], Path]) -> None:
 
 
 def _registered_scene(url: str) -> list[dict[str, Any]]:
-    """A kettle and a cup on a (virtual) table in front of the arm, their meshes given to the stack's aligner."""
+    """A kettle and a cup on a (virtual) table in front of the arm: the cup's mesh given to the stack's aligner
+    beforehand (the request names it by key), the kettle's sent with the request itself (base64), which the
+    aligner must not have had."""
+    import base64
     import hashlib
 
     from funcanon.objects.families import make_object
@@ -140,19 +151,26 @@ def _registered_scene(url: str) -> list[dict[str, Any]]:
     # where the sim's objects stand seen from its Panda's base (on the table top, 0.40-0.75 m out, 0.3 m aside)
     for name, seed, xy in (("kettle", 8, (0.65, -0.12)), ("cup", 0, (0.6, 0.2))):
         data = make_object(name, seed).mesh.export(file_type="obj").encode()
+        key = hashlib.sha256(data).hexdigest()
+        pose = {"position": [*xy, 0.0], "quat_xyzw": [0, 0, 0, 1]}
+        if name == "kettle":
+            r = httpx.post(url + "/align", data={"action": "grasp", "role": "passive", "mesh_key": key}, timeout=30)
+            assert r.status_code == 404, r.text  # not there yet: the task's upload is what brings it
+            scene.append({"name": name, "category": name, "mesh": base64.b64encode(data).decode(),
+                          "mesh_format": "obj", "pose": pose})
+            continue
         r = httpx.post(url + "/align", data={"action": "grasp", "role": "passive", "category": name},
                        files={"file": (f"{name}.obj", data)}, timeout=120)
         assert r.status_code == 200, r.text
-        scene.append({"name": name, "category": name, "mesh_key": hashlib.sha256(data).hexdigest(),
-                      "pose": {"position": [*xy, 0.0], "quat_xyzw": [0, 0, 0, 1]}})
+        scene.append({"name": name, "category": name, "mesh_key": key, "pose": pose})
     return scene
 
 
 def test_a_task_on_the_franka_driver_drives_the_arm_over_libfranka(stack: tuple[str, list[Service], Path]) -> None:
-    """The real-robot path: the plan, the aligner's frames of the user's meshes at their registered poses, the
-    policy's chunks, and the arm (franky-sim, over libfranka's protocol) driven under the safety layer. franky-sim
-    has no objects, so the gripper closes on nothing and the grasp must be found empty; with no arm at the
-    address the task fails at once, saying so."""
+    """The real-robot path: the plan, the aligner's frames of the user's meshes at their registered poses (one
+    mesh uploaded with the task), the policy's chunks, and the arm (franky-sim, over libfranka's protocol) driven
+    under the safety layer. franky-sim has no objects, so the gripper closes on nothing and the grasp must be
+    found empty; with no arm at the address the task fails at once, saying so."""
     url, services, _ = stack
     aligner = next(s for s in services if s.name == "aligner")
     body = {"instruction": "pour water from the kettle into the cup", "driver": "franka",

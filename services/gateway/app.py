@@ -6,6 +6,9 @@ Transport only: the task is services.gateway.runner, the control loop and safety
 from __future__ import annotations
 
 import asyncio
+import base64
+import binascii
+import hashlib
 import json
 import math
 import threading
@@ -15,8 +18,9 @@ from typing import Any, Literal
 from fastapi import FastAPI, HTTPException
 from fastapi.responses import StreamingResponse
 from prometheus_client import Gauge
-from pydantic import BaseModel, Field, field_validator
+from pydantic import BaseModel, Field, field_validator, model_validator
 
+from funcanon.objects import FORMATS, MeshError, load_mesh
 from services.common.app import create_service_app
 from services.gateway.runner import TERMINAL, Runner, Task
 from services.gateway.settings import GatewaySettings
@@ -42,12 +46,50 @@ class ObjectPose(BaseModel):
         return [x / norm for x in v]
 
 
+MAX_MESH_MB = 50  # as the aligner's upload limit
+
+
 class SceneObject(BaseModel):
     name: str = Field(min_length=1, max_length=80)
     category: str = Field(min_length=1, max_length=80)
-    mesh_key: str = Field(pattern=r"^[0-9a-f]{64}$", description="the SHA-256 of the mesh file, the key the "
-                                                                 "aligner stores it under once POST /align had it")
+    mesh_key: str | None = Field(None, pattern=r"^[0-9a-f]{64}$", description="the SHA-256 of the mesh file, the "
+                                 "key the aligner stores it under once POST /align had it")
+    mesh: bytes | None = Field(None, description="or the mesh file itself, base64; the gateway gives it to the "
+                                                 "aligner")
+    mesh_format: Literal[FORMATS] | None = Field(None, description="the uploaded file's format")  # type: ignore[valid-type]
     pose: ObjectPose | None = Field(None, description="where the object stands, registered once (franka driver)")
+
+    @field_validator("mesh", mode="before")
+    @classmethod
+    def base64_file(cls, v: Any) -> bytes | None:
+        if v is None:
+            return None
+        try:
+            data = base64.b64decode(v, validate=True)
+        except (binascii.Error, TypeError, ValueError):
+            raise ValueError("mesh must be the file's bytes in base64") from None
+        if len(data) > MAX_MESH_MB * 1e6:
+            raise ValueError(f"the mesh file is over {MAX_MESH_MB} MB")
+        return data
+
+    @model_validator(mode="after")
+    def one_mesh(self) -> SceneObject:
+        if (self.mesh_key is None) == (self.mesh is None):
+            raise ValueError(f"scene object '{self.name}': give its mesh_key or the mesh file (mesh, base64), one "
+                             "of them")
+        if self.mesh is not None and self.mesh_format is None:
+            raise ValueError(f"scene object '{self.name}': mesh_format is needed with the mesh ({', '.join(FORMATS)})")
+        return self
+
+    def uploaded(self) -> tuple[str, bytes, str] | None:
+        """(key, bytes, format) of an uploaded mesh, once it loads as a mesh (HTTPException 422 if not)."""
+        if self.mesh is None or self.mesh_format is None:
+            return None
+        try:
+            load_mesh(self.mesh, self.mesh_format)
+        except MeshError as e:
+            raise HTTPException(422, f"scene object '{self.name}': its mesh does not load: {e}") from None
+        return hashlib.sha256(self.mesh).hexdigest(), self.mesh, self.mesh_format
 
 
 class SimOptions(BaseModel):
@@ -97,8 +139,15 @@ def create_app(settings: GatewaySettings | None = None) -> FastAPI:
             raise HTTPException(409, "the e-stop is engaged: POST /estop/reset first")
         if len(running()) >= settings.max_tasks:
             raise HTTPException(409, f"a task is already running on the robot ({running()[0].id})")
-        task = Task(req.instruction, req.driver, req.sim.model_dump(),
-                    [o.model_dump() for o in req.scene or []] if req.driver == "franka" else [])
+        scene: list[dict[str, Any]] = []
+        meshes: dict[str, tuple[bytes, str]] = {}
+        for o in req.scene or [] if req.driver == "franka" else []:
+            key, upload = o.mesh_key, o.uploaded()
+            if upload is not None:
+                key, data, fmt = upload
+                meshes[key] = data, fmt
+            scene.append({**o.model_dump(exclude={"mesh", "mesh_format"}), "mesh_key": key})
+        task = Task(req.instruction, req.driver, req.sim.model_dump(), scene, meshes)
         tasks[task.id] = task
         runner = runners[task.id] = Runner(task, settings, estopped)
         runner.start()
