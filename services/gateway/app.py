@@ -141,7 +141,7 @@ def create_app(settings: GatewaySettings | None = None) -> FastAPI:
             raise HTTPException(409, f"a task is already running on the robot ({running()[0].id})")
         scene: list[dict[str, Any]] = []
         meshes: dict[str, tuple[bytes, str]] = {}
-        for o in req.scene or [] if req.driver == "franka" else []:
+        for o in (req.scene or []) if req.driver == "franka" else []:  # the sim brings its own scene
             key, upload = o.mesh_key, o.uploaded()
             if upload is not None:
                 key, data, fmt = upload
