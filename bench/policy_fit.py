@@ -1,9 +1,11 @@
 """How closely a policy reproduces its own training data (open loop): for windows of a data set, one sampled chunk
-against the recorded one, per verb — the position error over the executed part of the chunk, the progress error,
-the share of wrong gripper commands — beside holding the present pose still. A policy that cannot reproduce its
+against the recorded one, per verb (or per verb, actor and object: `--by pairing`) — the position error over the
+executed part of the chunk, the progress error, the share of wrong gripper commands — beside holding the present
+pose still. A policy that cannot reproduce its
 training windows will not succeed closed loop; one that can and still fails closed loop generalises poorly.
 
-Run: .venv/bin/python bench/policy_fit.py --data DIR [--ckpt PATH] [--windows 128] [--out FILE]
+Run: .venv/bin/python bench/policy_fit.py --data DIR [--ckpt PATH] [--windows 128] [--by verb|pairing]
+                                         [--out FILE]
      writes FILE (default bench/results/policy_fit.json)
 """
 
@@ -23,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
-from funcanon.policy.dataset import PolicyDataset, as_observation, load_steps  # noqa: E402
+from funcanon.policy.dataset import PolicyDataset, Step, as_observation, load_steps  # noqa: E402
 from funcanon.policy.model import FuncDiffuser  # noqa: E402
 from funcanon.policy.train import load_policy  # noqa: E402
 from funcanon.robot.control import from_rot6d  # noqa: E402
@@ -35,16 +37,22 @@ def _turn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.degrees(Rotation.from_matrix(np.transpose(ra, (0, 2, 1)) @ rb).magnitude())
 
 
-def fit(model: FuncDiffuser, data: Path, windows: int = 128, seed: int = 0) -> dict[str, dict[str, float]]:
-    """Per verb: median and p90 position error (mm) and median rotation error (deg) over the executed part of the
-    chunk, the same for holding still, the median progress error and the share of wrong gripper commands, on up
-    to `windows` windows."""
+def group(step: Step, by: str) -> str:
+    """The report's row of a step: its verb, or its verb, actor and object ("pour kettle -> cup")."""
+    return step.verb if by == "verb" else f"{step.verb} {step.actor_category} -> {step.object_category}"
+
+
+def fit(model: FuncDiffuser, data: Path, windows: int = 128, seed: int = 0, by: str = "verb"
+        ) -> dict[str, dict[str, float]]:
+    """Per verb (or pairing): median and p90 position error (mm) and median rotation error (deg) over the executed
+    part of the chunk, the same for holding still, the median progress error and the share of wrong gripper
+    commands, on up to `windows` windows."""
     steps = load_steps(data, model.config.n_points)
     ds = PolicyDataset(steps, model.config, augment=False)
     rng, k = np.random.default_rng(seed), model.config.n_action_steps
     out = {}
-    for verb in sorted({s.verb for s in steps}):
-        idx = [n for n, (i, _) in enumerate(ds.items) if steps[i].verb == verb]
+    for row in sorted({group(s, by) for s in steps}):
+        idx = [n for n, (i, _) in enumerate(ds.items) if group(steps[i], by) == row]
         items = [ds[int(n)] for n in rng.choice(idx, size=min(windows, len(idx)), replace=False)]
         batch = {key: torch.from_numpy(np.stack([it[key] for it in items])) for key in items[0]}
         pred = model.sample(as_observation(batch), generator=torch.Generator().manual_seed(seed)).numpy()[:, :k]
@@ -52,13 +60,14 @@ def fit(model: FuncDiffuser, data: Path, windows: int = 128, seed: int = 0) -> d
         err = 1000 * np.linalg.norm(pred[..., :3] - true[..., :3], axis=-1)
         still = 1000 * np.linalg.norm(now[..., :3] - true[..., :3], axis=-1)
         held = np.broadcast_to(now, (*true.shape[:2], now.shape[-1]))
-        out[verb] = {"windows": len(items), "position_mm_p50": round(float(np.median(err)), 1),
-                     "position_mm_p90": round(float(np.percentile(err, 90)), 1),
-                     "hold_still_mm_p50": round(float(np.median(still)), 1),
-                     "rotation_deg_p50": round(float(np.median(_turn(pred, true))), 1),
-                     "hold_still_deg_p50": round(float(np.median(_turn(held, true))), 1),
-                     "progress_error_p50": round(float(np.median(np.abs(pred[..., 10] - true[..., 10]))), 3),
-                     "gripper_wrong": round(float(np.mean((pred[..., 9] > 0.5) != (true[..., 9] > 0.5))), 3)}
+        out[row] = {"windows": len(items), "steps": len({ds.items[n][0] for n in idx}),
+                    "position_mm_p50": round(float(np.median(err)), 1),
+                    "position_mm_p90": round(float(np.percentile(err, 90)), 1),
+                    "hold_still_mm_p50": round(float(np.median(still)), 1),
+                    "rotation_deg_p50": round(float(np.median(_turn(pred, true))), 1),
+                    "hold_still_deg_p50": round(float(np.median(_turn(held, true))), 1),
+                    "progress_error_p50": round(float(np.median(np.abs(pred[..., 10] - true[..., 10]))), 3),
+                    "gripper_wrong": round(float(np.mean((pred[..., 9] > 0.5) != (true[..., 9] > 0.5))), 3)}
     return out
 
 
@@ -67,11 +76,13 @@ def main() -> None:
     ap.add_argument("--data", type=Path, required=True, help="a `funcanon datagen` directory")
     ap.add_argument("--ckpt", type=Path, default=DEFAULT_CKPT)
     ap.add_argument("--windows", type=int, default=128)
+    ap.add_argument("--by", choices=("verb", "pairing"), default="verb", help="rows: per verb, or per verb, actor "
+                    "and object")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "policy_fit.json")
     args = ap.parse_args()
     result = {"bench": "policy_fit", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "checkpoint": str(args.ckpt), "data": str(args.data),
-              "verbs": fit(load_policy(args.ckpt), args.data, args.windows)}
+              "rows": args.by, "verbs": fit(load_policy(args.ckpt), args.data, args.windows, by=args.by)}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(json.dumps(result, indent=1))

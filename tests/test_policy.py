@@ -319,6 +319,12 @@ def test_policy_fit_compares_sampled_chunks_with_the_recorded_ones(tiny_data: Pa
         assert 0 < row["rotation_deg_p50"] <= 180 and 0 <= row["hold_still_deg_p50"] <= 180
     # an untrained policy samples noise: further from the recorded chunk than holding still
     assert result["grasp"]["position_mm_p50"] > result["grasp"]["hold_still_mm_p50"]
+    # per pairing: a row for each verb, actor and object the data set recorded, with the steps it holds
+    pairings = {f"{s.verb} {s.actor_category} -> {s.object_category}" for s in steps}
+    assert all(s.actor_category and s.object_category for s in steps)
+    by_pairing = fit(model, tiny_data, windows=8, by="pairing")
+    assert set(by_pairing) == pairings and {r.split()[0] for r in by_pairing} == {"grasp", "place"}
+    assert sum(r["steps"] for r in by_pairing.values()) == len(steps)
 
 
 def test_a_run_adds_its_methods_to_the_tables_of_an_earlier_run_of_the_same_budget(tmp_path: Path) -> None:

@@ -76,6 +76,8 @@ class Step:
     channels: np.ndarray  # (T, 2): gripper closed, progress
     actor_cloud: np.ndarray  # (n, 4)
     object_cloud: np.ndarray  # (n, 4)
+    actor_category: str = ""  # what the step was recorded with: for reports (the model sees only the clouds)
+    object_category: str = ""
 
 
 def episode_steps(path: Path) -> list[tuple[dict[str, Any], np.ndarray, np.ndarray]]:
@@ -121,7 +123,8 @@ def load_steps(data: Path, n_points: int) -> list[Step]:
             verb = meta["verb"]
             actor = None if meta["actor"] == GRIPPER else meta["actor_mesh_sha256"]
             steps.append(Step(verb, relative, channels, cloud(actor, verb, "active"),
-                              cloud(meta["object_mesh_sha256"], verb, "passive")))
+                              cloud(meta["object_mesh_sha256"], verb, "passive"), meta.get("actor_category", ""),
+                              meta.get("object_category", "")))
     if not steps:
         raise DataError(f"{data} holds no validated episode to train on")
     return steps
