@@ -25,7 +25,7 @@ POUR = {"instruction": "pour water from the kettle into the cup", "sim": {"seed"
 # the fault tests interrupt a step under way: on the mug the default policy's grasp runs for seconds, where on the
 # kettle it can fail within one, before the e-stop, the cancel or the kill lands
 LONG_POUR = {"instruction": "pour water from the mug into the bowl", "sim": {"seed": 5}}
-AT_ORIGIN = {"position": [0.6, 0.0, 0.0], "quat_xyzw": [0, 0, 0, 1]}  # a registered pose in front of the arm
+IN_FRONT = {"position": [0.6, 0.0, 0.0], "quat_xyzw": [0, 0, 0, 1]}  # a registered pose in front of the arm
 ARM = franky_sim_address(salt=1)  # where the stack's gateway finds the Franka (franky-sim, started when needed)
 
 
@@ -106,7 +106,7 @@ def test_bad_requests_get_a_reason(stack: tuple[str, list[Service], Path]) -> No
                                                                        "mesh_key": "0" * 64}]}, 422, "pose"),
                                ({**POUR, "sim": {"level": "galaxy"}}, 422, "level"),
                                *[({**POUR, "driver": "franka", "scene": [{"name": "kettle", "category": "kettle",
-                                                                         **mesh, "pose": AT_ORIGIN}]}, 422, needle)
+                                                                         **mesh, "pose": IN_FRONT}]}, 422, needle)
                                  for mesh, needle in [({}, "mesh_key or the mesh file"),
                                                       ({"mesh": "not base64!", "mesh_format": "obj"}, "base64"),
                                                       ({"mesh": "aGk="}, "mesh_format is needed"),
