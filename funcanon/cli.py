@@ -565,7 +565,8 @@ def stack_status() -> None:
 @app.command()
 def demo(out: Annotated[Path, typer.Option(help="where the demo writes its pictures")] = Path("out/demo")) -> None:
     """Run the main job end to end in one process: decompose instructions, align the objects of a plan through
-    their functional frames (preview PNGs), and run an expert episode in the sim (a GIF)."""
+    their functional frames (preview PNGs), the scripted expert in the sim (GIFs), the whole pipeline on a pour
+    with the default policy (a GIF), and the batcher the policy service is built on."""
     from rich.console import Console
     from rich.table import Table
 
