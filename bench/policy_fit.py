@@ -51,8 +51,9 @@ def fit(model: FuncDiffuser, data: Path, windows: int = 128, seed: int = 0, by: 
     ds = PolicyDataset(steps, model.config, augment=False)
     rng, k = np.random.default_rng(seed), model.config.n_action_steps
     out = {}
-    for row in sorted({group(s, by) for s in steps}):
-        idx = [n for n, (i, _) in enumerate(ds.items) if group(steps[i], by) == row]
+    rows = [group(s, by) for s in steps]
+    for row in sorted(set(rows)):
+        idx = [n for n, (i, _) in enumerate(ds.items) if rows[i] == row]
         items = [ds[int(n)] for n in rng.choice(idx, size=min(windows, len(idx)), replace=False)]
         batch = {key: torch.from_numpy(np.stack([it[key] for it in items])) for key in items[0]}
         pred = model.sample(as_observation(batch), generator=torch.Generator().manual_seed(seed)).numpy()[:, :k]

@@ -47,7 +47,9 @@ class Task:
     driver: str
     sim: dict[str, Any]
     scene: list[dict[str, Any]] = field(default_factory=list)  # the franka driver's objects, with their poses
-    meshes: dict[str, tuple[bytes, str]] = field(default_factory=dict)  # key -> (file, format): uploaded with the task
+    # key -> (file, format) of the meshes uploaded with the task that the aligner has not had yet (sent with their
+    # first frame; none is kept once the task ends)
+    meshes: dict[str, tuple[bytes, str]] = field(default_factory=dict)
     id: str = field(default_factory=lambda: uuid.uuid4().hex[:16])
     status: str = "queued"
     step: int | None = None
@@ -76,7 +78,6 @@ class Runner:
     def __init__(self, task: Task, settings: GatewaySettings, estopped: threading.Event) -> None:
         self.task, self.s, self.estopped = task, settings, estopped
         self.loop: ControlLoop | None = None
-        self.uploads = dict(task.meshes)  # meshes the aligner has not had yet: sent with their first frame
         self.info = policy_pb2.PolicyInfo()  # the served checkpoint's configuration, asked for when the task starts
         self.http = httpx.Client(timeout=60)
         self.policy_channel = grpc.insecure_channel(settings.policy_target, options=KEEPALIVE)
@@ -149,6 +150,7 @@ class Runner:
             log.exception("task crashed", extra={"task": self.task.id})
             outcome = ("failed", f"internal error: {type(e).__name__}: {e}")
         finally:
+            self.task.meshes.clear()  # the files of a task that ended before its frames: not kept with its record
             if self.loop is not None:
                 self.loop.stop()
                 st = self.loop.stats
@@ -182,7 +184,7 @@ class Runner:
     def _frame(self, obj: SceneItem, verb: str, role: str) -> tuple[np.ndarray, bool]:
         """The object's functional frame in its body frame, and whether the frame is symmetric (its yaw free)."""
         form = {"action": verb, "role": role, "category": obj.category}
-        upload = self.uploads.pop(obj.mesh_key, None)  # the aligner stores it, for the policy's workers too
+        upload = self.task.meshes.pop(obj.mesh_key, None)  # the aligner stores it, for the policy's workers too
         if upload is None:
             r = self.http.post(f"{self.s.aligner_url}/align", data={**form, "mesh_key": obj.mesh_key})
         else:
