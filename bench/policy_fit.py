@@ -45,8 +45,8 @@ def group(step: Step, by: str) -> str:
 def fit(model: FuncDiffuser, data: Path, windows: int = 128, seed: int = 0, by: str = "verb"
         ) -> dict[str, dict[str, float]]:
     """Per verb (or pairing): median and p90 position error (mm) and median rotation error (deg) over the executed
-    part of the chunk, the same for holding still, the median progress error and the share of wrong gripper
-    commands, on up to `windows` windows."""
+    part of the chunk and at its first pose, the same for holding still, the median progress error and the share of
+    wrong gripper commands, on up to `windows` windows."""
     steps = load_steps(data, model.config.n_points)
     ds = PolicyDataset(steps, model.config, augment=False)
     rng, k = np.random.default_rng(seed), model.config.n_action_steps
@@ -65,6 +65,9 @@ def fit(model: FuncDiffuser, data: Path, windows: int = 128, seed: int = 0, by: 
                     "position_mm_p50": round(float(np.median(err)), 1),
                     "position_mm_p90": round(float(np.percentile(err, 90)), 1),
                     "hold_still_mm_p50": round(float(np.median(still)), 1),
+                    # the chunk's first pose, one control step ahead: whether the policy knows where it is
+                    "first_pose_mm_p50": round(float(np.median(err[:, 0])), 1),
+                    "hold_still_first_mm_p50": round(float(np.median(still[:, 0])), 1),
                     "rotation_deg_p50": round(float(np.median(_turn(pred, true))), 1),
                     "hold_still_deg_p50": round(float(np.median(_turn(held, true))), 1),
                     "progress_error_p50": round(float(np.median(np.abs(pred[..., 10] - true[..., 10]))), 3),
