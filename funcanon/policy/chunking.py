@@ -49,27 +49,3 @@ class ChunkFollower:
             part, self.previous, self.fell_back = chunk[:self.n], chunk, False
         self.done = bool(part[-1, PROGRESS] > DONE)
         return part
-
-
-class TemporalEnsemble:
-    """ACT's temporal ensembling, for a chunk drawn at every pose: the pose carried out is the weighted mean of what
-    each of the last `window` chunks predicted for this moment (weights exp(-m * k), k = 0 the oldest, as ACT),
-    and the step is done when that mean's progress is past DONE. Same interface as ChunkFollower, one pose a
-    chunk."""
-
-    def __init__(self, window: int, m: float = 0.01) -> None:
-        self.window, self.m = window, m
-        self.chunks: list[tuple[int, np.ndarray]] = []  # (the pose each was drawn at, the chunk), oldest first
-        self.t = 0
-        self.leaps = 0  # no chunk is set aside: a leaping chunk is one voice of up to `window`
-        self.done = False
-
-    def next(self, chunk: np.ndarray) -> np.ndarray:
-        """(1, 11): the pose to carry out now, given the chunk drawn from the present observation."""
-        self.chunks = [(s, c) for s, c in self.chunks if self.t - s < min(self.window, len(c))] + [(self.t, chunk)]
-        votes = np.stack([c[self.t - s] for s, c in self.chunks])
-        w = np.exp(-self.m * np.arange(len(votes)))
-        pose = (w[:, None] * votes).sum(0) / w.sum()
-        self.t += 1
-        self.done = bool(pose[PROGRESS] > DONE)
-        return pose[None]

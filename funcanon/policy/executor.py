@@ -16,7 +16,7 @@ import torch
 from funcanon.decompose import decompose
 from funcanon.decompose.segment import TASK_VERBS
 from funcanon.objects.families import ProceduralObject
-from funcanon.policy.chunking import ChunkFollower, TemporalEnsemble
+from funcanon.policy.chunking import ChunkFollower
 from funcanon.policy.dataset import gripper_cloud, verb_embedding
 from funcanon.policy.model import FuncDiffuser, Observation
 from funcanon.policy.perception import perceive
@@ -114,13 +114,13 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
                        variant: str = "functional", record: str | Path | None = None,
                        replace: dict[str, ProceduralObject] | None = None, step_limit_s: float = 15.0,
                        monolithic: bool = False, categories: Mapping[str, str] | None = None,
-                       scene: Scene | None = None, ensemble: bool = False) -> ExecutionResult:
+                       scene: Scene | None = None) -> ExecutionResult:
     """One episode of `task` driven by the policy in closed loop. `categories` (role -> category) names the
     scene's categories as the sim service does (tasks.sample_scene); `scene` is used instead of a draw, placed
     as a data set's replay places it for `seed` (`funcanon.datagen.target_scene`: a training episode's own
     scene); `replace` puts a user's objects in place of the scene's (by role); `variant` picks the frames the
     policy was trained in; `monolithic` runs the task as one step (for a policy trained on `funcanon datagen
-    --monolithic`); `ensemble` draws a chunk at every pose and carries out their temporal ensemble (ACT's)."""
+    --monolithic`)."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     if scene is None:
@@ -156,9 +156,7 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
                                     o_perc.frame.matrix, None if a_perc is None else a_perc.frame.matrix,
                                     cfg.obs_horizon, free_yaw(cfg.symmetric_yaw, o_perc.frame.symmetric))
             start, chunks = world.steps, 0
-            follower: ChunkFollower | TemporalEnsemble = \
-                TemporalEnsemble(cfg.n_action_steps) if ensemble else ChunkFollower(cfg.n_action_steps)
-            last: np.ndarray | None = None  # the last target commanded in this step
+            follower = ChunkFollower(cfg.n_action_steps)
             while not follower.done and (world.steps - start) * world.time_step < step_limit_s:
                 chunk = follower.next(runner.chunk(observer.poses(), a_cloud, o_perc.cloud, step.action))
                 chunks += 1
@@ -166,8 +164,7 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
                                         None if a_perc is None else a_perc.frame.matrix, grasp)
                 # the whole part of the chunk, then the step ends if its last pose is past 0.9 of the step: the
                 # progress channel runs ahead of the poses, so ending at the first pose past 0.9 stops short
-                follow(world, targets, chunk[:, 9] > 0.5, on_frame=observer, start=last if ensemble else None)
-                last = targets[-1]
+                follow(world, targets, chunk[:, 9] > 0.5, on_frame=observer)
                 held_ever = held_ever or world.held() is not None
             done = follower.done
             entry: dict[str, object] = {"step": step.step, "action": step.action, "actor": step.actor,

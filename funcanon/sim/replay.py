@@ -22,22 +22,20 @@ def approach(world: World, target: np.ndarray) -> None:
 
 
 def follow(world: World, targets: np.ndarray, gripper_closed: np.ndarray, hz: float = 10.0, substeps: int = 4,
-           on_frame: Callable[[], None] | None = None, start: np.ndarray | None = None) -> float:
-    """Command the TCP through `targets` (T, 4, 4) recorded at `hz`, interpolating between frames (the first from
-    `start`, where given), and close or open the gripper as commanded; `on_frame` is called as each frame ends (to
-    observe at the data's rate). Returns the largest IK residual (m): large where the trajectory was out of reach."""
+           on_frame: Callable[[], None] | None = None) -> float:
+    """Command the TCP through `targets` (T, 4, 4) recorded at `hz`, interpolating between frames, and close or
+    open the gripper as commanded; `on_frame` is called as each frame ends (to observe at the data's rate).
+    Returns the largest IK residual (m): large where the trajectory was out of reach."""
     per_frame = max(1, round(1.0 / (hz * world.time_step)))
-    path = targets if start is None else np.concatenate([start[None], targets])
-    quats = Rotation.from_matrix(path[:, :3, :3]).as_quat()
+    quats = Rotation.from_matrix(targets[:, :3, :3]).as_quat()
     worst = 0.0
     for k in range(len(targets)):
         if bool(gripper_closed[k]) != world.gripper_closed:
             world.command_gripper(bool(gripper_closed[k]))
-        i = k + (start is not None)  # this frame's target in `path`
-        prev = max(i - 1, 0)
-        slerp = Slerp([0.0, 1.0], Rotation.from_quat([quats[prev], quats[i]]))
+        prev = max(k - 1, 0)
+        slerp = Slerp([0.0, 1.0], Rotation.from_quat([quats[prev], quats[k]]))
         for u in np.arange(1, substeps + 1) / substeps:  # the recorded command held over the frame before it
-            position = (1 - u) * path[prev, :3, 3] + u * path[i, :3, 3]
+            position = (1 - u) * targets[prev, :3, 3] + u * targets[k, :3, 3]
             worst = max(worst, world.command_pose(position, slerp(u).as_quat()))
             world.step(max(1, per_frame // substeps))
         if on_frame is not None:
