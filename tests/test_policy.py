@@ -101,13 +101,6 @@ def test_normalizer_round_trip_and_constant_dimensions() -> None:
     assert torch.allclose(n.inverse(y), x)
 
 
-def test_a_normaliser_per_pose_of_the_chunk_fits_each_poses_range() -> None:
-    x = torch.tensor([[[0.0], [10.0]], [[2.0], [30.0]], [[1.0], [20.0]]])  # (3 chunks, 2 poses, 1 dimension)
-    n = Normalizer(2, 1).fit(x)
-    assert torch.allclose(n(x)[:, :, 0], torch.tensor([[-1.0, -1.0], [1.0, 1.0], [0.0, 0.0]]))
-    assert torch.allclose(n.inverse(n(x)), x)
-
-
 def test_sampling_gives_chunks_and_training_lowers_the_loss() -> None:
     torch.manual_seed(0)
     model = FuncDiffuser(SMALL)
@@ -152,11 +145,6 @@ def test_relative_positions_fit_the_action_normaliser_to_the_windows_offsets(tin
     offsets = np.concatenate([act[:, :3] - obs[-1, :3] for obs, act in (ds.window(i, t) for i, t in ds.items)])
     assert np.allclose(model.action_normalizer.low[:3].numpy(), offsets.min(0), atol=1e-6)
     assert np.allclose(model.action_normalizer.high[:3].numpy(), offsets.max(0), atol=1e-6)
-    per_step = FuncDiffuser(replace(config, per_step_ranges=True))
-    fit_normalizers(per_step, ds)
-    first = np.stack([act[0, :3] - obs[-1, :3] for obs, act in (ds.window(i, t) for i, t in ds.items)])
-    assert per_step.action_normalizer.low.shape == (config.horizon, ACTION_DIM)
-    assert np.allclose(per_step.action_normalizer.high[0, :3].numpy(), first.max(0), atol=1e-6)
 
 
 def test_sampling_encodes_each_cloud_once_and_forgets_it_when_the_weights_change() -> None:

@@ -35,8 +35,6 @@ class PolicyConfig:
     # a chunk's positions as offsets from the present observed position (UMI's relative trajectory) instead of
     # positions in the object's frame; the model adds the present position back when it samples
     relative_positions: bool = False
-    # the action normaliser's ranges per pose of the chunk (with relative positions the first offsets are small)
-    per_step_ranges: bool = False
     # how the poses read a symmetric object's frame (a cup's opening): at the object's own yaw ("body", data formats
     # up to 5), or at world heading 0 ("world", format 6: `funcanon.transfer.observed_frame`); set from the data
     symmetric_yaw: str = "body"

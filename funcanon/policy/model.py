@@ -19,20 +19,18 @@ VERB_EMBEDDING = 384  # MiniLM
 
 
 class Normalizer(nn.Module):
-    """Maps each entry's [min, max] over the training data to [-1, 1]; constant entries pass unscaled. `shape` is
-    the trailing shape it fits per entry: (dim,) for one range per dimension, (horizon, dim) for one per pose of a
-    chunk as well."""
+    """Maps each dimension's [min, max] over the training data to [-1, 1]; constant dimensions pass unscaled."""
 
     low: torch.Tensor
     high: torch.Tensor
 
-    def __init__(self, *shape: int) -> None:
+    def __init__(self, dim: int) -> None:
         super().__init__()
-        self.register_buffer("low", torch.zeros(shape))
-        self.register_buffer("high", torch.ones(shape))
+        self.register_buffer("low", torch.zeros(dim))
+        self.register_buffer("high", torch.ones(dim))
 
     def fit(self, x: torch.Tensor) -> Normalizer:
-        flat = x.reshape(-1, *self.low.shape)
+        flat = x.reshape(-1, x.shape[-1])
         low, high = flat.min(0).values, flat.max(0).values
         flat_range = (high - low) < 1e-6
         self.low.copy_(torch.where(flat_range, low - 1.0, low))
@@ -79,8 +77,7 @@ class FuncDiffuser(nn.Module):
         self.unet = ConditionalUnet1D(ACTION_DIM, cond, config.down_dims, config.kernel_size,
                                       config.diffusion_step_features)
         self.pose_normalizer = Normalizer(POSE_DIM)
-        chunk_ranges = (config.horizon, ACTION_DIM) if config.per_step_ranges else (ACTION_DIM,)
-        self.action_normalizer = Normalizer(*chunk_ranges)
+        self.action_normalizer = Normalizer(ACTION_DIM)
         self.scheduler = DDIMScheduler(num_train_timesteps=config.train_timesteps, beta_schedule="squaredcos_cap_v2",
                                        prediction_type=config.prediction_type, clip_sample=True)
         self.cond_dim = cond
