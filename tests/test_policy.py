@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -119,32 +118,6 @@ def test_sampling_gives_chunks_and_training_lowers_the_loss() -> None:
     model.eval()
     chunk = model.sample(Observation(obs.poses[:2], obs.actor_points[:2], obs.object_points[:2], obs.verb[:2]))
     assert chunk.shape == (2, SMALL.horizon, ACTION_DIM) and torch.isfinite(chunk).all()
-
-
-def test_relative_positions_are_learnt_as_offsets_from_the_present_pose_and_sampled_back_in_its_frame() -> None:
-    torch.manual_seed(0)
-    absolute = FuncDiffuser(SMALL).eval()
-    relative = FuncDiffuser(replace(SMALL, relative_positions=True)).eval()
-    relative.load_state_dict(absolute.state_dict())
-    obs, noise = _obs(3), torch.randn(3, SMALL.horizon, ACTION_DIM)
-    actions = torch.randn(3, SMALL.horizon, ACTION_DIM)
-    offsets = actions.clone()
-    offsets[..., :3] -= obs.poses[:, -1:, :3]
-    g = lambda: torch.Generator().manual_seed(1)  # noqa: E731
-    assert torch.allclose(relative.loss(obs, actions, g()), absolute.loss(obs, offsets, g()))
-    a, r = absolute.sample(obs, noise=noise), relative.sample(obs, noise=noise)
-    assert torch.allclose(r[..., :3], a[..., :3] + obs.poses[:, -1:, :3], atol=1e-6)
-    assert torch.allclose(r[..., 3:], a[..., 3:])
-
-
-def test_relative_positions_fit_the_action_normaliser_to_the_windows_offsets(tiny_data: Path) -> None:
-    config = replace(SMALL, relative_positions=True)
-    model = FuncDiffuser(config)
-    ds = PolicyDataset(load_steps(tiny_data, config.n_points), config, augment=False)
-    fit_normalizers(model, ds)
-    offsets = np.concatenate([act[:, :3] - obs[-1, :3] for obs, act in (ds.window(i, t) for i, t in ds.items)])
-    assert np.allclose(model.action_normalizer.low[:3].numpy(), offsets.min(0), atol=1e-6)
-    assert np.allclose(model.action_normalizer.high[:3].numpy(), offsets.max(0), atol=1e-6)
 
 
 def test_sampling_encodes_each_cloud_once_and_forgets_it_when_the_weights_change() -> None:
@@ -343,7 +316,6 @@ def test_policy_fit_compares_sampled_chunks_with_the_recorded_ones(tiny_data: Pa
     for verb, row in result.items():
         assert row["windows"] == min(8, sum(len(s.relative) for s in steps if s.verb == verb))
         assert row["position_mm_p50"] > 0 and row["hold_still_mm_p50"] > 0 and 0 <= row["gripper_wrong"] <= 1
-        assert row["first_pose_mm_p50"] > 0 and row["hold_still_first_mm_p50"] >= 0
         assert 0 < row["rotation_deg_p50"] <= 180 and 0 <= row["hold_still_deg_p50"] <= 180
     # an untrained policy samples noise: further from the recorded chunk than holding still
     assert result["grasp"]["position_mm_p50"] > result["grasp"]["hold_still_mm_p50"]

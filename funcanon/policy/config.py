@@ -32,9 +32,6 @@ class PolicyConfig:
     ema_decay: float = 0.995
     pose_noise_m: float = 0.001  # SPOT's augmentation: small noise on the observed pose
     pose_noise_deg: float = 5.0
-    # a chunk's positions as offsets from the present observed position (UMI's relative trajectory) instead of
-    # positions in the object's frame; the model adds the present position back when it samples
-    relative_positions: bool = False
     # how the poses read a symmetric object's frame (a cup's opening): at the object's own yaw ("body", data formats
     # up to 5), or at world heading 0 ("world", format 6: `funcanon.transfer.observed_frame`); set from the data
     symmetric_yaw: str = "body"

@@ -105,18 +105,9 @@ class FuncDiffuser(nn.Module):
         obj = _encode_unique(self.object_encoder, obs.object_points, cache)
         return torch.cat([self.pose_encoder(poses), actor, obj, self.verb_encoder(obs.verb)], dim=-1)
 
-    def chunk_space(self, actions: torch.Tensor, present: torch.Tensor, sign: float = -1.0) -> torch.Tensor:
-        """Action chunks (B, horizon, 11) as the network learns them, from the present relative poses (B, 9): with
-        `relative_positions` the positions less the present one (`sign` -1) or, back, plus it (+1); else as given."""
-        if not self.config.relative_positions:
-            return actions
-        out = actions.clone()
-        out[..., :3] += sign * present[:, None, :3]
-        return out
-
     def loss(self, obs: Observation, actions: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """The denoising loss (MSE) on a batch of action chunks (B, horizon, 11)."""
-        target = self.action_normalizer(self.chunk_space(actions, obs.poses[:, -1]))
+        target = self.action_normalizer(actions)
         noise = torch.randn(target.shape, generator=generator, device=target.device)
         steps = torch.randint(0, self.config.train_timesteps, (len(target),), generator=generator,
                               device=target.device)
@@ -161,4 +152,4 @@ class FuncDiffuser(nn.Module):
         for k, t in enumerate(scheduler.timesteps):
             out = denoise(x, [f[k] for f in films])
             x = scheduler.step(out, t, x, generator=generator).prev_sample
-        return self.chunk_space(self.action_normalizer.inverse(x), obs.poses[:, -1], +1.0)
+        return self.action_normalizer.inverse(x)

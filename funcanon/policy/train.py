@@ -36,16 +36,9 @@ def _batch(ds: PolicyDataset, seed: int, step: int, size: int) -> dict[str, torc
 
 
 def fit_normalizers(model: FuncDiffuser, ds: PolicyDataset) -> None:
-    """The poses' and the actions' ranges over the data set, the actions as the network learns them (with relative
-    positions: every window's offsets from its present pose)."""
     poses = torch.from_numpy(np.concatenate([s.relative for s in ds.steps]))
+    actions = torch.from_numpy(np.concatenate([np.c_[s.relative, s.channels] for s in ds.steps]))
     model.pose_normalizer.fit(poses)
-    if model.config.relative_positions:
-        windows = [ds.window(i, t) for i, t in ds.items]
-        present = torch.from_numpy(np.stack([obs[-1] for obs, _ in windows]))
-        actions = model.chunk_space(torch.from_numpy(np.stack([act for _, act in windows])), present)
-    else:
-        actions = torch.from_numpy(np.concatenate([np.c_[s.relative, s.channels] for s in ds.steps]))
     model.action_normalizer.fit(actions)
 
 
