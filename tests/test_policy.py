@@ -319,6 +319,7 @@ def test_policy_fit_compares_sampled_chunks_with_the_recorded_ones(tiny_data: Pa
         assert 0 < row["rotation_deg_p50"] <= 180 and 0 <= row["hold_still_deg_p50"] <= 180
     # an untrained policy samples noise: further from the recorded chunk than holding still
     assert result["grasp"]["position_mm_p50"] > result["grasp"]["hold_still_mm_p50"]
+    assert result["grasp"]["first_pose_mm_p50"] > result["grasp"]["hold_still_first_mm_p50"] >= 0
     # per pairing: a row for each verb, actor and object the data set recorded, with the steps it holds
     pairings = {f"{s.verb} {s.actor_category} -> {s.object_category}" for s in steps}
     assert all(s.actor_category and s.object_category for s in steps)
