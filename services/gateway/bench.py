@@ -92,19 +92,28 @@ def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = pr
             stopped, _ = run_task(url, POUR, during=lambda _: httpx.post(url + "/estop", timeout=10))
             httpx.post(url + "/estop/reset", timeout=10)
             estop_ms = _loop_event(stopped)["estop_ms"]
-            log(f"e-stop: held after {estop_ms} ms ({stopped['failure']})")
+            log(f"e-stop: held after {'-' if estop_ms is None else f'{estop_ms:.1f}'} ms ({stopped['failure']})")
             holds = watchdog_holds(gw["FUNCANON_SIM_TARGET"], float(gw["FUNCANON_RATE_HZ"]),
                                    float(gw["FUNCANON_WATCHDOG_MS"]))
             log(f"watchdog: held {np.round(holds, 2).tolist()} ms past its deadline")
         finally:
             down(Path(tmp), log=lambda _: None)
+    return summarise(tasks, holds, estop_ms, float(gw["FUNCANON_RATE_HZ"]), float(gw["FUNCANON_WATCHDOG_MS"]))
+
+
+def summarise(tasks: list[dict[str, Any]], holds: list[float], estop_ms: float | None, rate_hz: float,
+              watchdog_ms: float) -> dict[str, Any]:
+    """The bench's figures from its runs: medians over the pours whose control loop ran (a grasp can fail before
+    it), the watchdog's worst hold, the e-stop's latency (None where no hold was recorded), each rounded."""
     ok = [t for t in tasks if t["status"] == "succeeded"]
     looped = [t for t in tasks if t["command_rate_hz"] is not None]
-    return {"command_rate_hz": round(float(np.median([t["command_rate_hz"] for t in looped])), 1),
-            "jitter_p99_ms": round(float(np.median([t["jitter_p99_ms"] for t in looped])), 3),
+
+    def median(key: str, places: int) -> float | None:
+        return round(float(np.median([t[key] for t in looped])), places) if looped else None
+
+    return {"command_rate_hz": median("command_rate_hz", 1), "jitter_p99_ms": median("jitter_p99_ms", 3),
             "watchdog_hold_ms": round(float(max(holds)), 3) if holds else None,
-            "estop_ms": estop_ms,
+            "estop_ms": None if estop_ms is None else round(float(estop_ms), 3),
             "e2e_seconds": round(float(np.median([t["seconds"] for t in tasks])), 2),
             "e2e_success": round(len(ok) / len(tasks), 3),
-            "e2e_runs": tasks, "rate_hz": float(gw["FUNCANON_RATE_HZ"]),
-            "watchdog_ms": float(gw["FUNCANON_WATCHDOG_MS"]), "watchdog_holds_ms": holds}
+            "e2e_runs": tasks, "rate_hz": rate_hz, "watchdog_ms": watchdog_ms, "watchdog_holds_ms": holds}
