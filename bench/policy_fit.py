@@ -1,8 +1,8 @@
 """How closely a policy reproduces its own training data (open loop): for windows of a data set, one sampled chunk
 against the recorded one, per verb (or per verb, actor and object: `--by pairing`) — the position error over the
-executed part of the chunk, the progress error, the share of wrong gripper commands — beside holding the present
-pose still. A policy that cannot reproduce its training windows will not succeed closed loop; one that can and
-still fails closed loop generalises poorly.
+executed part of the chunk and at its first pose, the progress error, the share of wrong gripper commands — beside
+holding the present pose still. A policy that cannot reproduce its training windows will not succeed closed loop;
+one that can and still fails closed loop generalises poorly.
 
 Run: .venv/bin/python bench/policy_fit.py --data DIR [--ckpt PATH] [--windows 128] [--by verb|pairing]
                                          [--out FILE]
