@@ -285,16 +285,25 @@ def train(
     steps: Annotated[int, typer.Option(min=1, help="optimiser steps")] = 4000,
     seed: Annotated[int, typer.Option(help="seed of the run")] = 0,
     device: Annotated[str | None, typer.Option(help="cpu or cuda (default: cuda when present)")] = None,
+    settings: Annotated[list[str] | None, typer.Option("--set", help="KEY=VALUE: a PolicyConfig field other than "
+                                                       "its default (e.g. pose_noise_m=0.005, down_dims=64,128); "
+                                                       "repeat for more")] = None,
 ) -> None:
     """Train FuncDiffuser on a data set: progress bar with the loss, resumable checkpoints, a loss-curve PNG."""
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from funcanon.policy.dataset import DataError
+    from funcanon.policy.config import PolicyConfig
+    from funcanon.policy.dataset import DataError, read_index
     from funcanon.policy.train import train as run
 
     if device not in (None, "cpu", "cuda"):
         fail(f"unknown device '{device}': choose cpu or cuda")
+    try:
+        config = PolicyConfig().with_settings(settings or [])
+        read_index(data)  # before the progress bar, so that a wrong directory gets one line
+    except ValueError as e:  # DataError is one
+        fail(str(e))
     columns = (TextColumn("train"), BarColumn(), TextColumn("{task.completed}/{task.total} loss {task.fields[loss]}"),
                TimeRemainingColumn())
     with Progress(*columns, console=Console(stderr=True)) as bar:
@@ -304,7 +313,7 @@ def train(
             bar.update(job, completed=step, loss=f"{loss:.4f}")
 
         try:
-            path = run(data, out, steps, seed, device=device, progress=progress)
+            path = run(data, out, steps, seed, config=config, device=device, progress=progress)
         except DataError as e:
             fail(str(e))
     typer.echo(f"policy: {path}  (loss curve: {out / 'loss.png'})")

@@ -36,7 +36,10 @@ def test_decompose_with_scene() -> None:
      ("decompose", "pick up the banana", "--scene", "cup,bowl"), ("bench", "tables", "--methods", "magic"),
      ("bench", "tables", "--levels", "easy"), ("bench", "tables", "--ckpt", "funcanon"),
      ("bench", "tables", "--methods", "funcanon", "--ckpt", "funcanon=/no/such/model.pt"),
-     ("bench", "tables", "--methods", "funcanon", "--ckpt", "monolithic=/no/such/model.pt")],
+     ("bench", "tables", "--methods", "funcanon", "--ckpt", "monolithic=/no/such/model.pt"),
+     ("train", "--data", "/no/such/data", "--out", "/tmp/funcanon-never", "--set", "wings=2"),
+     ("train", "--data", "/no/such/data", "--out", "/tmp/funcanon-never", "--set", "down_dims=60"),
+     ("train", "--data", "/no/such/data", "--out", "/tmp/funcanon-never")],
 )
 def test_bad_input_exits_2_with_one_line(args: tuple[str, ...]) -> None:
     p = run(*args)

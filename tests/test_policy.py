@@ -100,6 +100,26 @@ def test_normalizer_round_trip_and_constant_dimensions() -> None:
     assert torch.allclose(n.inverse(y), x)
 
 
+def test_settings_change_the_configuration_and_bad_ones_say_why() -> None:
+    config = PolicyConfig().with_settings(["pose_noise_m=0.005", "down_dims = 64,128", "batch_size=32"])
+    assert (config.pose_noise_m, config.down_dims, config.batch_size) == (0.005, (64, 128), 32)
+    assert config.horizon == PolicyConfig().horizon  # the rest stays at its default
+    for bad, why in [("wings=2", "not a setting"), ("pose_noise_m", "not a setting"),
+                     ("symmetric_yaw=world", "not a setting"), ("horizon=many", "whole number"),
+                     ("down_dims=60", "multiple of 8"), ("kernel_size=4", "odd"), ("n_points=10", "64-448"),
+                     ("lr=-1", "negative"), ("n_action_steps=17", "exceed horizon"), ("obs_horizon=0", "at least 1"),
+                     ("prediction_type=v", "sample or epsilon"), ("horizon=6", "divisible by 4")]:
+        with pytest.raises(ValueError, match=why):
+            PolicyConfig().with_settings([bad])
+
+
+def test_the_point_limits_are_the_encoders_and_the_grippers() -> None:
+    from funcanon.policy.config import MAX_POINTS, MIN_POINTS
+    from funcanon.policy.dataset import GRIPPER_CLOUD
+
+    assert len(GRIPPER_CLOUD) == MAX_POINTS and PointCloudEncoder(32).sa1.m == MIN_POINTS
+
+
 def test_sampling_gives_chunks_and_training_lowers_the_loss() -> None:
     torch.manual_seed(0)
     model = FuncDiffuser(SMALL)
@@ -188,6 +208,20 @@ def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     generate(Settings(["put_in"], base_demos=1, per_demo=0, split="train", frames="functional", monolithic=False,
                       seed=0), out, workers=1)
     return out
+
+
+def test_the_train_command_trains_with_the_settings_given(tiny_data: Path, tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    cli = Path(sys.executable).with_name("funcanon")
+    p = subprocess.run([str(cli), "train", "--data", str(tiny_data), "--out", str(tmp_path / "ckpt"), "--steps", "2",
+                        "--set", "batch_size=4", "--set", "down_dims=32,64", "--set", "n_points=64"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    run = json.loads((tmp_path / "ckpt" / "train.json").read_text())
+    assert run["steps"] == 2 and run["config"]["batch_size"] == 4 and run["config"]["down_dims"] == [32, 64]
+    assert load_policy(tmp_path / "ckpt" / "model.pt").config.n_points == 64
 
 
 def test_training_is_deterministic_and_resumes_to_the_same_weights(tiny_data: Path, tmp_path: Path) -> None:
