@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, get_type_hints
 
@@ -38,7 +38,6 @@ class PolicyConfig:
     # how the poses read a symmetric object's frame (a cup's opening): at the object's own yaw ("body", data formats
     # up to 5), or at world heading 0 ("world", format 6: `funcanon.transfer.observed_frame`); set from the data
     symmetric_yaw: str = "body"
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -97,20 +96,15 @@ class PolicyConfig:
         return cls(**known)
 
 
-FROM_THE_DATA = ("symmetric_yaw", "extra")  # set by training from the data set, not by hand
+FROM_THE_DATA = ("symmetric_yaw",)  # set by training from the data set, not by hand
 
 
 def _parse(key: str, hint: Any, text: str) -> Any:
     """A setting's value from its text, by the field's type."""
     try:
-        if hint is bool:
-            if text.lower() not in ("true", "false", "1", "0"):
-                raise ValueError
-            return text.lower() in ("true", "1")
         if hint in (int, float, str):
             return hint(text)
         return tuple(int(v) for v in text.split(","))  # down_dims
     except ValueError:
-        kind = {bool: "true or false", int: "a whole number", float: "a number", str: "a word"}.get(
-            hint, "whole numbers separated by commas")
+        kind = {int: "a whole number", float: "a number", str: "a word"}.get(hint, "whole numbers separated by commas")
         raise ValueError(f"{key}={text}: {key} takes {kind}") from None
