@@ -76,8 +76,10 @@ def test_the_loop_drives_the_arm_under_the_safety_layer_and_holds_when_the_strea
     assert loop.safety.counts["workspace"] == 5 and loop.stats.refused == 5
     assert np.linalg.norm(still - held_at) < 0.005  # it holds where the watchdog stopped it (braking within limits)
     # never toward the refused commands (50 cm out in x), nor far past the stream's end: the arm settles 10.0 cm
-    # out on a quiet machine, 10.0-10.2 with both cores busy, up to 11.0 on a slow spell (the re-planning comes late)
-    assert still[1] - start[1] < 0.115 and abs(still[0] - start[0]) < 0.005
+    # out on a quiet machine, 10.0-10.2 with both cores busy, up to 11.0 on a slow spell (the re-planning comes late),
+    # 13.6 once (12-21, a `make test` 16 % slower than the one before it); re-planning at the loop's 100 Hz, the
+    # fault this bounds, overshoots to 19 cm
+    assert still[1] - start[1] < 0.15 and abs(still[0] - start[0]) < 0.005
     commands = np.array([cmd for cmd, _ in driver.log[:100]])
     measured = np.array([m for _, m in driver.log[20:100]])
     # it follows the moving command (10 cm/s) as it comes, not after it: franky re-plans a jerk-limited motion every
