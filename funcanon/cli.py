@@ -680,8 +680,16 @@ def _demo_serving(console: Any, model: Any, out: Path) -> None:
 
 
 def main() -> None:
-    """Console-script entry point."""
+    """Console-script entry point. Bad input on the command line itself (an unknown option, a value outside its
+    range) gets one line and exit code 2, as the commands' own checks do (`fail`), not click's usage box."""
     try:
-        app()
+        code = app(standalone_mode=False)
     except KeyboardInterrupt:
         sys.exit(130)
+    except typer.Abort:
+        sys.exit(1)
+    except typer.TyperException as e:  # click's usage errors (typer carries its own click)
+        if type(e).__name__ != "NoArgsIsHelpError":  # a group called bare has printed its help
+            typer.echo(f"error: {getattr(e, 'format_message', e.__str__)()}", err=True)
+        sys.exit(int(getattr(e, "exit_code", 2)))
+    sys.exit(code if isinstance(code, int) else 0)

@@ -39,7 +39,10 @@ def test_decompose_with_scene() -> None:
      ("bench", "tables", "--methods", "funcanon", "--ckpt", "monolithic=/no/such/model.pt"),
      ("train", "--data", "/no/such/data", "--out", "/tmp/funcanon-never", "--set", "wings=2"),
      ("train", "--data", "/no/such/data", "--out", "/tmp/funcanon-never", "--set", "down_dims=60"),
-     ("train", "--data", "/no/such/data", "--out", "/tmp/funcanon-never")],
+     ("train", "--data", "/no/such/data", "--out", "/tmp/funcanon-never"),
+     # what the command line's parser refuses: a value out of its range, an unknown option, a missing one
+     ("datagen", "--out", "/tmp/funcanon-never", "--per-demo", "-1"), ("eval", "--task", "pour", "--wings", "2"),
+     ("train", "--out", "/tmp/funcanon-never")],
 )
 def test_bad_input_exits_2_with_one_line(args: tuple[str, ...]) -> None:
     p = run(*args)
