@@ -63,7 +63,7 @@ class RecordedChunks(torch.nn.Module):
         self._device = torch.nn.Parameter(torch.zeros(1), requires_grad=False)  # PolicyRunner reads its device
         none = np.zeros((0, 4), np.float32)  # the clouds: the recording does not need them
         steps = [Step(meta["verb"], relative, channels, none, none)
-                 for meta, relative, channels in episode_steps(episode)]
+                 for meta, relative, channels, _ in episode_steps(episode)]
         self.windows = PolicyDataset(steps, config, augment=False)
         self.verbs = [verb_embedding(s.verb) for s in steps]
         self.calls = [0] * len(steps)

@@ -239,6 +239,9 @@ def datagen(
                                                  "the miss (and raised where it knocked its target)")] = 2,
     centre_mm: Annotated[float, typer.Option(min=0, help="... and where a pour that succeeded landed further than "
                                                          "this from the centre of the target's opening")] = 15.0,
+    push_mm: Annotated[float, typer.Option(min=0, help="DART: push the arm off what is commanded now and then, "
+                                                       "this far (std per axis; 0: never)")] = 0.0,
+    push_deg: Annotated[float, typer.Option(min=0, help="... and turned this much")] = 0.0,
     workers: Annotated[int, typer.Option(min=1, help="processes")] = 2,
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
@@ -252,7 +255,7 @@ def datagen(
     from funcanon.datagen import Settings, generate, summary, validate
 
     settings = Settings(_split_names(tasks) or [], base_demos, per_demo, split, frames, monolithic, seed, aim=aim,
-                        centre_m=centre_mm / 1000)
+                        centre_m=centre_mm / 1000, push_m=push_mm / 1000, push_deg=push_deg)
     try:
         validate(settings)
     except ValueError as e:
@@ -280,7 +283,7 @@ def datagen(
 
 @app.command()
 def train(
-    data: Annotated[Path, typer.Option(help="a `funcanon datagen` directory")],
+    data: Annotated[list[Path], typer.Option(help="a `funcanon datagen` directory; repeat to train on several")],
     out: Annotated[Path, typer.Option(help="checkpoint directory (an interrupted run continues there)")],
     steps: Annotated[int, typer.Option(min=1, help="optimiser steps")] = 4000,
     seed: Annotated[int, typer.Option(help="seed of the run")] = 0,
@@ -301,7 +304,8 @@ def train(
         fail(f"unknown device '{device}': choose cpu or cuda")
     try:
         config = PolicyConfig().with_settings(settings or [])
-        read_index(data)  # before the progress bar, so that a wrong directory gets one line
+        for d in data:  # before the progress bar, so that a wrong directory gets one line
+            read_index(d)
     except ValueError as e:  # DataError is one
         fail(str(e))
     columns = (TextColumn("train"), BarColumn(), TextColumn("{task.completed}/{task.total} loss {task.fields[loss]}"),

@@ -7,7 +7,8 @@ Layout of an output directory (documented in the README):
   task);
 - `episodes/<task>/<level>/<job>.npz`: per step k, `step<k>/relative` (T, 9: position + rot6d of the actor's
   frame in the object's frame), `actor_world`, `object_world`, `ee` (T, 7: position + quat_xyzw),
-  `gripper` (T,: opening, m), `gripper_closed` (T,), `progress` (T,), and `step<k>/meta` (JSON: verb, actor,
+  `gripper` (T,: opening, m), `gripper_closed` (T,), `progress` (T,), `pushed` (T,: the arm was pushed off its
+  commands then, in a data set made with `push_mm`; absent before), and `step<k>/meta` (JSON: verb, actor,
   object, their categories and mesh SHA-256);
 - `meshes/<sha256>.npz`: `points` (N, 3, the object's body frame), and per (verb, role) used, `frame/<verb>/<role>`
   (4 x 4, in the body frame) and `mask/<verb>/<role>` (N,: the functional points).
@@ -36,6 +37,7 @@ from funcanon.objects.mesh_io import mesh_sha256
 from funcanon.schemas import GRIPPER
 from funcanon.sim import splits
 from funcanon.sim.cavity import Cavity
+from funcanon.sim.disturbance import Disturbance
 from funcanon.sim.experts import grip_height, low_spout, world_points
 from funcanon.sim.recording import record_demonstration
 from funcanon.sim.replay import approach, follow, grasp_transform, reachable
@@ -119,7 +121,7 @@ def knocked(demo: Demonstration, scene: Scene) -> str | None:
 
 def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, seed: int, variant: str = "functional",
                      form: str = "frame", threshold: float = POUR_THRESHOLD, aim: int = 0,
-                     centre_m: float = float("inf")) -> TransferResult:
+                     centre_m: float = float("inf"), disturb: Disturbance | None = None) -> TransferResult:
     """Transfer every AVO step of `source` (recorded on `source_scene`) onto `target`, placed at random for `seed`,
     and replay it open loop; the result says whether the task succeeded and keeps the replay's demonstration.
     A step whose verb is not the target task's (a watering's pour onto a pour scene) is carried from the source's
@@ -129,7 +131,8 @@ def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, 
     which watches the stream (where the stream lands depends on the vessel, the tilt and the drop, which frames
     alone do not carry). A replay that knocked the receiving object is replayed raised by LIFT_M as well, and one
     whose grasp closed above its object lowered to the expert's grip (`grip_height`), within the same `aim`
-    replays. Of the replays that succeeded, the one that landed nearest the centre is kept."""
+    replays. Of the replays that succeeded, the one that landed nearest the centre is kept. `disturb` pushes the
+    arm off the replayed commands now and then (DART; the same pushes in every replay of the job)."""
     t0 = time.perf_counter()
     role_of = {source_scene.name(r): r for r in source_scene.objects}
     steps = _source_steps(source, source_scene, role_of, target, variant)
@@ -137,7 +140,7 @@ def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, 
     while True:
         replays += 1
         r = _replay(steps, role_of, target, seed, variant, form, threshold, shift, lowered, source.hz,
-                    bool(np.asarray(source.gripper_closed)[-1]))
+                    bool(np.asarray(source.gripper_closed)[-1]), disturb)
         off = np.inf if r.miss is None else float(np.hypot(*r.miss))
         if kept is None or (r.done and (not kept[0].done or off < kept[-1])):  # the success nearest the centre
             kept = (r, shift, lowered, off)
@@ -192,13 +195,16 @@ class Replay:
 
 
 def _replay(steps: list[StepTrajectory], role_of: dict[str, str], target: Scene, seed: int, variant: str, form: str,
-            threshold: float, shift: np.ndarray, lowered: float, hz: float, release: bool) -> Replay:
+            threshold: float, shift: np.ndarray, lowered: float, hz: float, release: bool,
+            disturb: Disturbance | None = None) -> Replay:
     """One open-loop replay of `steps` on `target`, the pouring steps moved by `shift` (m: x, y and up) and the
-    grasps lowered by `lowered` (m)."""
+    grasps lowered by `lowered` (m), the arm pushed by `disturb` (or not)."""
     rng = np.random.default_rng(seed)
     held, worst, miss, closed_high = True, 0.0, None, 0.0
     with build_world(target, seed, rng) as world:
         demo = record_demonstration(world, target.task, hz)
+        if disturb is not None:
+            disturb.attach(world, seed, hz)
         for st in steps:
             actor = None if st.actor == GRIPPER else target.objects[role_of[st.actor]]
             obj = target.objects[role_of[st.object]]
@@ -275,6 +281,7 @@ def episode_arrays(demo: Demonstration, scene: Scene, variant: str, monolithic: 
     else:
         cuts = [(s.step.action, s.step.actor, s.step.object, s.start, s.end) for s in segs]
     ee, closed, opening = np.asarray(demo.ee), np.asarray(demo.gripper_closed, bool), np.asarray(demo.gripper)
+    pushed = np.asarray(demo.pushed, bool) if len(demo.pushed) == len(demo) else np.zeros(len(demo), bool)
     out: dict[str, np.ndarray] = {}
     for k, (verb, a, o, start, end) in enumerate(cuts):
         sl = slice(start, end + 1)
@@ -291,6 +298,7 @@ def episode_arrays(demo: Demonstration, scene: Scene, variant: str, monolithic: 
         out.update({f"step{k}/relative": rot6d(relative), f"step{k}/actor_world": to_pose7(st.actor_world),
                     f"step{k}/object_world": to_pose7(matrices(demo.object_poses(o)[sl])), f"step{k}/ee": ee[sl],
                     f"step{k}/gripper": opening[sl], f"step{k}/gripper_closed": closed[sl],
+                    f"step{k}/pushed": pushed[sl],
                     f"step{k}/progress": st.progress, f"step{k}/meta": np.asarray(json.dumps(meta))})
     return out
 
@@ -359,14 +367,29 @@ class Settings:
     form: str = "frame"
     aim: int = 2  # replays again where a pour missed, aimed against the miss (`transfer_episode`)
     centre_m: float = 0.015  # ... or where it landed further than this from the centre of the target's opening
+    push_m: float = 0.0  # DART: push the arm this far (std per axis) off what is commanded now and then; 0: never
+    push_deg: float = 0.0  # ... and turn it this much
+
+    @property
+    def disturbance(self) -> Disturbance | None:
+        """The pushes every episode is recorded under, or None."""
+        return Disturbance(self.push_m, self.push_deg) if self.push_m > 0 or self.push_deg > 0 else None
 
     def as_dict(self) -> dict[str, Any]:
         return {**self.__dict__, "format_version": FORMAT_VERSION}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Settings:
-        """The settings an index was made with (`as_dict`)."""
+        """The settings an index was made with (`as_dict`); those it predates take their defaults."""
         return cls(**{k: v for k, v in d.items() if k != "format_version"})
+
+    def made(self, index: dict[str, Any]) -> bool:
+        """Whether `index` (an index.json) was made with these settings and this format."""
+        old = index.get("settings", {})
+        try:
+            return old.get("format_version") == FORMAT_VERSION and Settings.from_dict(old) == self
+        except TypeError:  # settings this code does not know
+            return False
 
 
 def _seed(settings: Settings, job: Job, purpose: int) -> int:
@@ -426,18 +449,25 @@ def run_job(settings: Settings, job: Job, out: Path) -> dict[str, Any]:
     if demo is None:
         return {**entry, "success": False, "reason": f"the expert's base demonstration of {source} failed",
                 "file": None}
-    if job.level == "pose":
+    run = "replay"
+    if job.level == "pose" and settings.disturbance is not None:  # the expert again, on the same scene, pushed
+        r = run_episode(job.task, "pose", _seed(settings, job, 0), split="train", demo=True,
+                        disturb=settings.disturbance)
+        assert r.demonstration is not None
+        result_demo, ok, sub, run = r.demonstration, r.success, r.subtask_success, "pushed expert's episode"
+        ok = ok and knocked(result_demo, scene) is None
+    elif job.level == "pose":
         result_demo, ok, sub = demo, True, [True, True]
     else:
-        r = transfer_episode(demo, base_scene(source), scene, tseed, settings.frames, settings.form, aim=settings.aim,
-                             centre_m=settings.centre_m)
-        result_demo, ok, sub = r.demonstration, r.success, r.subtask_success
-        entry.update(residual=r.residual, source=source, replays=r.replays, shift=r.shift, miss=r.miss,
-                     lowered=r.lowered)
+        t = transfer_episode(demo, base_scene(source), scene, tseed, settings.frames, settings.form, aim=settings.aim,
+                             centre_m=settings.centre_m, disturb=settings.disturbance)
+        result_demo, ok, sub = t.demonstration, t.success, t.subtask_success
+        entry.update(residual=t.residual, source=source, replays=t.replays, shift=t.shift, miss=t.miss,
+                     lowered=t.lowered)
     entry.update(success=ok, subtask_success=sub, seconds=round(time.perf_counter() - t0, 2),
                  instances={role: [o.category, o.seed] for role, o in scene.objects.items()})
     if not ok:
-        return {**entry, "reason": f"the replay failed: {knocked(result_demo, scene) or 'the task was not done'}",
+        return {**entry, "reason": f"the {run} failed: {knocked(result_demo, scene) or 'the task was not done'}",
                 "file": None}
     path = out / "episodes" / f"{job.key}.npz"
     entry["file"] = str(path.relative_to(out))
@@ -494,7 +524,7 @@ def generate(settings: Settings, out: Path, workers: int = 2,
     index: dict[str, Any] = {"settings": settings.as_dict(), "jobs": {}}
     if index_path.exists():
         old = json.loads(index_path.read_text())
-        if old.get("settings") != settings.as_dict():
+        if not settings.made(old):
             raise ValueError(f"{out} holds a data set made with other settings: use another --out")
         index = old
     todo = [j for j in jobs(settings) if not _finished(index["jobs"].get(j.key), out)]
@@ -541,6 +571,8 @@ def validate(settings: Settings) -> None:
         raise ValueError(f"unknown split '{settings.split}': choose train or test")
     if settings.base_demos < 1 or settings.per_demo < 0 or settings.aim < 0 or not settings.centre_m >= 0:
         raise ValueError("--base-demos must be at least 1, --per-demo, --aim and --centre-mm at least 0")
+    if not (settings.push_m >= 0 and settings.push_deg >= 0):
+        raise ValueError("--push-mm and --push-deg must be at least 0")
 
 
 def summary(index: dict[str, Any]) -> dict[str, Any]:

@@ -2,7 +2,8 @@
 
 Per frame: time, the world pose of every object and of the end effector (position + quat_xyzw), the end-effector
 pose last commanded (the action, which the measured pose follows with a lag), the gripper's opening, whether it
-is commanded closed, and which object it holds. Plus the scene: each object's name, category
+is commanded closed, which object it holds, and whether the arm was being pushed off its commands (a DART
+disturbance: `funcanon.sim.disturbance`). Plus the scene: each object's name, category
 and mesh SHA-256.
 """
 
@@ -26,6 +27,7 @@ class Demonstration:
     gripper_closed: list[bool] = field(default_factory=list)  # the command, which leads the opening
     objects: dict[str, list[np.ndarray]] = field(default_factory=dict)  # name -> (7,) poses
     scene: dict[str, dict[str, str]] = field(default_factory=dict)  # name -> {"category", "mesh_sha256"}
+    pushed: list[bool] = field(default_factory=list)  # per frame; empty in files recorded before pushes were
 
     def __len__(self) -> int:
         return len(self.times)
@@ -49,6 +51,7 @@ class Demonstration:
         arrays.update(task=np.asarray(self.task), hz=np.asarray(self.hz), times=np.asarray(self.times),
                       ee=np.asarray(self.ee), ee_command=np.asarray(self.ee_command), gripper=np.asarray(self.gripper),
                       held=np.asarray(self.held), gripper_closed=np.asarray(self.gripper_closed, dtype=bool),
+                      pushed=np.asarray(self.pushed, dtype=bool),
                       scene=np.asarray([[k, v["category"], v["mesh_sha256"]] for k, v in self.scene.items()]))
         np.savez_compressed(path, **arrays)  # type: ignore[arg-type]
         return path
@@ -59,5 +62,6 @@ class Demonstration:
             objects = {k.split("/", 1)[1]: list(z[k]) for k in z.files if k.startswith("object/")}
             scene = {row[0]: {"category": row[1], "mesh_sha256": row[2]} for row in z["scene"].tolist()}
             return cls(str(z["task"]), float(z["hz"]), z["times"].tolist(), list(z["ee"]), list(z["ee_command"]),
-                       z["gripper"].tolist(), z["held"].tolist(), z["gripper_closed"].tolist(), objects, scene)
+                       z["gripper"].tolist(), z["held"].tolist(), z["gripper_closed"].tolist(), objects, scene,
+                       z["pushed"].tolist() if "pushed" in z.files else [])
 

@@ -182,9 +182,35 @@ def test_other_settings_in_the_same_directory_are_refused(tmp_path: Path) -> Non
         generate(Settings(["put_in"], 1, 0, "train", "functional", False, 0), tmp_path, workers=1)
 
 
+def test_a_pushed_data_set_marks_its_pushes_and_keeps_the_unpushed_base(tmp_path: Path) -> None:
+    settings = Settings(["put_in"], base_demos=1, per_demo=1, split="train", frames="functional", monolithic=False,
+                        seed=0, push_m=0.02, push_deg=4.0)
+    index = generate(settings, tmp_path, workers=1)
+    kept = [e for e in index["jobs"].values() if e["file"]]
+    assert kept and all(e["success"] for e in kept)
+    marked = 0
+    for e in kept:
+        with np.load(tmp_path / e["file"]) as z:
+            assert z["step0/pushed"].shape == z["step0/progress"].shape
+            marked += int(z["step0/pushed"].sum() + z["step1/pushed"].sum())
+    assert marked > 0
+    base = next((tmp_path / "base").glob("put_in-*.npz"))  # what transfers start from was recorded unpushed
+    with np.load(base) as z:
+        assert not z["pushed"].any()
+
+
+def test_an_index_from_before_a_setting_was_added_still_matches(tmp_path: Path) -> None:
+    settings = Settings(["put_in"], 1, 0, "train", "functional", False, 0)
+    old = {k: v for k, v in settings.as_dict().items() if k not in ("push_m", "push_deg")}
+    assert settings.made({"settings": old})
+    assert not Settings(["put_in"], 1, 0, "train", "functional", False, 0, push_m=0.02).made({"settings": old})
+    assert not settings.made({"settings": {**old, "format_version": 1}})
+    assert not settings.made({"settings": {**old, "colour": "red"}})
+
+
 @pytest.mark.parametrize(("args", "needle"), [
     (["--tasks", "juggle"], "unknown task"), (["--frames", "magic"], "unknown frames"),
-    (["--split", "dev"], "unknown split"),
+    (["--split", "dev"], "unknown split"), (["--push-mm", "-1"], "push-mm"),
 ])
 def test_cli_refuses_bad_input_in_one_line(tmp_path: Path, args: list[str], needle: str) -> None:
     cli = Path(sys.executable).with_name("funcanon")

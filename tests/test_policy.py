@@ -182,6 +182,21 @@ def test_dataset_windows_pad_at_both_ends_and_noise_stays_small() -> None:
     assert np.allclose(np.linalg.norm(cols, axis=1), 1.0) and not np.allclose(cols, poses[:, 3:6])
 
 
+def test_windows_whose_future_runs_through_a_push_are_left_out() -> None:
+    n, h = 40, SMALL.horizon
+    rel = rot6d(np.stack([matrix(np.array([0.01 * k, 0, 0]), np.array([0, 0, 0, 1.0])) for k in range(n)]))
+    pushed = np.zeros(n, bool)
+    pushed[20:23] = True
+    step = Step("pour", rel.astype(np.float32), np.zeros((n, 2), np.float32), np.zeros((64, 4), np.float32),
+                np.zeros((64, 4), np.float32), pushed=pushed)
+    starts = PolicyDataset([step], SMALL, augment=False).starts(step)
+    # before the push, every window whose next `horizon` frames reach it is out; from its last frame on, in
+    assert starts.tolist() == [*range(0, 20 - h), *range(22, n)]
+    ds = PolicyDataset([step, Step("pour", rel.astype(np.float32), np.zeros((n, 2), np.float32),
+                                   np.zeros((64, 4), np.float32), np.zeros((64, 4), np.float32))], SMALL)
+    assert len(ds) == len(starts) + n  # a step never pushed keeps every window
+
+
 def test_checkpoints_refuse_what_they_cannot_load(tmp_path: Path) -> None:
     with pytest.raises(CheckpointError, match="no checkpoint"):
         load_policy(tmp_path / "missing.pt")
@@ -242,6 +257,16 @@ def test_training_is_deterministic_and_resumes_to_the_same_weights(tiny_data: Pa
     model = load_policy(straight)
     assert model.config.down_dims == SMALL.down_dims
     assert model.config.symmetric_yaw == "world"  # the data set is of format 6: a bowl's frame at world heading 0
+
+
+def test_training_on_two_data_sets_takes_the_windows_of_both(tiny_data: Path, tmp_path: Path) -> None:
+    from funcanon.policy.train import train
+
+    train(tiny_data, tmp_path / "one", steps=1, seed=0, config=SMALL)
+    train([tiny_data, tiny_data], tmp_path / "two", steps=1, seed=0, config=SMALL)
+    one, two = (json.loads((tmp_path / d / "train.json").read_text()) for d in ("one", "two"))
+    assert one["data"] == str(tiny_data) and two["data"] == [str(tiny_data)] * 2
+    assert two["samples"] == 2 * one["samples"]
 
 
 def test_the_checkpoint_reads_symmetric_frames_as_its_data_did(tmp_path: Path) -> None:

@@ -1,6 +1,8 @@
 """Training samples from a `funcanon datagen` directory: per AVO step and frame, the observed relative poses, both
 point clouds in their own frames with the functional mask, the verb, and the next `horizon` relative poses with
-the gripper and progress channels."""
+the gripper and progress channels. A window whose future runs through frames where the arm was pushed off its
+commands (a DART data set: `funcanon.sim.disturbance`) is left out: nobody commanded what it did then; the
+windows that start as a push ends, off the path, with the way back as their future, are what such data adds."""
 
 from __future__ import annotations
 
@@ -78,17 +80,20 @@ class Step:
     object_cloud: np.ndarray  # (n, 4)
     actor_category: str = ""  # what the step was recorded with: for reports (the model sees only the clouds)
     object_category: str = ""
+    pushed: np.ndarray | None = None  # (T,) bool: frames recorded while the arm was pushed; None: never
 
 
-def episode_steps(path: Path) -> list[tuple[dict[str, Any], np.ndarray, np.ndarray]]:
-    """The AVO steps of one episode file, in order: (meta, relative poses (T, 9), gripper and progress (T, 2))."""
+def episode_steps(path: Path) -> list[tuple[dict[str, Any], np.ndarray, np.ndarray, np.ndarray | None]]:
+    """The AVO steps of one episode file, in order: (meta, relative poses (T, 9), gripper and progress (T, 2),
+    the frames recorded while the arm was pushed (T,), or None where none was or the file predates pushes)."""
     out = []
     with np.load(path) as z:
         k = 0
         while f"step{k}/meta" in z.files:
             channels = np.c_[z[f"step{k}/gripper_closed"].astype(np.float32), z[f"step{k}/progress"]]
+            pushed = z[f"step{k}/pushed"].astype(bool) if f"step{k}/pushed" in z.files else None
             out.append((json.loads(str(z[f"step{k}/meta"])), z[f"step{k}/relative"].astype(np.float32),
-                        channels.astype(np.float32)))
+                        channels.astype(np.float32), pushed if pushed is not None and pushed.any() else None))
             k += 1
     return out
 
@@ -119,27 +124,36 @@ def load_steps(data: Path, n_points: int) -> list[Step]:
     for entry in index["jobs"].values():
         if not entry.get("file"):
             continue
-        for meta, relative, channels in episode_steps(data / entry["file"]):
+        for meta, relative, channels, pushed in episode_steps(data / entry["file"]):
             verb = meta["verb"]
             actor = None if meta["actor"] == GRIPPER else meta["actor_mesh_sha256"]
             steps.append(Step(verb, relative, channels, cloud(actor, verb, "active"),
                               cloud(meta["object_mesh_sha256"], verb, "passive"), meta.get("actor_category", ""),
-                              meta.get("object_category", "")))
+                              meta.get("object_category", ""), pushed))
     if not steps:
         raise DataError(f"{data} holds no validated episode to train on")
     return steps
 
 
 class PolicyDataset(torch.utils.data.Dataset):
-    """(step, frame) windows; observed poses are padded back with the first frame, actions forward with the last."""
+    """(step, frame) windows; observed poses are padded back with the first frame, actions forward with the last.
+    Windows whose actions run through a pushed frame are left out."""
 
     def __init__(self, steps: list[Step], config: PolicyConfig, augment: bool = True, seed: int = 0) -> None:
         self.steps, self.config, self.augment = steps, config, augment
-        self.items = [(i, t) for i, s in enumerate(steps) for t in range(len(s.relative))]
+        self.items = [(i, t) for i, s in enumerate(steps) for t in self.starts(s)]
         self.rng = np.random.default_rng(seed)
 
     def __len__(self) -> int:
         return len(self.items)
+
+    def starts(self, s: Step) -> np.ndarray:
+        """The frames a window of step `s` may start at: each one whose next `horizon` frames were not pushed."""
+        n = len(s.relative)
+        if s.pushed is None:
+            return np.arange(n)
+        future = np.clip(np.arange(n)[:, None] + np.arange(1, self.config.horizon + 1)[None], 0, n - 1)
+        return np.flatnonzero(~s.pushed[future].any(axis=1))
 
     def window(self, i: int, t: int) -> tuple[np.ndarray, np.ndarray]:
         s, c = self.steps[i], self.config

@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
@@ -19,7 +19,7 @@ from diffusers.optimization import get_cosine_schedule_with_warmup
 from diffusers.training_utils import EMAModel
 
 from funcanon.policy.config import PolicyConfig
-from funcanon.policy.dataset import PolicyDataset, as_observation, load_steps, symmetric_yaw
+from funcanon.policy.dataset import DataError, PolicyDataset, as_observation, load_steps, symmetric_yaw
 from funcanon.policy.model import FuncDiffuser
 
 FORMAT = "funcanon-policy-2"  # 2: ReLU in the set abstraction (same shapes as 1, other activations)
@@ -48,23 +48,29 @@ def _save(obj: dict[str, Any], path: Path) -> None:
     os.replace(tmp, path)
 
 
-def train(data: Path, out: Path, steps: int = 4000, seed: int = 0, config: PolicyConfig | None = None,
+def train(data: Path | Sequence[Path], out: Path, steps: int = 4000, seed: int = 0, config: PolicyConfig | None = None,
           device: str | None = None, checkpoint_every: int = 500,
           progress: Callable[[int, int, float], None] | None = None) -> Path:
-    """Train on a data set; writes `out/checkpoint.pt` (resumable), `out/model.pt` (EMA weights, config,
-    normalisers), `out/loss.png` and `out/train.json`. Returns the path of model.pt."""
-    config = replace(config or PolicyConfig(), symmetric_yaw=symmetric_yaw(data))
+    """Train on a data set, or on several together; writes `out/checkpoint.pt` (resumable), `out/model.pt` (EMA
+    weights, config, normalisers), `out/loss.png` and `out/train.json`. Returns the path of model.pt."""
+    dirs = [data] if isinstance(data, Path) else list(data)
+    yaws = {symmetric_yaw(d) for d in dirs}
+    if len(yaws) != 1:
+        raise DataError("the data sets read symmetric objects' frames differently (formats before 6 and after): "
+                        "make the older one again")
+    config = replace(config or PolicyConfig(), symmetric_yaw=yaws.pop())
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
-    ds = PolicyDataset(load_steps(data, config.n_points), config, augment=True, seed=seed)
+    ds = PolicyDataset([s for d in dirs for s in load_steps(d, config.n_points)], config, augment=True, seed=seed)
     model = FuncDiffuser(config)
     fit_normalizers(model, ds)
     model.to(device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     schedule = get_cosine_schedule_with_warmup(optimizer, min(200, steps // 10), steps)
     ema = EMAModel(model.parameters(), decay=config.ema_decay)
-    run = {"data": str(data), "samples": len(ds), "seed": seed, "steps": steps, "config": config.to_dict()}
+    run = {"data": str(dirs[0]) if len(dirs) == 1 else [str(d) for d in dirs], "samples": len(ds), "seed": seed,
+           "steps": steps, "config": config.to_dict()}
     losses: list[float] = []
     start, ckpt = 0, out / "checkpoint.pt"
     if ckpt.exists():

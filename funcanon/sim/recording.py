@@ -24,6 +24,7 @@ def record_demonstration(world: World, task: str, hz: float = 10.0) -> Demonstra
         demo.gripper.append(w.gripper_opening())
         demo.gripper_closed.append(w.gripper_closed)
         demo.held.append(w.held() or "")
+        demo.pushed.append(w.pushed)
         for name in demo.objects:
             p, q = w.pose(name)
             demo.objects[name].append(np.concatenate([p, q]))

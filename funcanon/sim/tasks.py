@@ -26,6 +26,7 @@ from funcanon.objects.families import ProceduralObject
 from funcanon.sim import splits
 from funcanon.sim.camera import Recorder
 from funcanon.sim.cavity import Cavity, fraction_inside, pour_liquid
+from funcanon.sim.disturbance import Disturbance
 from funcanon.sim.experts import pour_expert, put_in_expert
 from funcanon.sim.recording import record_demonstration
 from funcanon.sim.world import ROBOT_BASE, World
@@ -188,10 +189,11 @@ def shortfall(world: World, scene: Scene, threshold: float = POUR_THRESHOLD) -> 
 
 def run_episode(task: str, level: str = "pose", seed: int = 0, split: str = "test",
                 record: str | Path | None = None, demo: bool = False, threshold: float = POUR_THRESHOLD,
-                categories: Mapping[str, str] | None = None) -> EpisodeResult:
+                categories: Mapping[str, str] | None = None, disturb: Disturbance | None = None) -> EpisodeResult:
     """One episode of `task` with the scripted expert: instances drawn from the level's split (`categories` names
     a role's category, as in `sample_scene`), random poses; the same scene as the policy's episode of that seed.
-    `record` writes a GIF of it from the sim camera; `demo` keeps a 10 Hz demonstration of it."""
+    `record` writes a GIF of it from the sim camera; `demo` keeps a 10 Hz demonstration of it; `disturb` pushes
+    the arm off the expert's commands now and then (DART), from its own draws: the scene stays the seed's."""
     if task not in TASKS:
         raise ValueError(f"unknown task '{task}': choose one of {', '.join(TASKS)}")
     t0 = time.perf_counter()
@@ -200,6 +202,8 @@ def run_episode(task: str, level: str = "pose", seed: int = 0, split: str = "tes
     with build_world(scene, seed, rng) as world:
         recorder = Recorder().attach(world) if record is not None else None
         demonstration = record_demonstration(world, task) if demo else None
+        if disturb is not None:
+            disturb.attach(world, seed)
         a, b = (scene.objects[r] for r in splits.roles(task))
         expert = put_in_expert if task == "put_in" else pour_expert
         held = expert(world, a.category, a, b.category, b)

@@ -144,6 +144,7 @@ class World:
         self._grip: list[float] = [FINGER_OPEN, FINGER_OPEN]  # finger positions where they closed on what is held
         self._arm_target = np.array(HOME)
         self._commanded: np.ndarray | None = None
+        self._push: np.ndarray | None = None  # (6): a push off the commanded pose (position, rotation vector)
         self._finger_target = FINGER_OPEN
         self._tmp = tempfile.mkdtemp(prefix="funcanon-sim-")
         self._observers: list[tuple[int, Callable[[World], None]]] = []
@@ -222,9 +223,30 @@ class World:
         quat = DOWN.as_quat() if quat_xyzw is None else np.asarray(quat_xyzw, dtype=float)
         if quat.shape != (4,) or not np.all(np.isfinite(quat)) or np.linalg.norm(quat) < 1e-6:
             raise ValueError("a pose target needs a finite, non-zero quaternion (x, y, z, w)")
-        self._arm_target, residual = self.kinematics.solve(self._arm_target, position, quat / np.linalg.norm(quat))
-        self._commanded = np.concatenate([position, quat / np.linalg.norm(quat)])
+        quat = quat / np.linalg.norm(quat)
+        self._commanded = np.concatenate([position, quat])
+        if self._push is not None:  # the arm is sent off the command; the command stays what was asked
+            position = position + self._push[:3]
+            quat = (Rotation.from_rotvec(self._push[3:]) * Rotation.from_quat(quat)).as_quat()
+        self._arm_target, residual = self.kinematics.solve(self._arm_target, position, quat)
         return residual
+
+    def push(self, offset: np.ndarray | None) -> None:
+        """Send the arm `offset` (6: metres, then a rotation vector in the world frame about the TCP) off every
+        pose commanded from now on, the present one at once, until `push(None)` lets it go: a disturbance while a
+        demonstration is recorded (`funcanon.sim.disturbance`). `commanded_pose` stays what was asked."""
+        if offset is not None:
+            offset = np.asarray(offset, dtype=float)
+            if offset.shape != (6,) or not np.all(np.isfinite(offset)):
+                raise ValueError("a push needs 6 finite values: a position offset and a rotation vector")
+        self._push = offset
+        if self._commanded is not None:
+            self.command_pose(self._commanded[:3], self._commanded[3:])
+
+    @property
+    def pushed(self) -> bool:
+        """Whether the arm is being pushed off its commands (`push`)."""
+        return self._push is not None
 
     def commanded_pose(self) -> np.ndarray:
         """The last TCP pose commanded (7: position + quat_xyzw); the present pose before any command."""
