@@ -35,7 +35,6 @@ class PolicyConfig:
     ema_decay: float = 0.995
     pose_noise_m: float = 0.001  # SPOT's augmentation: small noise on the observed pose
     pose_noise_deg: float = 5.0
-    push_repeat: int = 1  # windows starting as a DART push lets go (and 2 frames after) drawn this many times
     # how the poses read a symmetric object's frame (a cup's opening): at the object's own yaw ("body", data formats
     # up to 5), or at world heading 0 ("world", format 6: `funcanon.transfer.observed_frame`); set from the data
     symmetric_yaw: str = "body"

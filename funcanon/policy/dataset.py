@@ -142,7 +142,6 @@ class PolicyDataset(torch.utils.data.Dataset):
     def __init__(self, steps: list[Step], config: PolicyConfig, augment: bool = True, seed: int = 0) -> None:
         self.steps, self.config, self.augment = steps, config, augment
         self.items = [(i, t) for i, s in enumerate(steps) for t in self.starts(s)]
-        self.items += [(i, t) for i, s in enumerate(steps) for t in self.recoveries(s)] * (config.push_repeat - 1)
         self.rng = np.random.default_rng(seed)
 
     def __len__(self) -> int:
@@ -155,14 +154,6 @@ class PolicyDataset(torch.utils.data.Dataset):
             return np.arange(n)
         future = np.clip(np.arange(n)[:, None] + np.arange(1, self.config.horizon + 1)[None], 0, n - 1)
         return np.flatnonzero(~s.pushed[future].any(axis=1))
-
-    def recoveries(self, s: Step) -> np.ndarray:
-        """The window starts of step `s` at a push's last frame and the two after it: off the path, the way back."""
-        if s.pushed is None:
-            return np.zeros(0, int)
-        ends = np.flatnonzero(s.pushed & ~np.r_[s.pushed[1:], False])
-        near = np.unique(np.clip(ends[:, None] + np.arange(3)[None], 0, len(s.pushed) - 1))
-        return np.intersect1d(near, self.starts(s))
 
     def window(self, i: int, t: int) -> tuple[np.ndarray, np.ndarray]:
         s, c = self.steps[i], self.config
