@@ -27,7 +27,7 @@ class Demonstration:
     gripper_closed: list[bool] = field(default_factory=list)  # the command, which leads the opening
     objects: dict[str, list[np.ndarray]] = field(default_factory=dict)  # name -> (7,) poses
     scene: dict[str, dict[str, str]] = field(default_factory=dict)  # name -> {"category", "mesh_sha256"}
-    pushed: list[bool] = field(default_factory=list)  # per frame; empty in files recorded before pushes were
+    pushed: list[bool] = field(default_factory=list)  # per frame; empty when loaded from a file that predates it
 
     def __len__(self) -> int:
         return len(self.times)

@@ -35,8 +35,7 @@ class Disturbance:
         its frames); the pushes are drawn for `seed` from a stream of their own, so the scene's draws stay the
         same with and without them."""
         rng = np.random.default_rng([seed, 0x5055])
-        every = max(1, round(1.0 / (hz * world.time_step)))
-        world.observe(Pusher(self, rng, world.steps * world.time_step), every=every)
+        world.observe(Pusher(self, rng, world.steps * world.time_step), every=world.steps_per_frame(hz))
 
 
 class Pusher:

@@ -29,5 +29,5 @@ def record_demonstration(world: World, task: str, hz: float = 10.0) -> Demonstra
             p, q = w.pose(name)
             demo.objects[name].append(np.concatenate([p, q]))
 
-    world.observe(frame, every=max(1, round(1.0 / (hz * world.time_step))))
+    world.observe(frame, every=world.steps_per_frame(hz))
     return demo

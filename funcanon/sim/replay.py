@@ -26,7 +26,7 @@ def follow(world: World, targets: np.ndarray, gripper_closed: np.ndarray, hz: fl
     """Command the TCP through `targets` (T, 4, 4) recorded at `hz`, interpolating between frames, and close or
     open the gripper as commanded; `on_frame` is called as each frame ends (to observe at the data's rate).
     Returns the largest IK residual (m): large where the trajectory was out of reach."""
-    per_frame = max(1, round(1.0 / (hz * world.time_step)))
+    per_frame = world.steps_per_frame(hz)
     quats = Rotation.from_matrix(targets[:, :3, :3]).as_quat()
     worst = 0.0
     for k in range(len(targets)):

@@ -150,6 +150,10 @@ class World:
         self._observers: list[tuple[int, Callable[[World], None]]] = []
         self.kinematics = Kinematics()
 
+    def steps_per_frame(self, hz: float) -> int:
+        """Physics steps in one frame at `hz` (at least one): the period of a recorder or a replay at that rate."""
+        return max(1, round(1.0 / (hz * self.time_step)))
+
     def observe(self, callback: Callable[[World], None], every: int) -> None:
         """Call `callback(world)` every `every` physics steps (recorders, demonstration loggers)."""
         self._observers.append((max(1, every), callback))
