@@ -16,10 +16,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rich.progress import Progress  # noqa: E402
-
 from funcanon.bench.align import run_families, summarise, ycb_equivariance  # noqa: E402
 from funcanon.objects import CATEGORIES  # noqa: E402
+from funcanon.progress import LoggedProgress  # noqa: E402
 
 YCB = ROOT.parent / "shared" / "meshes" / "ycb"
 
@@ -51,7 +50,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
     args = ap.parse_args()
     t0 = time.time()
-    with Progress() as progress:
+    with LoggedProgress(transient=False) as progress:
         task = progress.add_task("aligning", total=len(CATEGORIES) * args.instances)
         rows = run_families(args.instances, args.workers, progress=lambda: progress.advance(task))
     args.out.mkdir(parents=True, exist_ok=True)

@@ -23,11 +23,10 @@ T = TypeVar("T")
 
 def mapped(pool: Pool, fn: Callable[[Any], T], jobs: Sequence[Any], what: str) -> list[T]:
     """`pool.map(fn, jobs)` in order, one job at a time per process, with a progress bar on stderr."""
-    from rich.console import Console
-    from rich.progress import Progress
+    from funcanon.progress import LoggedProgress
 
     out: list[T] = []
-    with Progress(console=Console(stderr=True), transient=True) as bar:
+    with LoggedProgress() as bar:
         job = bar.add_task(what, total=len(jobs))
         for r in pool.imap(fn, jobs, chunksize=1):
             out.append(r)

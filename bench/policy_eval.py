@@ -19,14 +19,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rich.console import Console  # noqa: E402
-from rich.progress import Progress  # noqa: E402
-
 from bench.common import repo_path  # noqa: E402
 from funcanon.bench import commit  # noqa: E402
 from funcanon.bench.tables import LEVELS, Budget, Plan, build  # noqa: E402
 from funcanon.datagen import file_sha256  # noqa: E402
 from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
+from funcanon.progress import LoggedProgress  # noqa: E402
 from funcanon.sim.tasks import TASKS  # noqa: E402
 
 ROBUSTNESS = ("noise_5mm_3deg", "depth")
@@ -41,7 +39,7 @@ def main() -> None:
     args = ap.parse_args()
     n = args.episodes
     plan = Plan(Budget.of(False), methods=("funcanon",), checkpoints={"funcanon": args.ckpt}).with_episodes(n, 1)
-    with Progress(transient=True, console=Console(stderr=True)) as bar, tempfile.TemporaryDirectory() as work:
+    with LoggedProgress() as bar, tempfile.TemporaryDirectory() as work:
         job = bar.add_task("closed-loop episodes", total=None)
         result = build(Path(work), plan, args.workers, log=lambda _: None,
                        progress=lambda _what, done, total: bar.update(job, completed=done, total=total))

@@ -192,9 +192,7 @@ def sim_expert(
     """Run the scripted expert as an oracle: proves a task variant solvable, and shows it (--record)."""
     import time
 
-    from rich.console import Console
-    from rich.progress import Progress
-
+    from funcanon.progress import LoggedProgress
     from funcanon.sim import splits
     from funcanon.sim.tasks import run_episode, subtask_rates
 
@@ -203,7 +201,7 @@ def sim_expert(
         fail(f"unknown split '{split}': choose train or test")
     t0 = time.perf_counter()
     results = []
-    with Progress(transient=True, console=Console(stderr=True)) as bar:
+    with LoggedProgress() as bar:
         job = bar.add_task(f"{task}/{level}", total=episodes)
         for k in range(episodes):
             results.append(run_episode(task, level, seed + k, split, record=record if k == 0 else None))
@@ -249,10 +247,8 @@ def datagen(
     the split's instances and categories, validated by open-loop replay in the sim."""
     import time
 
-    from rich.console import Console
-    from rich.progress import Progress
-
     from funcanon.datagen import Settings, generate, summary, validate
+    from funcanon.progress import LoggedProgress
 
     settings = Settings(_split_names(tasks) or [], base_demos, per_demo, split, frames, monolithic, seed, aim=aim,
                         centre_m=centre_mm / 1000, push_m=push_mm / 1000, push_deg=push_deg)
@@ -261,7 +257,7 @@ def datagen(
     except ValueError as e:
         fail(str(e))
     t0 = time.perf_counter()
-    with Progress(transient=True, console=Console(stderr=True)) as bar:
+    with LoggedProgress() as bar:
         job = bar.add_task("datagen", total=None)
 
         def progress(done: int, total: int) -> None:
@@ -293,12 +289,12 @@ def train(
                                                        "repeat for more")] = None,
 ) -> None:
     """Train FuncDiffuser on a data set: progress bar with the loss, resumable checkpoints, a loss-curve PNG."""
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.progress import BarColumn, TextColumn, TimeRemainingColumn
 
     from funcanon.policy.config import PolicyConfig
     from funcanon.policy.dataset import DataError, read_index
     from funcanon.policy.train import train as run
+    from funcanon.progress import LoggedProgress
 
     if device not in (None, "cpu", "cuda"):
         fail(f"unknown device '{device}': choose cpu or cuda")
@@ -310,7 +306,7 @@ def train(
         fail(str(e))
     columns = (TextColumn("train"), BarColumn(), TextColumn("{task.completed}/{task.total} loss {task.fields[loss]}"),
                TimeRemainingColumn())
-    with Progress(*columns, console=Console(stderr=True)) as bar:
+    with LoggedProgress(*columns, transient=False) as bar:
         job = bar.add_task("train", total=steps, loss="-")
 
         def progress(step: int, total: int, loss: float) -> None:
@@ -343,9 +339,7 @@ def evaluate(
 ) -> None:
     """Run the policy closed loop in the sim and report its success (mean and std over seeds). A is what acts in
     the task's last step (put_in: the object; pour, water: the vessel poured from), B what it acts on."""
-    from rich.console import Console
-    from rich.progress import Progress
-
+    from funcanon.progress import LoggedProgress
     from funcanon.sim.tasks import subtask_rates
     from funcanon.transfer import VARIANTS
 
@@ -366,7 +360,7 @@ def evaluate(
     except CheckpointError as e:
         fail(str(e) if ckpt else f"{e}: train one with `funcanon train` or pass --ckpt")
     rates, results = [], []
-    with Progress(transient=True, console=Console(stderr=True)) as bar:
+    with LoggedProgress() as bar:
         job = bar.add_task(f"{task}/{level}", total=episodes * seeds)
         for s in range(seeds):
             batch = []
@@ -418,10 +412,8 @@ def bench_tables(
     and levels asked for (with --add, into the tables of earlier runs)."""
     import shlex
 
-    from rich.console import Console
-    from rich.progress import Progress
-
     from funcanon.bench.tables import Budget, Plan, build, check_budget, check_work, existing, markdown, write
+    from funcanon.progress import LoggedProgress
 
     # a quick run keeps its own files: its checkpoints are not the full recipe's, its tables not the committed ones
     out = out or Path("bench/results/quick" if quick else "bench/results")
@@ -447,7 +439,7 @@ def bench_tables(
             check_budget(earlier, plan.budget.__dict__)  # before hours of work, not after
     except ValueError as e:
         fail(f"--add: {e}")
-    with Progress(transient=True, console=Console(stderr=True)) as bar:
+    with LoggedProgress() as bar:
         job = bar.add_task("tables", total=None)
         result = build(work, plan, workers, bar.console.print,
                        lambda what, done, total: bar.update(job, description=what, completed=done, total=total))
