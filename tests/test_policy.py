@@ -407,6 +407,9 @@ def test_a_run_adds_its_methods_to_the_tables_of_an_earlier_run_of_the_same_budg
     assert [r["commit"] for r in both["runs"]] == ["aaa111", "bbb222"] and both["commit"] == "bbb222"
     assert "setup_seconds" not in both and [r["setup_seconds"] for r in both["runs"]] == [50.0, 50.0]
     assert "| monolithic | 100% | 20% | 20% |" in markdown(both) and "| funcanon | 100% | 50% | 50% |" in markdown(both)
+    md = (tmp_path / "tables.md").read_text()  # each row's run is named
+    assert "- `funcanon bench tables --methods funcanon` at commit aaa111 (today, 100 s of episodes)" in md
+    assert "- `funcanon bench tables --methods monolithic` at commit bbb222" in md
     write(run("monolithic", 0.3, full), tmp_path, "again", "ccc333", both)  # a method run again replaces its cells
     assert existing(tmp_path)["table2"]["monolithic"]["success_rate_mean"] == 0.3  # type: ignore[index]
     with pytest.raises(ValueError, match="another budget"):

@@ -205,6 +205,11 @@ def build(work: Path, plan: Plan, workers: int = 2, log: Callable[[str], None] =
             "setup_seconds": round(t0 - t_setup, 1), "table1": table1, "table2": table2, "robustness": robust}
 
 
+def measured(result: dict[str, Any]) -> list[str]:
+    """The methods with cells in the tables, in METHODS' order."""
+    return [m for m in METHODS if any(k.startswith(f"{m}/") for k in result["table1"])]
+
+
 def _rate(c: dict[str, Any] | None, std: bool = True) -> str:
     if c is None:
         return "not run"
@@ -222,7 +227,7 @@ def markdown(result: dict[str, Any]) -> str:
     lines += ["## Table I: success rate (mean ± std over seeds)", "",
               "| method | " + " | ".join(f"{t} {lv}" for t in TASKS for lv in LEVELS) + " |",
               "|---|" + "---|" * (len(TASKS) * len(LEVELS))]
-    methods = [m for m in METHODS if any(k.startswith(f"{m}/") for k in t1)]
+    methods = measured(result)
     for m in methods:
         lines.append(f"| {m} | " + " | ".join(_rate(t1.get(f"{m}/{t}/{lv}")) for t in TASKS for lv in LEVELS) + " |")
     lines += ["", "## Table II: pour (Pick, Pour) at category level", "", "| method | Sub1-SR | Sub2-SR | SR |",
@@ -250,15 +255,15 @@ def chart(result: dict[str, Any], path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(10, 3.8), dpi=100)
     cells = [f"{t}\n{lv}" for t in TASKS for lv in LEVELS]
-    width = 0.8 / len(METHODS)
-    for k, m in enumerate(METHODS):
+    methods = measured(result)
+    width = 0.8 / max(len(methods), 1)
+    for k, m in enumerate(methods):
         cells_of = [result["table1"].get(f"{m}/{t}/{lv}") for t in TASKS for lv in LEVELS]
-        if not any(cells_of):
-            continue
         vals = [c["success_rate_mean"] if c else np.nan for c in cells_of]  # a cell not run draws no bar
-        ax.bar(np.arange(len(cells)) + k * width, vals, width, label=m)
+        stds = [c["success_rate_std"] if c else 0.0 for c in cells_of]  # over the seeds
+        ax.bar(np.arange(len(cells)) + k * width, vals, width, yerr=stds, capsize=2, label=m)
     ax.set_xticks(np.arange(len(cells)) + 0.4 - width / 2, cells, fontsize=8)
-    ax.set_ylabel("success rate")
+    ax.set_ylabel("success rate (± std over seeds)")
     ax.set_ylim(0, 1)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -295,6 +300,15 @@ def existing(out: Path) -> dict[str, Any] | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
+def provenance(result: dict[str, Any]) -> str:
+    """The command and commit that made the tables, one line each for merged tables' runs (their methods' cells
+    come from different runs)."""
+    runs = result.get("runs") or [result]
+    lines = [f"`{r['command']}` at commit {r['commit']}" + (f" ({r['date']}, {r['seconds']:.0f} s of episodes)"
+                                                          if len(runs) > 1 else "") for r in runs]
+    return "".join(f"{'- ' if len(runs) > 1 else ''}{line}\n" for line in lines)
+
+
 def write(result: dict[str, Any], out: Path, command: str, commit: str, earlier: dict[str, Any] | None = None
           ) -> dict[str, Any]:
     """tables.json, tables.md and tables.png in `out`, the run joining the `earlier` tables where given (see
@@ -304,6 +318,6 @@ def write(result: dict[str, Any], out: Path, command: str, commit: str, earlier:
     if earlier is not None:
         result = merge(earlier, result)
     (out / "tables.json").write_text(json.dumps(result, indent=1) + "\n")
-    (out / "tables.md").write_text(markdown(result) + f"\n`{command}` at commit {commit}\n")
+    (out / "tables.md").write_text(markdown(result) + "\n" + provenance(result))
     chart(result, out / "tables.png")
     return result
