@@ -23,8 +23,7 @@ class LoggedProgress(Progress):
                          disable=not console.is_terminal)
         self.every_s = every_s
         self._began: dict[TaskID, float] = {}  # when each task began what it describes
-        self._said: dict[TaskID, float] = {}  # when each task last reported (from its start)
-        self._reported: set[TaskID] = set()  # the tasks that have reported a line
+        self._said: dict[TaskID, float] = {}  # when each task last reported a line (its beginning until it has)
         self._closed: set[TaskID] = set()  # the tasks that are done
 
     def add_task(self, description: str, start: bool = True, total: float | None = 100.0, completed: int = 0,
@@ -38,7 +37,6 @@ class LoggedProgress(Progress):
         trainings, the episodes), which reports as a task of its own."""
         if changes.get("description") not in (None, self._tasks[task_id].description):
             self._began[task_id] = self._said[task_id] = self.get_time()
-            self._reported.discard(task_id)
             self._closed.discard(task_id)
         super().update(task_id, **changes)
         self._report(task_id)
@@ -53,7 +51,7 @@ class LoggedProgress(Progress):
         task, now = self._tasks[task_id], self.get_time()
         if task.total is not None and task.completed >= task.total:
             self._closed.add(task_id)
-            if task_id not in self._reported:
+            if self._said[task_id] == self._began[task_id]:  # it has said nothing
                 return
         elif now - self._said[task_id] < self.every_s:
             return
@@ -63,4 +61,3 @@ class LoggedProgress(Progress):
         self.console.print(f"{task.description}: {done}{fields}, {now - self._began[task_id]:.0f} s", markup=False,
                            highlight=False, soft_wrap=True)
         self._said[task_id] = now
-        self._reported.add(task_id)
