@@ -1,11 +1,14 @@
 """The transfer benchmark (issue 5): open-loop replay success of transferred demonstrations per task x level x
 frame variant (and the paper's translation form with functional frames), from expert demonstrations on the
-base instances to training-split scenes; and the wall time of `funcanon datagen` per 100 validated episodes.
+base instances to the scenes of a split, with `funcanon datagen`'s re-aims (`--aim`; 0: one replay each); and the
+wall time of `funcanon datagen` per 100 validated episodes.
 
-Targets with functional frames: >= 80 % at instance level, >= 70 % at category level; 100 validated episodes
-in <= 10 minutes on this 2-core CPU.
+Targets with functional frames: >= 80 % at instance level, >= 70 % at category level (training split); 100
+validated episodes in <= 10 minutes on this 2-core CPU. The test split's categories, which no data set holds, say
+how much of the policy's category-level miss the frames already have.
 
-Run: .venv/bin/python bench/transfer.py [--base-demos 5] [--per-demo 2] ; writes bench/results/transfer.{json,md}
+Run: .venv/bin/python bench/transfer.py [--base-demos 5] [--per-demo 2] [--split train|test] [--aim 2]
+[--cells functional/frame,raw/frame] [--name transfer] [--no-speed] ; writes bench/results/NAME.{json,md}
 """
 
 from __future__ import annotations
@@ -26,7 +29,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.common import mapped  # noqa: E402
-from funcanon.datagen import Settings, base_scene, source_demo, transfer_episode  # noqa: E402
+from funcanon.bench import commit  # noqa: E402
+from funcanon.datagen import (  # noqa: E402
+    Settings,
+    base_scene,
+    source_demo,
+    source_task,
+    transfer_episode,
+)
 from funcanon.sim.tasks import TASKS, sample_scene  # noqa: E402
 
 LEVELS = ("pose", "instance", "category")
@@ -35,30 +45,34 @@ CELLS = [("functional", "frame"), ("functional", "translation"), ("geom-only", "
 
 def _replay(args: tuple[Settings, Path, str, str, str, str, int, int]) -> dict[str, object]:
     settings, out, task, level, variant, form, base, copy = args
-    demo = source_demo(settings, out, task, base)
+    seed = 1000 * base + copy + 1  # the same target scenes for every variant
+    scene = sample_scene(task, level, settings.split, np.random.default_rng(seed))
+    source = source_task(task, scene)
+    demo = source_demo(settings, out, source, base)
     if demo is None:
         return {"task": task, "level": level, "variant": variant, "form": form, "skipped": True}
-    seed = 1000 * base + copy + 1  # the same target scenes for every variant
-    scene = sample_scene(task, level, "train", np.random.default_rng(seed))
-    r = transfer_episode(demo, base_scene(task), scene, seed, variant, form)
+    r = transfer_episode(demo, base_scene(source), scene, seed, variant, form, aim=settings.aim,
+                         centre_m=settings.centre_m)
     return {"task": task, "level": level, "variant": variant, "form": form, "success": r.success,
             "subtask_success": r.subtask_success, "residual": r.residual, "seconds": r.seconds,
+            "replays": r.replays, "lowered": r.lowered,
             "instances": {k: [o.category, o.seed] for k, o in scene.objects.items()}}
 
 
-def transfer_table(base_demos: int, per_demo: int) -> dict[str, object]:
-    settings = Settings(list(TASKS), base_demos, per_demo, "train", "functional", False, 0)
+def transfer_table(base_demos: int, per_demo: int, split: str, aim: int,
+                   cells: list[tuple[str, str]]) -> dict[str, object]:
+    settings = Settings(list(TASKS), base_demos, per_demo, split, "functional", False, 0, aim=aim)
     with tempfile.TemporaryDirectory() as tmp, get_context("spawn").Pool(2) as pool:
         out = Path(tmp)
         bases = [(settings, out, t, b) for t in TASKS for b in range(base_demos)]
         pool.starmap(source_demo, bases, chunksize=1)
-        jobs = [(settings, out, t, lv, v, f, b, c) for t in TASKS for lv in LEVELS for v, f in CELLS
+        jobs = [(settings, out, t, lv, v, f, b, c) for t in TASKS for lv in LEVELS for v, f in cells
                 for b in range(base_demos) for c in range(per_demo)]
         rows = mapped(pool, _replay, jobs, "transferred replays")
     table: dict[str, object] = {}
     for t in TASKS:
         for lv in LEVELS:
-            for v, f in CELLS:
+            for v, f in cells:
                 rs = [r for r in rows if (r["task"], r["level"], r["variant"], r["form"]) == (t, lv, v, f)
                       and not r.get("skipped")]
                 if not rs:
@@ -87,24 +101,30 @@ def datagen_speed(base_demos: int, per_demo: int) -> dict[str, object]:
 
 
 def markdown(result: dict[str, Any]) -> str:
-    lines = [f"# Transfer benchmark ({result['date']})", "",
-             "Open-loop replay success of transferred expert demonstrations (base instances -> training-split "
-             "scenes), per task, level and frame variant. Targets with functional frames: >= 80 % at instance "
-             "level, >= 70 % at category level.", "",
-             "| task | level | " + " | ".join(f"{v} ({f})" for v, f in CELLS) + " |",
-             "|---|---|" + "---|" * len(CELLS)]
+    cells = [tuple(c.split("/")) for c in result["cells"]]
+    replays = f"up to {1 + result['aim']} replays each (a missed pour aimed again, a grasp that closed high " \
+              "lowered)" if result["aim"] else "one replay each"
+    lines = [f"# Transfer benchmark ({result['date']}, commit {result['code']})", "",
+             f"`{result['command']}`", "",
+             f"Open-loop replay success of transferred expert demonstrations (base instances -> {result['split']}"
+             f"-split scenes, {replays}), per task, level and frame variant; in brackets the transfers tried and "
+             "how many of them held their grasp. Targets with functional frames: >= 80 % at instance level, "
+             ">= 70 % at category level.", "",
+             "| task | level | " + " | ".join(f"{v} ({f})" for v, f in cells) + " |",
+             "|---|---|" + "---|" * len(cells)]
     table = result["transfer"]
     assert isinstance(table, dict)
     for t in TASKS:
         for lv in LEVELS:
-            cells = [table.get(f"{t}/{lv}/{v}/{f}") for v, f in CELLS]
+            row = [table.get(f"{t}/{lv}/{v}/{f}") for v, f in cells]
             lines.append(f"| {t} | {lv} | " + " | ".join(
-                f"{c['success_rate']:.0%} ({c['episodes']})" if c else "-" for c in cells) + " |")
-    speed = result["datagen"]
-    assert isinstance(speed, dict)
-    lines += ["", f"`{speed['command']}`: {speed['validated']} validated episodes of {speed['jobs']} in "
-              f"{speed['seconds']} s, {speed['seconds_per_100_validated']} s per 100 validated (target <= 600 s).", ""]
-    return "\n".join(lines)
+                f"{c['success_rate']:.0%} ({c['episodes']}, grasp {c['sub1_rate']:.0%})" if c else "-"
+                for c in row) + " |")
+    speed = result.get("datagen")
+    if isinstance(speed, dict):
+        lines += ["", f"`{speed['command']}`: {speed['validated']} validated episodes of {speed['jobs']} in "
+                  f"{speed['seconds']} s, {speed['seconds_per_100_validated']} s per 100 validated (target <= 600 s)."]
+    return "\n".join([*lines, ""])
 
 
 def main() -> None:
@@ -113,15 +133,30 @@ def main() -> None:
     ap.add_argument("--per-demo", type=int, default=2)
     ap.add_argument("--speed-base-demos", type=int, default=6)
     ap.add_argument("--speed-per-demo", type=int, default=3)
+    ap.add_argument("--no-speed", action="store_true", help="skip timing funcanon datagen")
+    ap.add_argument("--split", choices=("train", "test"), default="train", help="the target scenes' split")
+    ap.add_argument("--aim", type=int, default=Settings.aim, help="re-aims per replay, as funcanon datagen --aim")
+    ap.add_argument("--cells", default=",".join(f"{v}/{f}" for v, f in CELLS),
+                    help="comma-separated variant/form pairs")
+    ap.add_argument("--name", default="transfer", help="the results' file name under bench/results/")
     args = ap.parse_args()
-    result = {"bench": "transfer", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-              "targets": {"functional_instance": 0.8, "functional_category": 0.7, "seconds_per_100_validated": 600},
-              "transfer": transfer_table(args.base_demos, args.per_demo),
-              "datagen": datagen_speed(args.speed_base_demos, args.speed_per_demo)}
+    cells = [(c.split("/")[0], c.split("/")[1]) for c in args.cells.split(",")]
+    if any(c not in CELLS for c in cells):
+        ap.error(f"--cells: choose from {', '.join(f'{v}/{f}' for v, f in CELLS)}")
+    t0 = time.perf_counter()
+    result: dict[str, Any] = {
+        "bench": "transfer", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "code": commit(),
+        "command": "bench/transfer.py " + " ".join(sys.argv[1:]), "split": args.split, "aim": args.aim,
+        "cells": [f"{v}/{f}" for v, f in cells],
+        "targets": {"functional_instance": 0.8, "functional_category": 0.7, "seconds_per_100_validated": 600},
+        "transfer": transfer_table(args.base_demos, args.per_demo, args.split, args.aim, cells)}
+    if not args.no_speed:
+        result["datagen"] = datagen_speed(args.speed_base_demos, args.speed_per_demo)
+    result["seconds"] = round(time.perf_counter() - t0, 1)
     out = ROOT / "bench" / "results"
     out.mkdir(parents=True, exist_ok=True)
-    (out / "transfer.json").write_text(json.dumps(result, indent=1) + "\n")
-    (out / "transfer.md").write_text(markdown(result))
+    (out / f"{args.name}.json").write_text(json.dumps(result, indent=1) + "\n")
+    (out / f"{args.name}.md").write_text(markdown(result))
     print(markdown(result))
 
 

@@ -38,7 +38,7 @@ from funcanon.schemas import GRIPPER
 from funcanon.sim import splits
 from funcanon.sim.cavity import Cavity
 from funcanon.sim.disturbance import Disturbance
-from funcanon.sim.experts import grip_height, low_spout, world_points
+from funcanon.sim.experts import grip_height, handle_grasp, low_spout, world_points
 from funcanon.sim.recording import record_demonstration
 from funcanon.sim.replay import approach, follow, grasp_transform, reachable
 from funcanon.sim.tasks import POUR_THRESHOLD, TASKS, Scene, build_world, instance, run_episode, sample_scene, succeeded
@@ -71,8 +71,9 @@ POURING = {TASK_VERBS['pour'], TASK_VERBS['water']}  # the verbs whose replay ma
 # landed off the centre of the opening; 5: one that knocked its receiving object is not kept, and is replayed again
 # raised by LIFT_M; 6: relative poses in a symmetric object's frame at world heading 0 (`observed_frame`); 7: the
 # expert grasps a round object facing along the direction from the robot's base, not at its body's random yaw; 8: a
-# transferred grasp that closed above its object is replayed lowered to the expert's grip (`grip_height`)
-FORMAT_VERSION = 8
+# transferred grasp that closed above its object is replayed lowered to the expert's grip (`grip_height`); 9: so is
+# one that closed above the top of its object's handle (`_closed_above`)
+FORMAT_VERSION = 9
 # how far a kept demonstration may push its receiving object: the policy learns the actor's poses in that object's
 # frame, and where the object was knocked the frame moved under them (data format 4 kept such pours: README)
 STILL_M, STILL_DEG = 0.005, 5.0
@@ -130,9 +131,10 @@ def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, 
     the pouring step moved against the miss of the replay before: the open-loop counterpart of the expert's aim,
     which watches the stream (where the stream lands depends on the vessel, the tilt and the drop, which frames
     alone do not carry). A replay that knocked the receiving object is replayed raised by LIFT_M as well, and one
-    whose grasp closed above its object lowered to the expert's grip (`grip_height`), within the same `aim`
-    replays. Of the replays that succeeded, the one that landed nearest the centre is kept. `disturb` pushes the
-    arm off the replayed commands now and then (DART; the same pushes in every replay of the job)."""
+    whose grasp closed above its object lowered to the expert's grip (`_closed_above`), within the same `aim`
+    replays. Of the replays that succeeded, the one that landed nearest the centre is kept; where none did, the one
+    that got furthest (its grasp held), for its sub-task success. `disturb` pushes the arm off the replayed commands
+    now and then (DART; the same pushes in every replay of the job)."""
     t0 = time.perf_counter()
     role_of = {source_scene.name(r): r for r in source_scene.objects}
     steps = _source_steps(source, source_scene, role_of, target, variant)
@@ -142,8 +144,8 @@ def transfer_episode(source: Demonstration, source_scene: Scene, target: Scene, 
         r = _replay(steps, role_of, target, seed, variant, form, threshold, shift, lowered, source.hz,
                     bool(np.asarray(source.gripper_closed)[-1]), disturb)
         off = np.inf if r.miss is None else float(np.hypot(*r.miss))
-        if kept is None or (r.done and (not kept[0].done or off < kept[-1])):  # the success nearest the centre
-            kept = (r, shift, lowered, off)
+        if kept is None or (r.done, r.held, -off) > (kept[0].done, kept[0].held, -kept[-1]):
+            kept = (r, shift, lowered, off)  # the success nearest the centre, else the replay that got furthest
         if replays > aim:
             break
         if r.closed_high > 0.0:  # the fingers closed above the object: lower the grasp and try again
@@ -236,13 +238,17 @@ def _replay(steps: list[StepTrajectory], role_of: dict[str, str], target: Scene,
 
 
 def _closed_above(world: World, obj: ProceduralObject, targets: np.ndarray, closed: np.ndarray) -> float:
-    """How far above the expert's grip of `obj` (`grip_height`) the TCP was sent where the gripper closed (m; 0
-    where it was no higher, or never closed): a can's grasp carried by the frames onto a flat cookie closes 2 cm
-    over it. An object with a handle is pinched by it, not gripped by its body: 0."""
+    """How far above the expert's grip of `obj` the TCP was sent where the gripper closed (m; 0 where it was no
+    higher, or never closed): its body's `grip_height`, or the top of its handle's arc where the expert pinches a
+    handle (`handle_grasp`). A can's grasp carried by the frames onto a flat cookie closes 2 cm over it, a watering
+    can's onto a teapot's handle, which rises 3 cm less above the handle's functional point, 3 cm over that."""
     closing = np.flatnonzero(np.asarray(closed, dtype=bool))
-    if len(closing) == 0 or bool(np.any(obj.labels == "handle")):
+    if len(closing) == 0:
         return 0.0
-    grip = float(world.pose(obj.category)[0][2]) + grip_height(obj)
+    if bool(np.any(obj.labels == "handle")):
+        grip = float(world_points(world, obj.category, handle_grasp(obj).point)[2])
+    else:
+        grip = float(world.pose(obj.category)[0][2]) + grip_height(obj)
     return max(0.0, float(targets[closing[0], 2, 3]) - grip)
 
 

@@ -114,6 +114,16 @@ def test_a_kettles_pour_starts_from_the_watering_cans_demonstration(water_demo) 
     assert json.loads(str(steps["step1/meta"]))["actor"] == "kettle"
 
 
+def test_a_grasp_that_closed_above_a_handle_is_replayed_lowered(water_demo) -> None:  # type: ignore[no-untyped-def]
+    # a teapot's handle rises about 3 cm less above its functional point than a watering can's: the can's pinch at
+    # the top of its handle's arc, carried over by the frames, closes above the teapot's handle
+    teapot = Scene("water", {"actor": instance("teapot", 13), "target": instance("plant pot", 14)})
+    once = transfer_episode(water_demo, base_scene("water"), teapot, 0, "functional", aim=0)
+    assert once.subtask_success == [False, False] and once.lowered == 0.0
+    lowered = transfer_episode(water_demo, base_scene("water"), teapot, 0, "functional", aim=1)
+    assert lowered.replays == 2 and lowered.subtask_success[0] and 0.015 < lowered.lowered < 0.05
+
+
 def test_a_pour_is_aimed_again_towards_the_centre_of_the_opening(water_demo) -> None:  # type: ignore[no-untyped-def]
     # a cup is narrower than the plant pot the watering can poured into: the frames alone put the stream off its
     # centre (5.4-5.9 cm on the machines it ran on, beside the cup altogether on another, whose physics rounds
