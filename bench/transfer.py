@@ -140,13 +140,15 @@ def main() -> None:
                     help="comma-separated variant/form pairs")
     ap.add_argument("--name", default="transfer", help="the results' file name under bench/results/")
     args = ap.parse_args()
-    cells = [(c.split("/")[0], c.split("/")[1]) for c in args.cells.split(",")]
-    if any(c not in CELLS for c in cells):
-        ap.error(f"--cells: choose from {', '.join(f'{v}/{f}' for v, f in CELLS)}")
+    named = {f"{v}/{f}": (v, f) for v, f in CELLS}
+    unknown = [c for c in args.cells.split(",") if c.strip() not in named]
+    if unknown:
+        ap.error(f"--cells: unknown {', '.join(unknown)}; choose from {', '.join(named)}")
+    cells = [named[c.strip()] for c in args.cells.split(",")]
     t0 = time.perf_counter()
     result: dict[str, Any] = {
         "bench": "transfer", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "code": commit(),
-        "command": "bench/transfer.py " + " ".join(sys.argv[1:]), "split": args.split, "aim": args.aim,
+        "command": " ".join(["bench/transfer.py", *sys.argv[1:]]), "split": args.split, "aim": args.aim,
         "cells": [f"{v}/{f}" for v, f in cells],
         "targets": {"functional_instance": 0.8, "functional_category": 0.7, "seconds_per_100_validated": 600},
         "transfer": transfer_table(args.base_demos, args.per_demo, args.split, args.aim, cells)}
