@@ -55,7 +55,6 @@ def _replay(args: tuple[Settings, Path, str, str, str, str, int, int]) -> dict[s
                          centre_m=settings.centre_m)
     return {"task": task, "level": level, "variant": variant, "form": form, "success": r.success,
             "subtask_success": r.subtask_success, "residual": r.residual, "seconds": r.seconds,
-            "replays": r.replays, "lowered": r.lowered,
             "instances": {k: [o.category, o.seed] for k, o in scene.objects.items()}}
 
 
