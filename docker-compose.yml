@@ -155,6 +155,8 @@ services:
       FUNCANON_FRANKA_HOST: ${FUNCANON_FRANKA_HOST:-172.16.0.2}  # the robot's control box ("driver": "franka")
       FUNCANON_FRANKA_REALTIME_IGNORE: ${FUNCANON_FRANKA_REALTIME_IGNORE:-false}  # true only for franky-sim
       FUNCANON_FRANKA_DYNAMICS_FACTOR: ${FUNCANON_FRANKA_DYNAMICS_FACTOR:-0.1}  # of the Panda's limits
+      FUNCANON_FRANKA_CAMERA: ${FUNCANON_FRANKA_CAMERA:-none}  # realsense: track the objects with a depth camera
+      FUNCANON_FRANKA_CAMERA_POSE: ${FUNCANON_FRANKA_CAMERA_POSE:-}  # JSON: the camera's pose in the base frame
       FUNCANON_LOOP_PRIORITY: ${FUNCANON_LOOP_PRIORITY:-10}  # the control loop at SCHED_FIFO; 0: normal
     cap_add: [SYS_NICE]  # what SCHED_FIFO needs (without it the loop runs normally scheduled, and says so)
     ports: ["8005:8005"]

@@ -7,7 +7,7 @@ COPY constraints.txt pyproject.toml README.md ./
 COPY funcanon ./funcanon
 COPY services ./services
 RUN pip install --no-cache-dir --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
-    && pip install --no-cache-dir -c constraints.txt .
+    && pip install --no-cache-dir -c constraints.txt ".[realsense]"
 ENV PYTHONUNBUFFERED=1 HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 FUNCANON_HOST=0.0.0.0
 RUN useradd --create-home funcanon
 USER funcanon

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
@@ -16,6 +17,7 @@ import trimesh
 
 FORMATS = ("obj", "stl", "ply", "glb", "gltf", "off")
 DEFAULT_MAX_FACES = 500_000
+MESH_KEY = re.compile(r"^[0-9a-f]{64}$")  # a mesh's key in the services: the SHA-256 of its file
 
 
 class MeshError(ValueError):
@@ -33,6 +35,10 @@ class NormalizedMesh:
 
     def points_to_input(self, points: np.ndarray) -> np.ndarray:
         return trimesh.transform_points(np.asarray(points, dtype=float).reshape(-1, 3), self.to_input)
+
+    def in_input(self) -> trimesh.Trimesh:
+        """The mesh in the input file's coordinates (the frame a user measures an object's pose in)."""
+        return cast(trimesh.Trimesh, self.mesh.copy().apply_transform(self.to_input))
 
 
 def mesh_sha256(mesh: trimesh.Trimesh) -> str:

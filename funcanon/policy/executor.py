@@ -58,7 +58,6 @@ class Trackers:
         self.world, self.kind = world, kind
         self.camera = Camera(eye=(0.55, -0.55, 0.65), target=(0.02, 0.0, 0.05))
         self.trackers: dict[str, PoseTracker] = {}
-        self.hand_at: dict[str, np.ndarray] = {}  # the TCP pose at each object's last depth track
         for k, name in enumerate(names):
             if kind == "ground_truth":
                 t: PoseTracker = GroundTruthTracker(world, name, noise_m, noise_deg, seed=seed + k)
@@ -74,13 +73,10 @@ class Trackers:
         if self.kind == "ground_truth":
             return self.trackers[name].track(None, None)  # type: ignore[arg-type]
         rgb, depth, seg = self.camera.rgbd(self.world)
-        tracker, hand = self.trackers[name], matrix(*self.world.ee_pose())
-        assert isinstance(tracker, DepthTracker) and tracker.last is not None
-        guess = None  # a held object moves with the hand: expected where the hand's motion since last took it
-        if self.world.held() == name and name in self.hand_at:
-            guess = hand @ np.linalg.inv(self.hand_at[name]) @ tracker.last
-        self.hand_at[name] = hand
-        return tracker.track(rgb, depth, guess, ignore=seg == self.world.robot)
+        tracker = self.trackers[name]
+        assert isinstance(tracker, DepthTracker)
+        return tracker.follow(rgb, depth, matrix(*self.world.ee_pose()), self.world.held() == name,
+                              ignore=seg == self.world.robot)
 
 
 def tracked(world: World, trackers: Trackers, obj: str, actor: str | None

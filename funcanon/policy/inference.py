@@ -5,7 +5,6 @@ changes it. A request that breaks the model is isolated from the rest of its bat
 from __future__ import annotations
 
 import io
-import re
 import time
 from collections import Counter, OrderedDict
 from dataclasses import dataclass
@@ -15,14 +14,12 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from funcanon.objects.mesh_io import NormalizedMesh
+from funcanon.objects.mesh_io import MESH_KEY, NormalizedMesh
 from funcanon.policy.config import ACTION_DIM, POSE_DIM
 from funcanon.policy.dataset import gripper_cloud, verb_embedding
 from funcanon.policy.model import FuncDiffuser, Observation
 from funcanon.policy.perception import perceive
 from funcanon.schemas import VERBS
-
-KEY = re.compile(r"^[0-9a-f]{64}$")  # a mesh key: the SHA-256 of its file
 
 
 class RequestError(ValueError):
@@ -73,7 +70,7 @@ class MeshRegistry:
         self.meshes: dict[str, NormalizedMesh] = {}
 
     def add(self, mesh: NormalizedMesh) -> str:
-        if not KEY.match(mesh.sha256):
+        if not MESH_KEY.match(mesh.sha256):
             raise ValueError("a mesh is registered under its SHA-256: load it with funcanon.objects.load_mesh")
         self.meshes[mesh.sha256] = mesh
         return mesh.sha256
@@ -136,7 +133,7 @@ def check(request: ChunkRequest, obs_horizon: int) -> None:
     if request.verb not in VERBS:
         raise RequestError(f"unknown verb '{request.verb}': choose one of {', '.join(VERBS)}")
     for name, key in (("object_mesh_key", request.object_key), ("actor_mesh_key", request.actor_key)):
-        if key and not KEY.match(key):
+        if key and not MESH_KEY.match(key):
             raise RequestError(f"{name} '{key[:80]}' is not a mesh key (64 hex digits of SHA-256)")
     if not request.object_key:
         raise RequestError("object_mesh_key is empty")

@@ -62,6 +62,22 @@ class Camera:
         return rgb, depth, seg
 
 
+class WorldCamera:
+    """A sim camera as a `funcanon.robot.camera.DepthCamera` over `world` (its world frame as the robot's base):
+    the real robot's tracking path, run in the sim."""
+
+    def __init__(self, world: World, camera: Camera | None = None) -> None:
+        self.world, self.camera = world, camera or Camera()
+        self.K, self.cam_to_base = self.camera.K, self.camera.pose
+
+    def frame(self) -> tuple[np.ndarray | None, np.ndarray]:
+        rgb, depth, _ = self.camera.rgbd(self.world)
+        return rgb, depth
+
+    def close(self) -> None:
+        """Nothing to release: the world is its owner's."""
+
+
 @dataclass
 class Recorder:
     """Collects frames from a camera at `hz` of simulated time while attached to a world."""

@@ -75,6 +75,25 @@ def backproject(K: np.ndarray, depth: np.ndarray, cam_to_world: np.ndarray, mask
     return cam @ cam_to_world[:3, :3].T + cam_to_world[:3, 3]
 
 
+def sphere_window(K: np.ndarray, cam_to_world: np.ndarray, centre: np.ndarray, radius: float,
+                  shape: tuple[int, ...]) -> np.ndarray:
+    """The pixels (a boolean image of `shape`) of a square holding every image of a sphere (world frame): only
+    those need back-projecting to find its points (a 640 x 480 image has 307,200, a kettle's window a tenth of
+    them). The whole image where the sphere reaches the camera's plane."""
+    window = np.zeros(shape[:2], dtype=bool)
+    c = np.linalg.inv(cam_to_world) @ np.r_[centre, 1.0]
+    if c[2] - radius <= 1e-3:
+        window[:] = True
+        return window
+    # a point of the sphere (centre c, radius r) has x / z within r |c| / (z (z - r)) of the centre's x / z
+    half = np.array([K[0, 0], K[1, 1]]) * radius * np.linalg.norm(c[:3]) / (c[2] * (c[2] - radius))
+    u, v = K[0, 0] * c[0] / c[2] + K[0, 2], K[1, 1] * c[1] / c[2] + K[1, 2]
+    lo = np.floor([u - half[0], v - half[1]]).astype(int)
+    hi = np.ceil([u + half[0], v + half[1]]).astype(int) + 1
+    window[max(lo[1], 0):max(hi[1], 0), max(lo[0], 0):max(hi[0], 0)] = True
+    return window
+
+
 def pose_error(estimate: np.ndarray, truth: np.ndarray, symmetric: bool = False) -> tuple[float, float]:
     """Translation error (m) and rotation error (deg) between two 4x4 poses; for an object symmetric about its
     z axis only the tilt of that axis counts (any turn about it looks the same)."""
@@ -109,6 +128,7 @@ class DepthTracker:
         self.lost = False  # whether the last track() kept the pose before it (too few points, or a bad fit)
         self.K: np.ndarray | None = None
         self.last: np.ndarray | None = None
+        self.hand_at: np.ndarray | None = None  # the hand's pose at the last `follow`
 
     def _cloud(self, points: np.ndarray) -> Any:
         o3d = self.o3d
@@ -167,6 +187,25 @@ class DepthTracker:
         self.last = max((pose for pose, f in candidates if f >= top - self.tie), key=lambda pose: pose[2, 2])
         return self.last.copy()
 
+    def start(self, K: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """Tracking from a known first pose instead of a global registration: one measured by hand, a fiducial's or
+        a detector's (no segmentation mask needed); the first `track` refines it by ICP."""
+        pose = np.asarray(pose, dtype=float)
+        if pose.shape != (4, 4) or not np.isfinite(pose).all():
+            raise ValueError("a first pose must be a finite 4 x 4 transform")
+        self.K, self.last, self.lost, self.hand_at = np.asarray(K, dtype=float), pose.copy(), False, None
+        return pose.copy()
+
+    def follow(self, rgb: np.ndarray | None, depth: np.ndarray, hand: np.ndarray, held: bool,
+               ignore: np.ndarray | None = None) -> np.ndarray:
+        """`track`, the hand at `hand` (4 x 4): an object the hand holds is looked for where the hand's motion since
+        the last call took it (a lifted object moves further between frames than ICP reaches on its own)."""
+        guess = None
+        if held and self.hand_at is not None and self.last is not None:
+            guess = hand @ np.linalg.inv(self.hand_at) @ self.last
+        self.hand_at = np.asarray(hand, dtype=float).copy()
+        return self.track(rgb, depth, guess, ignore)
+
     def track(self, rgb: np.ndarray | None, depth: np.ndarray, guess: np.ndarray | None = None,
               ignore: np.ndarray | None = None) -> np.ndarray:
         """The next pose: ICP from `guess` (where the object is expected, e.g. moved with the hand that holds it)
@@ -177,7 +216,8 @@ class DepthTracker:
         if self.last is None or self.K is None:
             raise RuntimeError("call register() before track()")
         start = self.last if guess is None else np.asarray(guess, dtype=float)
-        points = backproject(self.K, depth, self.cam_to_world, None if ignore is None else ~ignore)
+        window = sphere_window(self.K, self.cam_to_world, start[:3, 3], 1.5 * self.radius, depth.shape)
+        points = backproject(self.K, depth, self.cam_to_world, window if ignore is None else window & ~ignore)
         near = np.linalg.norm(points - start[:3, 3], axis=1) < 1.5 * self.radius
         if self.floor_z is not None:
             near &= points[:, 2] > self.floor_z + self.voxel

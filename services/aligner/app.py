@@ -21,6 +21,7 @@ from funcanon.align.frame import alignment_yaw
 from funcanon.align.preview import preview_png
 from funcanon.chat import ChatUnavailable
 from funcanon.objects import FORMATS, MeshError, load_mesh
+from funcanon.objects.mesh_io import MESH_KEY
 from funcanon.schemas import GRIPPER, VERBS, Pose
 from funcanon.transfer import FORMS, VARIANTS, Frame, object_frame, to_pose7, transfer_step
 from services.aligner.settings import AlignerSettings
@@ -156,6 +157,16 @@ def create_app(settings: AlignerSettings | None = None, store: ByteStore | None 
         src = json.loads(compute(*mesh_bytes(source, source.file.read() if source else None, source_key), p))
         tgt = json.loads(compute(*mesh_bytes(target, target.file.read() if target else None, target_key), p))
         return {"source": src, "target": tgt, "alignment_yaw": round(alignment_yaw(src["yaw"], tgt["yaw"]), 6)}
+
+    @app.get("/meshes/{key}", response_class=Response,
+             responses={200: {"content": {"application/octet-stream": {}}}, 404: {}, 422: {}})
+    def mesh_route(key: str) -> Response:
+        """The mesh file stored under `key` (its SHA-256), its format in `X-Mesh-Format`: for a client that tracks
+        the object by its shape (the gateway's depth camera)."""
+        if not MESH_KEY.match(key):
+            raise HTTPException(422, f"'{key[:80]}' is not a mesh key (64 hex digits of SHA-256)")
+        data, fmt, _ = mesh_bytes(None, None, key)
+        return Response(data, media_type="application/octet-stream", headers={"X-Mesh-Format": fmt})
 
     @app.get("/align/{key}/preview.png", response_class=Response,
              responses={200: {"content": {"image/png": {}}}, 404: {}})

@@ -21,6 +21,7 @@ from prometheus_client import Gauge
 from pydantic import BaseModel, Field, field_validator, model_validator
 
 from funcanon.objects import FORMATS, MeshError, load_mesh
+from funcanon.objects.mesh_io import MESH_KEY
 from services.common.app import create_service_app
 from services.gateway.runner import TERMINAL, Runner, Task
 from services.gateway.settings import GatewaySettings
@@ -52,7 +53,7 @@ MAX_MESH_MB = 50  # as the aligner's upload limit
 class SceneObject(BaseModel):
     name: str = Field(min_length=1, max_length=80)
     category: str = Field(min_length=1, max_length=80)
-    mesh_key: str | None = Field(None, pattern=r"^[0-9a-f]{64}$", description="the SHA-256 of the mesh file, the "
+    mesh_key: str | None = Field(None, pattern=MESH_KEY.pattern, description="the SHA-256 of the mesh file, the "
                                  "key the aligner stores it under once POST /align had it")
     mesh: bytes | None = Field(None, description="or the mesh file itself, base64; the gateway gives it to the "
                                                  "aligner")

@@ -1,7 +1,7 @@
 """Drivers the gateway's tasks command, each with the scene it sees. `sim`: a session of the sim service over gRPC,
 stepped in real time, one control cycle per `tick`; the sim knows where its objects are and checks the task.
-`franka`: a real Panda through funcanon.robot.franka.FrankaDriver, the objects' poses registered in the request
-(funcanon.robot.scene: nothing tracks them), and no check of the outcome."""
+`franka`: a real Panda through funcanon.robot.franka.FrankaDriver, the objects' poses registered in the request and,
+with a depth camera, tracked from there (funcanon.robot.scene), and no check of the outcome."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import grpc
 import numpy as np
 
 from funcanon.robot.franka import FrankaDriver
-from funcanon.robot.scene import RegisteredScene
+from funcanon.robot.scene import RegisteredScene, TrackedScene
 from funcanon.transfer import matrix
 from services.common.grpc_setup import KEEPALIVE
 from services.gen.funcanon.v1 import sim_pb2, sim_pb2_grpc
@@ -110,20 +110,20 @@ class SimDriver:
 
 
 class FrankaTaskDriver:
-    """A real arm and a registered scene: an object the gripper closes on (the fingers stop apart) moves with the
-    hand until it opens. No sensor checks the task, so `success` says nothing."""
+    """A real arm and its scene, registered (an object the gripper closes on, the fingers stopping apart, moves with
+    the hand until it opens) or tracked by a camera. No sensor checks the task, so `success` says nothing."""
 
     checks_success = False
 
-    def __init__(self, arm: FrankaDriver, scene: list[SceneItem], poses: dict[str, np.ndarray]) -> None:
-        self.arm, self.scene, self.objects = arm, scene, RegisteredScene(poses)
+    def __init__(self, arm: FrankaDriver, scene: list[SceneItem], objects: RegisteredScene) -> None:
+        self.arm, self.scene, self.objects = arm, scene, objects
 
     def _ee(self) -> np.ndarray:
         return matrix(*self.arm.pose())
 
     def observe(self) -> Observation:
         ee = self._ee()
-        return Observation(ee, {n: self.objects.pose(n, ee) for n in self.objects.names}, self.objects.held)
+        return Observation(ee, self.objects.observe(ee), self.objects.held)
 
     def observe_grasp(self, name: str) -> Observation:
         """Once the gripper closed for a grasp of `name`: held if the fingers stopped on something."""
@@ -152,4 +152,8 @@ class FrankaTaskDriver:
         return [], "no sensor checks the outcome on the franka driver"
 
     def close(self) -> None:
-        self.arm.close()
+        try:
+            self.arm.close()
+        finally:
+            if isinstance(self.objects, TrackedScene):
+                self.objects.camera.close()

@@ -17,11 +17,15 @@ from typing import Any
 import grpc
 import httpx
 import numpy as np
+import trimesh
 
+from funcanon.objects import MeshError, load_mesh
 from funcanon.policy.chunking import ChunkFollower
+from funcanon.robot.camera import RealSenseCamera, load_camera_pose
 from funcanon.robot.control import ControlLoop, StepObserver, StreamClosed, chunk_targets, interpolate
 from funcanon.robot.franka import FrankaDriver
 from funcanon.robot.safety import Limits, SafetyLayer
+from funcanon.robot.scene import RegisteredScene, TrackedScene
 from funcanon.schemas import GRIPPER, RELEASE_AFTER
 from funcanon.sim.tasks import scene_categories
 from funcanon.transfer import free_yaw, matrix
@@ -95,14 +99,17 @@ class Runner:
     def _driver(self) -> SimDriver | FrankaTaskDriver:
         """The task's robot and scene: a sim session with the scene the instruction names, or the real arm."""
         if self.task.driver == "franka":
+            items = [SceneItem(o["name"], o["category"], o["mesh_key"]) for o in self.task.scene]
+            objects = self._real_scene(items, {o["name"]: matrix(np.array(o["pose"]["position"]),
+                                                                 np.array(o["pose"]["quat_xyzw"]))
+                                               for o in self.task.scene})
             try:
                 arm = FrankaDriver(self.s.franka_host, self.s.franka_realtime_ignore, self.s.franka_dynamics_factor)
             except Exception as e:  # franky's network and control errors have no common base
+                if isinstance(objects, TrackedScene):
+                    objects.camera.close()
                 raise TaskFailed(f"could not connect to the Franka at {self.s.franka_host}: {e}") from None
-            items = [SceneItem(o["name"], o["category"], o["mesh_key"]) for o in self.task.scene]
-            return FrankaTaskDriver(arm, items, {o["name"]: matrix(np.array(o["pose"]["position"]),
-                                                                   np.array(o["pose"]["quat_xyzw"]))
-                                                 for o in self.task.scene})
+            return FrankaTaskDriver(arm, items, objects)
         plan = self._decompose(None)
         task_name = self.task.sim.get("task") or TASK_OF_VERB.get(plan[-1]["action"])
         if task_name is None:
@@ -180,6 +187,39 @@ class Runner:
         if r.status_code != 200:
             raise TaskFailed(f"the decomposer refused the instruction: {r.json().get('detail', r.text)}")
         return list(r.json()["steps"])
+
+    def _real_scene(self, items: list[SceneItem], poses: dict[str, np.ndarray]) -> RegisteredScene:
+        """The real objects as registered in the request, or, with a camera (FUNCANON_FRANKA_CAMERA), tracked from
+        there by their meshes."""
+        if self.s.franka_camera == "none":
+            return RegisteredScene(poses)
+        if not self.s.franka_camera_pose:
+            raise TaskFailed("the camera's pose in the robot's base frame is not set: FUNCANON_FRANKA_CAMERA_POSE")
+        meshes = {o.name: self._body_mesh(o) for o in items}
+        try:
+            camera = RealSenseCamera(load_camera_pose(self.s.franka_camera_pose), self.s.franka_camera_serial)
+        except (RuntimeError, ValueError) as e:
+            raise TaskFailed(f"the camera could not be started: {e}") from None
+        try:
+            return TrackedScene(poses, meshes, camera, floor_z=self.s.franka_table_z)
+        except Exception:
+            camera.close()
+            raise
+
+    def _body_mesh(self, obj: SceneItem) -> trimesh.Trimesh:
+        """The object's mesh in its file's coordinates (the frame its pose is given in): uploaded with the task, or
+        stored by the aligner under its key."""
+        upload = self.task.meshes.get(obj.mesh_key)
+        if upload is None:
+            r = self.http.get(f"{self.s.aligner_url}/meshes/{obj.mesh_key}")
+            if r.status_code != 200:
+                raise TaskFailed(f"the aligner has no mesh of the {obj.name} to track it by: "
+                                 f"{r.json().get('detail', r.text)}")
+            upload = r.content, r.headers.get("x-mesh-format", "")
+        try:
+            return load_mesh(upload[0], upload[1]).in_input()
+        except MeshError as e:
+            raise TaskFailed(f"the mesh of the {obj.name} does not load: {e}") from None
 
     def _frame(self, obj: SceneItem, verb: str, role: str) -> tuple[np.ndarray, bool]:
         """The object's functional frame in its body frame, and whether the frame is symmetric (its yaw free)."""

@@ -3,6 +3,8 @@ real arm."""
 
 from __future__ import annotations
 
+from typing import Literal
+
 from services.common.settings import ServiceSettings
 
 
@@ -34,3 +36,8 @@ class GatewaySettings(ServiceSettings):
     franka_dynamics_factor: float = 0.1  # franky's share of the Panda's velocity, acceleration and jerk limits
     franka_workspace_min: tuple[float, float, float] = (0.25, -0.55, 0.0)  # m, the robot's base frame (the sim's
     franka_workspace_max: tuple[float, float, float] = (1.0, 0.55, 0.75)  # box: its Panda stands at x = -0.55)
+    franka_camera: Literal["none", "realsense"] = "none"  # what follows the objects: "none", their poses as
+    # registered in the request; "realsense", a depth camera from there on (needs pyrealsense2)
+    franka_camera_pose: str = ""  # a JSON file of the camera's pose in the base frame (hand-eye calibration)
+    franka_camera_serial: str = ""  # which RealSense ("": the one attached)
+    franka_table_z: float = 0.0  # m, the table top in the base frame: tracking leaves out the points at or below it

@@ -48,6 +48,17 @@ def post_align(url: str, data: bytes, name: str = "mug.obj", **fields: str) -> h
     return httpx.post(url + "/align", data={**FIELDS, **fields}, files={"file": (name, data)}, timeout=60)
 
 
+def test_a_stored_mesh_is_given_back_by_its_key(url: str) -> None:
+    data = mesh_file(seed=12)
+    key = post_align(url, data).json()["mesh_sha256"]
+    r = httpx.get(f"{url}/meshes/{key}", timeout=10)
+    assert r.status_code == 200 and r.content == data and r.headers["x-mesh-format"] == "obj"
+    r = httpx.get(f"{url}/meshes/{'0' * 64}", timeout=10)
+    assert r.status_code == 404 and "no mesh stored" in r.json()["detail"]
+    r = httpx.get(f"{url}/meshes/mug", timeout=10)
+    assert r.status_code == 422 and "not a mesh key" in r.json()["detail"]
+
+
 def test_align_then_cached(url: str, store: ByteStore) -> None:
     data = mesh_file(seed=11)
     first = post_align(url, data)

@@ -1,6 +1,7 @@
 """The gateway's drivers: the sim driver over a real sim service (gRPC on loopback) under the control loop, and
 the franka task driver over a stand-in arm (the real one is tested against franky-sim in tests/test_stack.py):
-what it holds, where the held object goes, and that it claims no success."""
+what it holds, where the held object goes, that it claims no success, and, with a depth camera (the sim's),
+that it follows an object moved by hand and closes the camera with the arm."""
 
 from __future__ import annotations
 
@@ -8,9 +9,14 @@ import time
 
 import numpy as np
 
+from funcanon.objects import make_object
 from funcanon.robot.control import Command, ControlLoop
 from funcanon.robot.safety import SafetyLayer
+from funcanon.robot.scene import RegisteredScene, TrackedScene
+from funcanon.sim.camera import Camera, WorldCamera
 from funcanon.sim.session import SessionPool
+from funcanon.sim.tracking import pose_error, true_pose
+from funcanon.sim.world import World
 from funcanon.transfer import matrix
 from services.gateway.drivers import FrankaTaskDriver, SceneItem, SimDriver
 from services.gen.funcanon.v1 import sim_pb2
@@ -70,7 +76,7 @@ def driver(fingers_apart: bool) -> tuple[FrankaTaskDriver, Arm]:
     scene = [SceneItem("kettle", "kettle", "a" * 64), SceneItem("cup", "cup", "b" * 64)]
     poses = {"kettle": matrix(np.array([0.45, 0.0, 0.1]), np.array([0, 0, 0, 1.0])),
              "cup": matrix(np.array([0.5, 0.3, 0.1]), np.array([0, 0, 0, 1.0]))}
-    return FrankaTaskDriver(arm, scene, poses), arm  # type: ignore[arg-type]
+    return FrankaTaskDriver(arm, scene, RegisteredScene(poses)), arm  # type: ignore[arg-type]
 
 
 def test_a_grasp_that_closed_on_something_carries_the_object_until_the_gripper_opens() -> None:
@@ -91,3 +97,29 @@ def test_fingers_that_met_hold_nothing() -> None:
     d, _ = driver(fingers_apart=False)
     d.gripper(True)
     assert d.observe_grasp("kettle").held is None
+
+
+class ClosedCamera(WorldCamera):
+    closed = 0
+
+    def close(self) -> None:
+        self.closed += 1
+
+
+def test_with_a_camera_an_object_moved_by_hand_is_followed_and_the_camera_closes_with_the_arm() -> None:
+    import pybullet as pb
+
+    with World(seed=0) as w:
+        w.add_object("kettle", make_object("kettle", 4), (0.05, 0.05), yaw=0.7)
+        w.step(60)
+        camera = ClosedCamera(w, Camera(eye=(0.45, -0.45, 0.5), target=(0.05, 0.05, 0.05)))
+        truth = true_pose(w, "kettle")
+        arm = Arm(fingers_apart=True)
+        d = FrankaTaskDriver(arm, [SceneItem("kettle", "kettle", "a" * 64)],  # type: ignore[arg-type]
+                             TrackedScene({"kettle": truth}, {"kettle": make_object("kettle", 4).mesh}, camera))
+        pb.resetBasePositionAndOrientation(w.bodies["kettle"].uid, (truth[:3, 3] + [0.04, -0.02, 0.0]).tolist(),
+                                           w.pose("kettle")[1].tolist(), physicsClientId=w.client)
+        dt, dr = pose_error(d.observe().objects["kettle"], true_pose(w, "kettle"))
+        assert dt < 0.006 and dr < 3.0 and pose_error(truth, true_pose(w, "kettle"))[0] > 0.04
+        d.close()
+        assert camera.closed == 1

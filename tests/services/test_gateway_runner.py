@@ -1,18 +1,35 @@
 """The gateway's task runner feeds the policy as the served checkpoint learnt: a symmetric frame read at world
-heading 0 for a checkpoint of data format 6 or later (`Info.symmetric_yaw` "world"), at the body's yaw before."""
+heading 0 for a checkpoint of data format 6 or later (`Info.symmetric_yaw` "world"), at the body's yaw before. A
+real arm's scene: registered, or tracked by a camera, whose every missing piece fails the task with its reason."""
 
 from __future__ import annotations
 
+import hashlib
+import io
+import json
+import os
 import threading
+import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
+from funcanon.objects import make_object
+from funcanon.robot.scene import RegisteredScene
 from funcanon.transfer import matrix
-from services.gateway.drivers import Observation
-from services.gateway.runner import Runner, Task
+from services.aligner.app import create_app
+from services.aligner.settings import AlignerSettings
+from services.common.cache import ByteStore
+from services.gateway.drivers import Observation, SceneItem
+from services.gateway.runner import Runner, Task, TaskFailed
 from services.gateway.settings import GatewaySettings
 from services.gen.funcanon.v1 import policy_pb2
+from tests.servers import serve
 
 TCP = matrix(np.array([0.1, 0.2, 0.3]), np.array([1.0, 0.0, 0.0, 0.0]))
 
@@ -46,3 +63,65 @@ def test_a_world_checkpoint_sees_the_same_poses_however_the_cup_is_turned() -> N
 def test_a_body_checkpoint_and_an_asymmetric_frame_read_the_bodys_yaw() -> None:
     assert not np.allclose(_poses("body", 0.0), _poses("body", 2.0), atol=1e-3)
     assert not np.allclose(_poses("world", 0.0, symmetric=False), _poses("world", 2.0, symmetric=False), atol=1e-3)
+
+
+@contextmanager
+def runner(task: Task, **settings: Any) -> Iterator[Runner]:
+    r = Runner(task, GatewaySettings(**settings), threading.Event())
+    try:
+        yield r
+    finally:
+        r.policy_channel.close()
+        r.http.close()
+
+
+def kettle_file() -> bytes:
+    buf = io.BytesIO()
+    make_object("kettle", 4).mesh.export(buf, file_type="obj")
+    return buf.getvalue()
+
+
+KETTLE = kettle_file()
+KEY = hashlib.sha256(KETTLE).hexdigest()
+ITEMS = [SceneItem("kettle", "kettle", KEY)]
+POSES = {"kettle": matrix(np.array([0.5, 0.0, 0.1]), np.array([0, 0, 0, 1.0]))}
+
+
+def test_without_a_camera_the_real_scene_is_as_registered() -> None:
+    with runner(Task("grasp the kettle", "franka", {})) as r:
+        scene = r._real_scene(ITEMS, POSES)
+    assert type(scene) is RegisteredScene and np.allclose(scene.pose("kettle", np.eye(4)), POSES["kettle"])
+
+
+def test_a_camera_without_its_calibration_fails_the_task_saying_which_setting() -> None:
+    with runner(Task("grasp the kettle", "franka", {}), franka_camera="realsense") as r, \
+            pytest.raises(TaskFailed, match="FUNCANON_FRANKA_CAMERA_POSE"):
+        r._real_scene(ITEMS, POSES)
+
+
+def test_a_camera_that_cannot_start_fails_the_task_with_the_reason(tmp_path: Path) -> None:
+    pose = tmp_path / "camera.json"
+    pose.write_text(json.dumps({"position": [1.2, 0.0, 0.8], "quat_xyzw": [0, 0, 0, 1]}))
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    task = Task("grasp the kettle", "franka", {}, meshes={KEY: (KETTLE, "obj")})  # the mesh uploaded with the task
+    with runner(task, franka_camera="realsense", franka_camera_pose=str(bad)) as r, \
+            pytest.raises(TaskFailed, match=r"camera could not be started: .*needs position"):
+        r._real_scene(ITEMS, POSES)
+    with runner(task, franka_camera="realsense", franka_camera_pose=str(pose)) as r, \
+            pytest.raises(TaskFailed, match=r"camera could not be started: no RealSense .*No device connected"):
+        r._real_scene(ITEMS, POSES)  # this machine has none
+
+
+def test_a_tracked_object_s_mesh_comes_from_the_aligner_by_key(tmp_path: Path) -> None:
+    store = ByteStore(os.environ.get("REDIS_URL", "redis://127.0.0.1:6379/0"),
+                      prefix=f"funcanon-test-{uuid.uuid4().hex[:8]}")
+    assert store.ping(), "the tests need Redis (make test starts one)"
+    with serve(create_app(AlignerSettings(), store)) as aligner, \
+            runner(Task("grasp the kettle", "franka", {}), aligner_url=aligner) as r:
+        with pytest.raises(TaskFailed, match="aligner has no mesh of the kettle"):
+            r._body_mesh(ITEMS[0])
+        store.set(f"mesh:{KEY}", KETTLE)
+        store.set(f"mesh:{KEY}:format", b"obj")
+        mesh = r._body_mesh(ITEMS[0])
+    assert np.allclose(mesh.bounds, make_object("kettle", 4).mesh.bounds, atol=1e-6)  # in the file's coordinates

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from funcanon.objects import make_object
 from funcanon.sim.camera import Camera
-from funcanon.sim.tracking import DepthTracker, GroundTruthTracker, pose_error, true_pose
+from funcanon.sim.tracking import DepthTracker, GroundTruthTracker, pose_error, sphere_window, true_pose
 from funcanon.sim.world import World
 
 
@@ -141,3 +141,24 @@ def test_a_fit_on_too_few_points_leaves_the_pose_as_it_was_and_says_lost() -> No
         assert tracker.lost and np.allclose(est, first)
         est = tracker.track(None, depth, ignore=seg == w.robot)  # only the robot's own left out: found again
         assert not tracker.lost and pose_error(est, true_pose(w, "mug"))[0] < 0.01
+
+
+def test_the_window_holds_every_image_of_the_sphere_and_little_else() -> None:
+    """Tracking back-projects only the pixels where the object can be: none of a sphere's points may fall outside
+    its window, wherever it stands in (or half out of) the view; a far small sphere's window is a small part."""
+    rng = np.random.default_rng(0)
+    cam = Camera(width=640, height=480)
+    world_to_cam = np.linalg.inv(cam.pose)
+    sizes = []
+    for _ in range(200):
+        centre, radius = rng.uniform([-0.5, -0.5, 0.0], [0.5, 0.5, 0.5]), rng.uniform(0.03, 0.25)
+        window = sphere_window(cam.K, cam.pose, centre, radius, (480, 640))
+        d = rng.normal(size=(3000, 3))
+        points = centre + radius * d / np.linalg.norm(d, axis=1)[:, None]  # its surface: the image's edge
+        c = points @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
+        u = np.round(cam.K[0, 0] * c[:, 0] / c[:, 2] + cam.K[0, 2]).astype(int)
+        v = np.round(cam.K[1, 1] * c[:, 1] / c[:, 2] + cam.K[1, 2]).astype(int)
+        seen = (c[:, 2] > 0) & (u >= 0) & (u < 640) & (v >= 0) & (v < 480)
+        assert window[v[seen], u[seen]].all()
+        sizes.append(window.mean())
+    assert min(sizes) < 0.02 and np.median(sizes) < 0.5
