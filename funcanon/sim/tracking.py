@@ -214,7 +214,7 @@ class DepthTracker:
         matches little of the model, or leaps further than the object's size, is ICP running off on a few points
         (it ran off by metres): the starting pose stands then, and `lost` says so."""
         if self.last is None or self.K is None:
-            raise RuntimeError("call register() before track()")
+            raise RuntimeError("call register() or start() before track()")
         start = self.last if guess is None else np.asarray(guess, dtype=float)
         window = sphere_window(self.K, self.cam_to_world, start[:3, 3], 1.5 * self.radius, depth.shape)
         points = backproject(self.K, depth, self.cam_to_world, window if ignore is None else window & ~ignore)

@@ -260,7 +260,7 @@ class Runner:
         seen: deque[np.ndarray] = deque(maxlen=SETTLE_STILL)
         while time.monotonic() - t0 < self.s.settle_s:
             self._check()
-            seen.append(driver.observe().ee[:3, 3])
+            seen.append(driver.pose()[0])  # the hand alone: a camera's tracking of the objects takes 0.1 s
             if np.linalg.norm(seen[-1] - target) <= self.s.settle_mm / 1000:
                 break
             if len(seen) == SETTLE_STILL and np.linalg.norm(seen[-1] - seen[0]) < 0.001:

@@ -162,3 +162,12 @@ def test_the_window_holds_every_image_of_the_sphere_and_little_else() -> None:
         assert window[v[seen], u[seen]].all()
         sizes.append(window.mean())
     assert min(sizes) < 0.02 and np.median(sizes) < 0.5
+
+
+def test_the_depth_tracker_starts_from_a_given_pose_only_if_it_is_one() -> None:
+    tracker = DepthTracker(make_object("mug", 0).mesh, np.eye(4))
+    with pytest.raises(RuntimeError, match="start"):
+        tracker.track(None, np.ones((4, 4)))
+    with pytest.raises(ValueError, match="finite 4 x 4"):
+        tracker.start(np.eye(3), np.full((4, 4), np.nan))
+    assert np.array_equal(tracker.start(np.eye(3), np.eye(4)), np.eye(4)) and not tracker.lost
