@@ -50,6 +50,9 @@ class RegisteredScene:
         """Every object's pose, the hand being at `ee` (4 x 4)."""
         return {name: self.pose(name, ee) for name in self.names}
 
+    def close(self) -> None:
+        """Release what the scene holds: nothing here (a tracked scene, its camera)."""
+
 
 class TrackedScene(RegisteredScene):
     """Registered poses as tracking's first poses, then each object followed in a depth camera's frames by
@@ -84,3 +87,6 @@ class TrackedScene(RegisteredScene):
             self._poses[name] = tracker.follow(rgb, depth, ee, held=name == self.held)
             self.lost[name] += int(tracker.lost)
         return super().observe(ee)
+
+    def close(self) -> None:
+        self.camera.close()

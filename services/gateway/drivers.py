@@ -12,7 +12,7 @@ import grpc
 import numpy as np
 
 from funcanon.robot.franka import FrankaDriver
-from funcanon.robot.scene import RegisteredScene, TrackedScene
+from funcanon.robot.scene import RegisteredScene
 from funcanon.transfer import matrix
 from services.common.grpc_setup import KEEPALIVE
 from services.gen.funcanon.v1 import sim_pb2, sim_pb2_grpc
@@ -155,5 +155,4 @@ class FrankaTaskDriver:
         try:
             self.arm.close()
         finally:
-            if isinstance(self.objects, TrackedScene):
-                self.objects.camera.close()
+            self.objects.close()

@@ -106,8 +106,7 @@ class Runner:
             try:
                 arm = FrankaDriver(self.s.franka_host, self.s.franka_realtime_ignore, self.s.franka_dynamics_factor)
             except Exception as e:  # franky's network and control errors have no common base
-                if isinstance(objects, TrackedScene):
-                    objects.camera.close()
+                objects.close()
                 raise TaskFailed(f"could not connect to the Franka at {self.s.franka_host}: {e}") from None
             return FrankaTaskDriver(arm, items, objects)
         plan = self._decompose(None)
