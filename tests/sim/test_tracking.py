@@ -171,3 +171,22 @@ def test_the_depth_tracker_starts_from_a_given_pose_only_if_it_is_one() -> None:
     with pytest.raises(ValueError, match="finite 4 x 4"):
         tracker.start(np.eye(3), np.full((4, 4), np.nan))
     assert np.array_equal(tracker.start(np.eye(3), np.eye(4)), np.eye(4)) and not tracker.lost
+
+
+def test_tracking_within_the_window_finds_the_pose_tracking_the_whole_image_finds(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import funcanon.sim.tracking as tracking
+
+    with _registered("mug", 0) as (w, cam, _, first):
+        _move(w, "mug", (0.02, -0.01, 0.0))
+        depth = cam.rgbd(w)[1]
+        poses = []
+        for whole in (False, True):
+            if whole:  # every pixel back-projected, as before the window
+                monkeypatch.setattr(tracking, "sphere_window", lambda K, T, c, r, shape: np.ones(shape[:2], bool))
+            tracker = DepthTracker(make_object("mug", 0).mesh, cam.pose)
+            tracker.start(cam.K, first)
+            poses.append(tracker.track(None, depth))
+        assert np.allclose(poses[0], poses[1], atol=1e-9)
+        truth = true_pose(w, "mug")
+        assert pose_error(poses[0], truth)[0] < 0.01 and pose_error(first, truth)[0] > 0.015  # it moved, and was found
