@@ -29,6 +29,7 @@ bench: setup
 	$(BIN)/python bench/align_service.py
 	$(BIN)/python bench/align.py
 	$(BIN)/python bench/sim.py
+	$(BIN)/python bench/tracking.py
 	$(BIN)/funcanon bench serve
 	$(BIN)/funcanon bench gateway
 
