@@ -47,9 +47,9 @@ class Frames:
 
 
 def whole_image(K: np.ndarray, cam_to_world: np.ndarray, centre: np.ndarray, radius: float,
-                shape: tuple[int, ...]) -> np.ndarray:
+                shape: tuple[int, ...]) -> tuple[slice, slice]:
     """Every pixel: tracking as it ran before its window (`tracking.sphere_window`)."""
-    return np.ones(shape[:2], dtype=bool)
+    return slice(0, shape[0]), slice(0, shape[1])
 
 
 def measure(frames: int) -> dict[str, Any]:

@@ -76,22 +76,20 @@ def backproject(K: np.ndarray, depth: np.ndarray, cam_to_world: np.ndarray, mask
 
 
 def sphere_window(K: np.ndarray, cam_to_world: np.ndarray, centre: np.ndarray, radius: float,
-                  shape: tuple[int, ...]) -> np.ndarray:
-    """The pixels (a boolean image of `shape`) of a square holding every image of a sphere (world frame): only
-    those need back-projecting to find its points (a 640 x 480 image has 307,200, a kettle's window a tenth of
-    them). The whole image where the sphere reaches the camera's plane."""
-    window = np.zeros(shape[:2], dtype=bool)
+                  shape: tuple[int, ...]) -> tuple[slice, slice]:
+    """The rows and columns of the image (of `shape`) within which every image of a sphere (world frame) lies:
+    only those pixels need back-projecting to find its points (a 640 x 480 image has 307,200, a kettle's window a
+    tenth of them). The whole image where the sphere reaches the camera's plane."""
     c = np.linalg.inv(cam_to_world) @ np.r_[centre, 1.0]
     if c[2] - radius <= 1e-3:
-        window[:] = True
-        return window
+        return slice(0, shape[0]), slice(0, shape[1])
     # a point of the sphere (centre c, radius r) has x / z within r |c| / (z (z - r)) of the centre's x / z
     half = np.array([K[0, 0], K[1, 1]]) * radius * np.linalg.norm(c[:3]) / (c[2] * (c[2] - radius))
     u, v = K[0, 0] * c[0] / c[2] + K[0, 2], K[1, 1] * c[1] / c[2] + K[1, 2]
     lo = np.floor([u - half[0], v - half[1]]).astype(int)
     hi = np.ceil([u + half[0], v + half[1]]).astype(int) + 1
-    window[max(lo[1], 0):max(hi[1], 0), max(lo[0], 0):max(hi[0], 0)] = True
-    return window
+    return slice(int(np.clip(lo[1], 0, shape[0])), int(np.clip(hi[1], 0, shape[0]))), \
+        slice(int(np.clip(lo[0], 0, shape[1])), int(np.clip(hi[0], 0, shape[1])))
 
 
 def pose_error(estimate: np.ndarray, truth: np.ndarray, symmetric: bool = False) -> tuple[float, float]:
@@ -216,8 +214,10 @@ class DepthTracker:
         if self.last is None or self.K is None:
             raise RuntimeError("call register() or start() before track()")
         start = self.last if guess is None else np.asarray(guess, dtype=float)
-        window = sphere_window(self.K, self.cam_to_world, start[:3, 3], 1.5 * self.radius, depth.shape)
-        points = backproject(self.K, depth, self.cam_to_world, window if ignore is None else window & ~ignore)
+        rows, cols = sphere_window(self.K, self.cam_to_world, start[:3, 3], 1.5 * self.radius, depth.shape)
+        K = self.K.copy()  # the window's own intrinsics: its corner is the principal point's origin
+        K[0, 2], K[1, 2] = K[0, 2] - cols.start, K[1, 2] - rows.start
+        points = backproject(K, depth[rows, cols], self.cam_to_world, None if ignore is None else ~ignore[rows, cols])
         near = np.linalg.norm(points - start[:3, 3], axis=1) < 1.5 * self.radius
         if self.floor_z is not None:
             near &= points[:, 2] > self.floor_z + self.voxel

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from bench.tracking import whole_image
 from funcanon.objects import make_object
 from funcanon.sim.camera import Camera
 from funcanon.sim.tracking import DepthTracker, GroundTruthTracker, pose_error, sphere_window, true_pose
@@ -152,7 +153,9 @@ def test_the_window_holds_every_image_of_the_sphere_and_little_else() -> None:
     sizes = []
     for _ in range(200):
         centre, radius = rng.uniform([-0.5, -0.5, 0.0], [0.5, 0.5, 0.5]), rng.uniform(0.03, 0.25)
-        window = sphere_window(cam.K, cam.pose, centre, radius, (480, 640))
+        rows, cols = sphere_window(cam.K, cam.pose, centre, radius, (480, 640))
+        window = np.zeros((480, 640), dtype=bool)
+        window[rows, cols] = True
         d = rng.normal(size=(3000, 3))
         points = centre + radius * d / np.linalg.norm(d, axis=1)[:, None]  # its surface: the image's edge
         c = points @ world_to_cam[:3, :3].T + world_to_cam[:3, 3]
@@ -183,7 +186,7 @@ def test_tracking_within_the_window_finds_the_pose_tracking_the_whole_image_find
         poses = []
         for whole in (False, True):
             if whole:  # every pixel back-projected, as before the window
-                monkeypatch.setattr(tracking, "sphere_window", lambda K, T, c, r, shape: np.ones(shape[:2], bool))
+                monkeypatch.setattr(tracking, "sphere_window", whole_image)
             tracker = DepthTracker(make_object("mug", 0).mesh, cam.pose)
             tracker.start(cam.K, first)
             poses.append(tracker.track(None, depth))
