@@ -20,7 +20,7 @@ from funcanon.policy.chunking import ChunkFollower
 from funcanon.policy.dataset import gripper_cloud, verb_embedding
 from funcanon.policy.model import FuncDiffuser, Observation
 from funcanon.policy.perception import perceive
-from funcanon.robot.control import StepObserver, chunk_targets
+from funcanon.robot.control import StepObserver, chunk_targets, close_on_arrival
 from funcanon.schemas import GRIPPER, RELEASE_AFTER, AVOStep
 from funcanon.sim.camera import Camera, Recorder
 from funcanon.sim.replay import follow, grasp_transform
@@ -160,7 +160,7 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
                                         None if a_perc is None else a_perc.frame.matrix, grasp)
                 # the whole part of the chunk, then the step ends if its last pose is past 0.9 of the step: the
                 # progress channel runs ahead of the poses, so ending at the first pose past 0.9 stops short
-                follow(world, targets, chunk[:, 9] > 0.5, on_frame=observer)
+                follow(world, targets, close_on_arrival(chunk[:, 9] > 0.5, world.gripper_closed), on_frame=observer)
                 held_ever = held_ever or world.held() is not None
             done = follower.done
             entry: dict[str, object] = {"step": step.step, "action": step.action, "actor": step.actor,

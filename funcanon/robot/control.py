@@ -88,6 +88,17 @@ def chunk_targets(object_world: np.ndarray, poses: np.ndarray, actor_frame: np.n
     return np.asarray(targets)
 
 
+def close_on_arrival(closed: np.ndarray, gripper_closed: bool) -> np.ndarray:
+    """A chunk part's gripper commands (T,) with a grasp's close put off to the part's last pose. The
+    demonstrations close once the hand has arrived; the policy's gripper channel turns a few poses early, and
+    fingers closed on the way catch the handle on the approach (docs/experiments.md, 2026-12-21 evening). A part
+    that closes and opens again, or a gripper already closed, is left as it is."""
+    closed = np.asarray(closed, dtype=bool)
+    if gripper_closed or not closed[-1]:
+        return closed
+    return np.r_[np.zeros(len(closed) - 1, dtype=bool), True]
+
+
 @dataclass(frozen=True)
 class Command:
     position: np.ndarray

@@ -22,7 +22,14 @@ import trimesh
 from funcanon.objects import MeshError, load_mesh
 from funcanon.policy.chunking import ChunkFollower
 from funcanon.robot.camera import RealSenseCamera, load_camera_pose
-from funcanon.robot.control import ControlLoop, StepObserver, StreamClosed, chunk_targets, interpolate
+from funcanon.robot.control import (
+    ControlLoop,
+    StepObserver,
+    StreamClosed,
+    chunk_targets,
+    close_on_arrival,
+    interpolate,
+)
 from funcanon.robot.franka import FrankaDriver
 from funcanon.robot.safety import Limits, SafetyLayer
 from funcanon.robot.scene import RegisteredScene, TrackedScene
@@ -346,7 +353,8 @@ class Runner:
                 part = follower.next(np.c_[np.asarray(chunk.poses).reshape(-1, 9), chunk.gripper, chunk.progress])
                 targets = chunk_targets(o_world, part[:, :9], a_frame, grasp)
                 skip = min(len(targets) - 1, int((time.monotonic() - asked) * POLICY_HZ))  # latency: it moved on
-                self.loop.push(interpolate(self.loop.last_sent(), targets[skip:], part[skip:, 9] > 0.5,
+                closed = close_on_arrival(part[:, 9] > 0.5, self.loop.last_command_closed())
+                self.loop.push(interpolate(self.loop.last_sent(), targets[skip:], closed[skip:],
                                            int(self.s.rate_hz / POLICY_HZ)))
                 if not follower.done:  # observed twice, one pose apart, as the policy learnt (10 Hz)
                     self._wait_idle(self.s.lead_s + 1.0 / POLICY_HZ)

@@ -16,6 +16,7 @@ from funcanon.robot.control import (
     StepObserver,
     StreamClosed,
     chunk_targets,
+    close_on_arrival,
     interpolate,
     relative_pose,
 )
@@ -85,6 +86,15 @@ def test_the_step_observer_reads_frames_from_any_source_as_the_checkpoint_learnt
     assert np.allclose(seen[0.0, False], relative_pose(body0 @ o_frame, actor @ a_frame), atol=1e-9)
     assert np.allclose(seen[0.0, True], seen[2.0, True], atol=1e-9)  # the cup's turn does not show
     assert not np.allclose(seen[0.0, False], seen[2.0, False], atol=1e-3)  # read at the body's yaw, it does
+
+
+def test_a_grasps_close_waits_for_the_parts_last_pose() -> None:
+    closing = np.array([False, False, True, True, True])
+    assert close_on_arrival(closing, gripper_closed=False).tolist() == [False, False, False, False, True]
+    assert close_on_arrival(closing, gripper_closed=True).tolist() == closing.tolist()  # held: nothing to put off
+    reopening = np.array([False, True, True, False])
+    assert close_on_arrival(reopening, gripper_closed=False).tolist() == reopening.tolist()
+    assert not close_on_arrival(np.zeros(3, dtype=bool), gripper_closed=False).any()
 
 
 def test_interpolate_spans_each_target() -> None:
