@@ -22,14 +22,7 @@ import trimesh
 from funcanon.objects import MeshError, load_mesh
 from funcanon.policy.chunking import ChunkFollower
 from funcanon.robot.camera import RealSenseCamera, load_camera_pose
-from funcanon.robot.control import (
-    ControlLoop,
-    StepObserver,
-    StreamClosed,
-    chunk_targets,
-    close_on_arrival,
-    interpolate,
-)
+from funcanon.robot.control import ControlLoop, StepObserver, StreamClosed, chunk_targets, close_on_arrival, interpolate
 from funcanon.robot.franka import FrankaDriver
 from funcanon.robot.safety import Limits, SafetyLayer
 from funcanon.robot.scene import RegisteredScene, TrackedScene
