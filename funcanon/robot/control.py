@@ -92,9 +92,9 @@ def close_on_arrival(closed: np.ndarray, gripper_closed: bool) -> np.ndarray:
     """A chunk part's gripper commands (T,) with a grasp's close put off to the part's last pose. The
     demonstrations close once the hand has arrived; the policy's gripper channel turns a few poses early, and
     fingers closed on the way catch the handle on the approach (docs/experiments.md, 2026-12-21 evening). A part
-    that closes and opens again, or a gripper already closed, is left as it is."""
+    that ends open, or a gripper already closed, is left as it is."""
     closed = np.asarray(closed, dtype=bool)
-    if gripper_closed or not closed[-1]:
+    if gripper_closed or not closed.size or not closed[-1]:
         return closed
     return np.r_[np.zeros(len(closed) - 1, dtype=bool), True]
 

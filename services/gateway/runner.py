@@ -346,6 +346,7 @@ class Runner:
                 part = follower.next(np.c_[np.asarray(chunk.poses).reshape(-1, 9), chunk.gripper, chunk.progress])
                 targets = chunk_targets(o_world, part[:, :9], a_frame, grasp)
                 skip = min(len(targets) - 1, int((time.monotonic() - asked) * POLICY_HZ))  # latency: it moved on
+                # a new part replaces the rest of the last, so a grasp's close comes where its step ends
                 closed = close_on_arrival(part[:, 9] > 0.5, self.loop.last_command_closed())
                 self.loop.push(interpolate(self.loop.last_sent(), targets[skip:], closed[skip:],
                                            int(self.s.rate_hz / POLICY_HZ)))

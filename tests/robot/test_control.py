@@ -95,6 +95,7 @@ def test_a_grasps_close_waits_for_the_parts_last_pose() -> None:
     reopening = np.array([False, True, True, False])
     assert close_on_arrival(reopening, gripper_closed=False).tolist() == reopening.tolist()
     assert not close_on_arrival(np.zeros(3, dtype=bool), gripper_closed=False).any()
+    assert close_on_arrival(np.zeros(0, dtype=bool), gripper_closed=False).size == 0
 
 
 def test_interpolate_spans_each_target() -> None:
