@@ -6,6 +6,7 @@ with a depth camera, tracked from there (funcanon.robot.scene), and no check of 
 from __future__ import annotations
 
 import contextlib
+import time
 from dataclasses import dataclass
 
 import grpc
@@ -43,7 +44,8 @@ def _pose(p: sim_pb2.Pose) -> np.ndarray:
 
 
 class SimDriver:
-    """One sim session: `tick` steps the physics by one control period (2 or 3 steps of 1/240 s at 100 Hz). (Sending
+    """One sim session: `tick` steps the physics by one control period (2 or 3 steps of 1/240 s at 100 Hz), so the
+    sim's time runs behind the wall clock on a machine too slow for the rate, and `clock` is the sim's. (Sending
     each call without waiting for its answer was tried on 12-17 and measured no better: 65 against 71 Hz.)"""
 
     checks_success = True
@@ -57,8 +59,12 @@ class SimDriver:
                                 timeout=60)
         self.session = first.session_id
         self.scene = [SceneItem(o.name, o.category, o.mesh_key) for o in first.objects]
-        self.per_tick, self._owed = PHYSICS_HZ / rate_hz, 0.0
+        self.per_tick, self._owed, self.stepped = PHYSICS_HZ / rate_hz, 0.0, 0
         self._target: sim_pb2.Pose | None = None
+
+    def clock(self) -> float:
+        """Seconds of the robot's time: the physics this driver has stepped (a step's time limit counts these)."""
+        return self.stepped / PHYSICS_HZ
 
     def observe(self) -> Observation:
         o = self.stub.Observe(sim_pb2.SessionRequest(session_id=self.session), timeout=self.timeout)
@@ -94,6 +100,7 @@ class SimDriver:
             self._owed -= steps
             self.stub.Step(sim_pb2.StepRequest(session_id=self.session, steps=steps, target=target),
                            timeout=self.timeout)
+            self.stepped += steps
         elif target is not None:
             self.stub.CommandPose(sim_pb2.CommandPoseRequest(session_id=self.session, target=target),
                                   timeout=self.timeout)
@@ -120,6 +127,10 @@ class FrankaTaskDriver:
 
     def _ee(self) -> np.ndarray:
         return matrix(*self.arm.pose())
+
+    def clock(self) -> float:
+        """Seconds of the robot's time: a real arm's is the wall clock."""
+        return time.monotonic()
 
     def observe(self) -> Observation:
         ee = self._ee()

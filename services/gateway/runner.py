@@ -316,7 +316,7 @@ class Runner:
         stream = self.policy.StreamActions(outgoing(), timeout=self.s.step_limit_s + 30)
         threading.Thread(target=read, args=(stream,), daemon=True).start()
         observe = self._observer(driver, obj_name, o_frame, o_symmetric, None if actor is None else actor_name, a_frame)
-        t0, k = time.monotonic(), 0
+        t0, k, started = time.monotonic(), 0, driver.clock()
         hand_from = driver.observe().ee[:3, 3]
         follower = ChunkFollower(self.info.n_action_steps)
         latencies: list[float] = []
@@ -324,8 +324,8 @@ class Runner:
         try:
             while not follower.done:
                 self._check()
-                if time.monotonic() - t0 > self.s.step_limit_s:
-                    raise TaskFailed(f"step {step['step']} ({verb}) ran past its {self.s.step_limit_s:.0f} s limit")
+                if driver.clock() - started > self.s.step_limit_s:  # the robot's time: a slow sim gets its 20 s
+                    raise TaskFailed(f"step {step['step']} ({verb}) ran past its {self.s.step_limit_s:g} s limit")
                 asked = time.monotonic()
                 requests.put(policy_pb2.PolicyObservation(
                     relative_pose=observe.poses().ravel().tolist(), verb=verb, object_mesh_key=obj.mesh_key,
@@ -363,7 +363,8 @@ class Runner:
         self.loop.end_stream()
         settled = self._settle(driver) if verb == "grasp" or verb in RELEASE_AFTER else None
         self.task.event("step_done", step=step["step"], chunks=k, leaps=follower.leaps,
-                        seconds=round(time.monotonic() - t0, 2), chunk_ms_p50=round(float(np.median(latencies)), 1),
+                        seconds=round(time.monotonic() - t0, 2), robot_seconds=round(driver.clock() - started, 2),
+                        chunk_ms_p50=round(float(np.median(latencies)), 1),
                         chunk_ms_max=round(max(latencies), 1), hand_from=np.round(hand_from, 3).tolist(),
                         hand_to=np.round(driver.observe().ee[:3, 3], 3).tolist(),  # m, in the driver's frame
                         target_to=np.round(self.loop.heading_for()[:3, 3], 3).tolist(), settle_s=settled)

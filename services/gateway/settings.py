@@ -17,7 +17,7 @@ class GatewaySettings(ServiceSettings):
     rate_hz: float = 100.0  # commands to the driver per second
     watchdog_ms: float = 200.0  # no fresh command for this long: hold the pose and end the stream
     chunk_timeout_s: float = 5.0  # a policy chunk later than this fails the step
-    step_limit_s: float = 20.0  # wall-clock limit of one plan step
+    step_limit_s: float = 20.0  # one plan step's limit in the robot's time (the sim's clock; a real arm's: the wall's)
     settle_mm: float = 5.0  # a grasp closes (a place opens) once the hand is this near the step's last pose, has
     # stopped short of it ...
     settle_s: float = 3.0  # ... or after this long: a real arm trails the commands (franky re-plans each 50 ms)

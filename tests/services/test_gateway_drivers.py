@@ -24,8 +24,8 @@ from services.sim.grpc_server import serve
 
 
 def test_the_sim_driver_under_the_loop_lands_every_step_in_order_and_holds_where_the_arm_is() -> None:
-    """No call is lost: the sim's step count is the sum of the steps sent, the arm gets where it was sent, and the
-    e-stop holds the pose the sim measures."""
+    """No call is lost: the sim's step count is the sum of the steps sent (the driver's clock counts them), the arm
+    gets where it was sent, and the e-stop holds the pose the sim measures."""
     pool = SessionPool(max_sessions=1, idle_timeout_s=60)
     server, port = serve(pool, "127.0.0.1", 0)
     driver = SimDriver(f"127.0.0.1:{port}", "put_in", seed=3)
@@ -43,6 +43,7 @@ def test_the_sim_driver_under_the_loop_lands_every_step_in_order_and_holds_where
         server.stop(grace=1).wait()
         pool.close_all()
     assert obs.step - first == int(loop.stats.cycles * driver.per_tick)  # every tick's physics steps, once
+    assert driver.clock() == (obs.step - first) / 240.0  # the robot's time: the sim's, as stepped
     assert np.linalg.norm(np.array(obs.ee.position) - np.add(start, [0.0, 0.05, 0.0])) < 0.01
     assert np.linalg.norm(loop.last_sent()[:3, 3] - obs.ee.position) < 0.002  # held where the sim measured it
 

@@ -9,6 +9,7 @@ import io
 import json
 import os
 import threading
+import time
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -20,6 +21,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from funcanon.objects import make_object
+from funcanon.robot.control import ControlLoop
+from funcanon.robot.safety import SafetyLayer
 from funcanon.robot.scene import RegisteredScene
 from funcanon.transfer import matrix
 from services.aligner.app import create_app
@@ -125,3 +128,64 @@ def test_a_tracked_object_s_mesh_comes_from_the_aligner_by_key(tmp_path: Path) -
         store.set(f"mesh:{KEY}:format", b"obj")
         mesh = r._body_mesh(ITEMS[0])
     assert np.allclose(mesh.bounds, make_object("kettle", 4).mesh.bounds, atol=1e-6)  # in the file's coordinates
+
+
+class SlowSim:
+    """A sim driver stand-in whose physics runs at a quarter of the wall clock's pace (a machine too slow for the
+    control rate); the hand goes where it is sent, beside a cup."""
+
+    checks_success = True
+
+    def __init__(self) -> None:
+        self.ticks, self.p, self.q = 0, np.array([0.3, 0.0, 0.3]), np.array([1.0, 0.0, 0.0, 0.0])
+
+    def clock(self) -> float:
+        return self.ticks * 0.01 / 4
+
+    def tick(self) -> None:
+        self.ticks += 1
+
+    def pose(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.p, self.q
+
+    def command(self, position: np.ndarray, quat: np.ndarray) -> None:
+        self.p, self.q = position, quat
+
+    def hold(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.pose()
+
+    def gripper(self, closed: bool) -> None:
+        pass
+
+    def observe(self) -> Observation:
+        return Observation(matrix(self.p, self.q), {"cup": POSES["kettle"]}, None)
+
+
+class Unending:
+    """A policy stream whose every chunk stays where the hand is and never gets on with the step (progress 0)."""
+
+    def StreamActions(self, requests: Iterator[policy_pb2.PolicyObservation], timeout: float
+                      ) -> Iterator[policy_pb2.ActionChunk]:
+        for r in requests:
+            here = np.asarray(r.relative_pose).reshape(-1, 9)[-1]
+            yield policy_pb2.ActionChunk(horizon=16, poses=np.tile(here, 16).tolist(), gripper=[0.0] * 16,
+                                         progress=[0.0] * 16)
+
+
+def test_a_step_s_time_limit_runs_on_the_robot_s_clock_not_the_wall_s() -> None:
+    """A sim slower than real time gets its whole limit of sim time: the step fails no sooner than 4 times the
+    limit of wall time at a quarter of the pace, and says which limit it ran past."""
+    driver = SlowSim()
+    with runner(Task("pick up the cup", "sim", {}), step_limit_s=0.5) as r:
+        r.info = policy_pb2.PolicyInfo(obs_horizon=2, horizon=16, n_action_steps=8, symmetric_yaw="world")
+        r.policy = Unending()  # type: ignore[assignment]
+        r._frame = lambda obj, verb, role: (np.eye(4), False)  # type: ignore[method-assign]
+        r.loop = ControlLoop(driver, SafetyLayer(), 100.0, 1000.0).start()
+        t0 = time.monotonic()
+        try:
+            with pytest.raises(TaskFailed, match=r"step 1 \(grasp\) ran past its 0.5 s limit"):
+                r._step({"step": 1, "action": "grasp", "actor": "robot gripper", "object": "cup"}, driver,
+                        {"cup": SceneItem("cup", "cup", KEY)}, None)  # type: ignore[arg-type]
+        finally:
+            r.loop.stop()
+        assert time.monotonic() - t0 >= 2.0 and driver.clock() >= 0.5
