@@ -494,6 +494,8 @@ def bench_serve(
 @bench_app.command("gateway")
 def bench_gateway(
     runs: Annotated[int, typer.Option(min=1, help="pour tasks end to end")] = 3,
+    scenes: Annotated[str, typer.Option(help="the sim scenes' seeds, cycled through the runs: 5 (the issue's "
+                                             "task), 0-9 or 0,3,7")] = "5",
     port_offset: Annotated[int, typer.Option(min=0, max=15000, help="added to the compose file's ports")] = 12000,
     out: Annotated[Path, typer.Option(help="where gateway.json and gateway.md go")] = Path("bench/results"),
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
@@ -501,20 +503,26 @@ def bench_gateway(
     """The gateway on the launched stack: command rate and jitter to the driver, watchdog and e-stop latency, and
     a pour end to end over the services (wall time, success)."""
 
-    from services.gateway.bench import run
+    from services.gateway.bench import parse_scenes, run
     from services.stack import StackError
 
     try:
-        result = run(runs, port_offset, log=lambda m: typer.echo(m, err=True))
+        seeds = parse_scenes(scenes)
+    except ValueError as e:
+        fail(str(e))
+    try:
+        result = run(runs, port_offset, log=lambda m: typer.echo(m, err=True), scenes=seeds)
     except StackError as e:
         fail(str(e))
     commit = bench_commit()
-    result.update(command=f"funcanon bench gateway --runs {runs}", commit=commit)
+    command = f"funcanon bench gateway --runs {runs}" + (f" --scenes {scenes}" if scenes != "5" else "")
+    result.update(command=command, commit=commit)
     out.mkdir(parents=True, exist_ok=True)
     (out / "gateway.json").write_text(json.dumps(result, indent=1) + "\n")
     keys = ("command_rate_hz", "jitter_p99_ms", "watchdog_hold_ms", "estop_ms", "e2e_seconds", "e2e_success")
     table = "\n".join(["| measure | value |", "|---|---|", *[f"| {k} | {result[k]} |" for k in keys]])
-    runs_md = "\n".join(f"- run {i + 1}: {r['status']} in {r['seconds']} s ({r['failure'] or 'ok'})"
+    runs_md = "\n".join(f"- run {i + 1} (scene {r['scene_seed']}): {r['status']} in {r['seconds']} s "
+                         f"({r['failure'] or 'ok'})"
                          for i, r in enumerate(result["e2e_runs"]))
     (out / "gateway.md").write_text(f"# Gateway (`{result['command']}`, commit {result['commit']})\n\n{table}\n\n"
                                     f"{runs_md}\n")

@@ -42,7 +42,8 @@ def test_decompose_with_scene() -> None:
      ("train", "--data", "/no/such/data", "--out", "/tmp/funcanon-never"),
      # what the command line's parser refuses: a value out of its range, an unknown option, a missing one
      ("datagen", "--out", "/tmp/funcanon-never", "--per-demo", "-1"), ("eval", "--task", "pour", "--wings", "2"),
-     ("train", "--out", "/tmp/funcanon-never")],
+     ("train", "--out", "/tmp/funcanon-never"), ("bench", "gateway", "--scenes", "seven"),
+     ("bench", "gateway", "--scenes", "9-0")],
 )
 def test_bad_input_exits_2_with_one_line(args: tuple[str, ...]) -> None:
     p = run(*args)

@@ -19,7 +19,20 @@ from services.gateway.drivers import SimDriver
 from services.gateway.runner import TERMINAL
 from services.stack import down, load, up
 
-POUR = {"instruction": "pour water from the kettle into the cup", "sim": {"seed": 5}}  # issue 8's end-to-end task
+SCENE = 5  # the sim scene's seed of issue 8's end-to-end task
+POUR = {"instruction": "pour water from the kettle into the cup", "sim": {"seed": SCENE}}
+
+
+def parse_scenes(text: str) -> list[int]:
+    """The sim scenes' seeds from "5", "0-9" or "0,3,7"; ValueError says what is wrong."""
+    try:
+        seeds = [s for part in text.split(",") for s in
+                 (range(int(part.split("-")[0]), int(part.split("-")[1]) + 1) if "-" in part else [int(part)])]
+    except (ValueError, IndexError):
+        raise ValueError(f"--scenes '{text}': give a seed (5), a range (0-9) or a list (0,3,7)") from None
+    if not seeds or min(seeds) < 0:
+        raise ValueError(f"--scenes '{text}': the seeds must be whole numbers of 0 or more, the range not empty")
+    return seeds
 
 
 def run_task(url: str, body: dict[str, Any], during: Callable[[str], object] | None = None,
@@ -68,7 +81,11 @@ def watchdog_holds(sim_target: str, rate_hz: float, watchdog_ms: float, trials: 
     return out
 
 
-def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = print) -> dict[str, Any]:
+def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = print,
+        scenes: list[int] | None = None) -> dict[str, Any]:
+    """`runs` pours end to end, run k on the scene of seed `scenes[k % len(scenes)]` (default: the issue's task, seed
+    5, every time), then one e-stopped pour and the watchdog's trials."""
+    scenes = scenes or [SCENE]
     with tempfile.TemporaryDirectory(prefix="funcanon-gateway-") as tmp:
         services = load(port_offset=port_offset)
         by_name = {s.name: s for s in services}
@@ -78,17 +95,19 @@ def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = pr
             gw = by_name["gateway"].env
             tasks = []
             for k in range(runs):
-                task, seconds = run_task(url, POUR)
+                seed = scenes[k % len(scenes)]
+                task, seconds = run_task(url, {**POUR, "sim": {"seed": seed}})
                 loop = _loop_event(task)
-                tasks.append({"status": task["status"], "failure": task["failure"], "seconds": round(seconds, 2),
+                tasks.append({"scene_seed": seed, "status": task["status"], "failure": task["failure"],
+                              "seconds": round(seconds, 2),
                               "command_rate_hz": loop["command_rate_hz"], "jitter_p99_ms": loop["jitter_p99_ms"],
                               "safety": loop["safety"], "scheduling": loop.get("scheduling"),
                               "timing": loop.get("timing"),
                               # per step: chunks, their latency, where the hand ended against where it was sent
                               "steps": [{k: v for k, v in e.items() if k not in ("event", "t", "seq")}
                                         for e in task["events"] if e["event"] == "step_done"]})
-                log(f"pour {k + 1}/{runs}: {task['status']} in {seconds:.1f} s ({task['failure'] or 'ok'}); "
-                    f"{loop['command_rate_hz']} Hz, jitter p99 {loop['jitter_p99_ms']} ms")
+                log(f"pour {k + 1}/{runs} (scene {seed}): {task['status']} in {seconds:.1f} s "
+                    f"({task['failure'] or 'ok'}); {loop['command_rate_hz']} Hz, jitter p99 {loop['jitter_p99_ms']} ms")
             stopped, _ = run_task(url, POUR, during=lambda _: httpx.post(url + "/estop", timeout=10))
             httpx.post(url + "/estop/reset", timeout=10)
             estop_ms = _loop_event(stopped)["estop_ms"]

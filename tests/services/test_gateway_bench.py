@@ -1,10 +1,13 @@
-"""`funcanon bench gateway`'s summary of its runs: medians over the loops that ran, None where unmeasured."""
+"""`funcanon bench gateway`'s summary of its runs: medians over the loops that ran, None where unmeasured; the
+scenes it runs them on."""
 
 from __future__ import annotations
 
 from typing import Any
 
-from services.gateway.bench import summarise
+import pytest
+
+from services.gateway.bench import parse_scenes, summarise
 
 
 def _task(status: str, seconds: float, rate: float | None, jitter: float | None) -> dict[str, Any]:
@@ -26,3 +29,11 @@ def test_figures_that_were_not_measured_are_none_not_an_error() -> None:
     out = summarise([_task("failed", 3.0, None, None)], [], None, 100.0, 200.0)
     assert out["command_rate_hz"] is None and out["jitter_p99_ms"] is None
     assert out["watchdog_hold_ms"] is None and out["estop_ms"] is None and out["e2e_success"] == 0.0
+
+
+def test_the_scenes_are_a_seed_a_range_or_a_list() -> None:
+    assert parse_scenes("5") == [5] and parse_scenes("0-3") == [0, 1, 2, 3] and parse_scenes("0,3,7") == [0, 3, 7]
+    assert parse_scenes("1-2,7") == [1, 2, 7]
+    for bad in ("seven", "3-", "9-0", "-1", ""):
+        with pytest.raises(ValueError, match="--scenes"):
+            parse_scenes(bad)
