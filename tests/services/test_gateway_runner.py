@@ -1,6 +1,7 @@
 """The gateway's task runner feeds the policy as the served checkpoint learnt: a symmetric frame read at world
 heading 0 for a checkpoint of data format 6 or later (`Info.symmetric_yaw` "world"), at the body's yaw before. A
-real arm's scene: registered, or tracked by a camera, whose every missing piece fails the task with its reason."""
+real arm's scene: registered, or tracked by a camera, whose every missing piece fails the task with its reason. A
+step's time limit runs on the robot's clock."""
 
 from __future__ import annotations
 
