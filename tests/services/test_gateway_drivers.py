@@ -42,7 +42,9 @@ def test_the_sim_driver_under_the_loop_lands_every_step_in_order_and_holds_where
         driver.close()
         server.stop(grace=1).wait()
         pool.close_all()
-    assert obs.step - first == int(loop.stats.cycles * driver.per_tick)  # every tick's physics steps, once
+    assert obs.step - first == driver.stepped  # every step sent landed, once
+    # each tick owed 2.4 steps: whole ones sent, the rest carried (the float sum can fall a hair short of n * 2.4)
+    assert abs(driver.stepped - loop.stats.cycles * driver.per_tick) < 1
     assert driver.clock() == (obs.step - first) / 240.0  # the robot's time: the sim's, as stepped
     assert np.linalg.norm(np.array(obs.ee.position) - np.add(start, [0.0, 0.05, 0.0])) < 0.01
     assert np.linalg.norm(loop.last_sent()[:3, 3] - obs.ee.position) < 0.002  # held where the sim measured it
