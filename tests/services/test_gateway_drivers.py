@@ -43,8 +43,9 @@ def test_the_sim_driver_under_the_loop_lands_every_step_in_order_and_holds_where
         server.stop(grace=1).wait()
         pool.close_all()
     assert obs.step - first == driver.stepped  # every step sent landed, once
-    # each tick owed 2.4 steps: whole ones sent, the rest carried (the float sum can fall a hair short of n * 2.4)
-    assert abs(driver.stepped - loop.stats.cycles * driver.per_tick) < 1
+    # each tick owed 2.4 steps: whole ones sent, the rest (less than one step) carried; the float sum of 2.4s can
+    # fall a hair short of cycles x 2.4, so the step it would have made whole may be carried still
+    assert 0 <= loop.stats.cycles * driver.per_tick - driver.stepped <= 1 + 1e-6
     assert driver.clock() == (obs.step - first) / 240.0  # the robot's time: the sim's, as stepped
     assert np.linalg.norm(np.array(obs.ee.position) - np.add(start, [0.0, 0.05, 0.0])) < 0.01
     assert np.linalg.norm(loop.last_sent()[:3, 3] - obs.ee.position) < 0.002  # held where the sim measured it
