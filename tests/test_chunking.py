@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from funcanon.policy.chunking import ChunkFollower
 
@@ -45,3 +46,17 @@ def test_the_first_chunk_is_never_set_aside_and_a_short_horizon_has_no_fallback(
     g.next(chunk(0.0, 0.2, tag=1.0, horizon=10))  # 10 poses hold no next 6 to fall back on
     part = g.next(chunk(0.95, 1.0, tag=2.0, horizon=10))
     assert np.all(part[:, 0] == 2.0) and g.done and g.leaps == 0
+
+
+def test_ahead_is_the_rest_of_the_plan_being_followed_after_the_part() -> None:
+    f = ChunkFollower(8)
+    first = chunk(0.0, 0.3, tag=1.0)
+    f.next(first)
+    assert np.array_equal(f.ahead(), first[8:])  # the chunk's own poses after its part
+    f.next(chunk(0.9, 1.0, tag=2.0))  # set aside: the part is the first chunk's 8-15, and ahead its last pose held
+    assert f.ahead().shape == (8, 11) and np.all(f.ahead() == first[-1])
+
+
+def test_ahead_before_any_chunk_says_so() -> None:
+    with pytest.raises(RuntimeError, match="no chunk"):
+        ChunkFollower(8).ahead()

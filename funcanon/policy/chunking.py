@@ -49,3 +49,10 @@ class ChunkFollower:
             part, self.previous, self.fell_back = chunk[:self.n], chunk, False
         self.done = bool(part[-1, PROGRESS] > DONE)
         return part
+
+    def ahead(self) -> np.ndarray:
+        """(horizon - n, 11): the poses after the last part in the plan being followed: what a robot can carry on
+        with while the next chunk is late (the gateway queues them behind each part; a new part replaces them)."""
+        if self.previous is None:
+            raise RuntimeError("no chunk followed yet")
+        return self.previous[self.n:]

@@ -344,16 +344,21 @@ class Runner:
                 except StreamClosed as e:
                     raise StreamClosed(f"{e} (the policy's chunk took {latencies[-1]:.0f} ms)") from None
                 part = follower.next(np.c_[np.asarray(chunk.poses).reshape(-1, 9), chunk.gripper, chunk.progress])
-                targets = chunk_targets(o_world, part[:, :9], a_frame, grasp)
-                skip = min(len(targets) - 1, int((time.monotonic() - asked) * POLICY_HZ))  # latency: it moved on
-                # a new part replaces the rest of the last, so a grasp's close comes where its step ends
+                # behind the part, the rest of the plan it follows: carried out only while the next chunk is late
+                ahead = part[:0] if follower.done else follower.ahead()
+                targets = chunk_targets(o_world, np.r_[part, ahead][:, :9], a_frame, grasp)
+                skip = min(len(part) - 1, int((time.monotonic() - asked) * POLICY_HZ))  # latency: it moved on
+                # a new part replaces the rest of the last, so a grasp's close comes where its step ends; the poses
+                # ahead keep the gripper as the part leaves it
                 closed = close_on_arrival(part[:, 9] > 0.5, self.loop.last_command_closed())
-                self.loop.push(interpolate(self.loop.last_sent(), targets[skip:], closed[skip:],
-                                           int(self.s.rate_hz / POLICY_HZ)))
+                closed = np.r_[closed, np.repeat(closed[-1], len(ahead))]
+                substeps = int(self.s.rate_hz / POLICY_HZ)
+                self.loop.push(interpolate(self.loop.last_sent(), targets[skip:], closed[skip:], substeps))
                 if not follower.done:  # observed twice, one pose apart, as the policy learnt (10 Hz)
-                    self._wait_idle(self.s.lead_s + 1.0 / POLICY_HZ)
+                    spare = len(ahead) * substeps / self.s.rate_hz
+                    self._wait_idle(spare + self.s.lead_s + 1.0 / POLICY_HZ)
                     observe()
-                    self._wait_idle(self.s.lead_s)
+                    self._wait_idle(spare + self.s.lead_s)
                     observe()
                     o_world = observe.object_world
                 k += 1

@@ -21,10 +21,10 @@ class GatewaySettings(ServiceSettings):
     settle_mm: float = 5.0  # a grasp closes (a place opens) once the hand is this near the step's last pose, has
     # stopped short of it ...
     settle_s: float = 3.0  # ... or after this long: a real arm trails the commands (franky re-plans each 50 ms)
-    lead_s: float = 0.4  # ask for the next chunk when this much of the current one is left; a chunk may take up to
-    # this plus watchdog_ms. 0.2 s (each part then runs 7 of its 8 poses, as in one process) stalled fewer pours
-    # (3 of 30 past the step limit against 13, bench/results/gateway_lead) but left too little for a slow chunk:
-    # one of 443 ms beside franky-sim tripped the watchdog
+    lead_s: float = 0.2  # ask for the next chunk when this much of the current part is left (each part then runs 7
+    # of its 8 poses, as in one process; 0.4 s stalled more pours: 13 of 30 past the step limit against 3,
+    # bench/results/gateway_lead). The rest of the chunk is queued behind each part, so a late chunk (443 ms once,
+    # beside franky-sim) has the lead, the chunk's 0.8 s more and watchdog_ms before the watchdog holds the arm
     max_tasks: int = 1  # tasks running at once (one robot)
     loop_priority: int = 10  # SCHED_FIFO priority of the control loop's thread (needs CAP_SYS_NICE); 0: normal
     gil_switch_ms: float = 0.5  # how long another thread may hold the GIL before the control loop's turn (Python: 5)

@@ -1,7 +1,7 @@
 """The gateway's task runner feeds the policy as the served checkpoint learnt: a symmetric frame read at world
 heading 0 for a checkpoint of data format 6 or later (`Info.symmetric_yaw` "world"), at the body's yaw before. A
 real arm's scene: registered, or tracked by a camera, whose every missing piece fails the task with its reason. A
-step's time limit runs on the robot's clock."""
+step's time limit runs on the robot's clock, and a late chunk finds the arm carrying on along the last one."""
 
 from __future__ import annotations
 
@@ -161,6 +161,9 @@ class SlowSim:
     def observe(self) -> Observation:
         return Observation(matrix(self.p, self.q), {"cup": POSES["kettle"]}, None)
 
+    def observe_grasp(self, name: str) -> Observation:
+        return self.observe()
+
 
 class Unending:
     """A policy stream whose every chunk stays where the hand is and never gets on with the step (progress 0)."""
@@ -190,3 +193,46 @@ def test_a_step_s_time_limit_runs_on_the_robot_s_clock_not_the_wall_s() -> None:
         finally:
             r.loop.stop()
         assert time.monotonic() - t0 >= 2.0 and driver.clock() >= 0.5
+
+
+class Late:
+    """A policy stream whose chunks after the first come `delay_s` late and move the hand 1 cm a pose along y;
+    their progress runs on from chunk to chunk, and the third's part ends the step."""
+
+    def __init__(self, delay_s: float) -> None:
+        self.delay_s = delay_s
+
+    def StreamActions(self, requests: Iterator[policy_pb2.PolicyObservation], timeout: float
+                      ) -> Iterator[policy_pb2.ActionChunk]:
+        for n, r in enumerate(requests):
+            if n:
+                time.sleep(self.delay_s)
+            poses = np.tile(np.asarray(r.relative_pose).reshape(-1, 9)[-1], (16, 1))
+            poses[:, 1] += 0.01 * np.arange(1, 17)
+            yield policy_pb2.ActionChunk(horizon=16, poses=poses.ravel().tolist(), gripper=[0.0] * 16,
+                                         progress=np.minimum(1.0, 0.4 * n + 0.05 * np.arange(16)).tolist())
+
+
+def test_a_chunk_later_than_the_lead_and_the_watchdog_is_bridged_by_the_rest_of_the_last_chunk() -> None:
+    """The poses the last chunk held beyond its part are queued behind it: a chunk 0.5 s late, against a lead of
+    0.1 s and a watchdog of 0.1 s, finds the hand still moving along them (without them the watchdog closed the
+    stream); the step ends on its progress, the hand moved on, and nothing past the last part was carried out."""
+    driver = SlowSim()
+    with runner(Task("pick up the cup", "sim", {}), lead_s=0.1, watchdog_ms=100.0, settle_s=0.1) as r:
+        r.info = policy_pb2.PolicyInfo(obs_horizon=2, horizon=16, n_action_steps=8, symmetric_yaw="world")
+        r.policy = Late(0.5)  # type: ignore[assignment]
+        r._frame = lambda obj, verb, role: (np.eye(4), False)  # type: ignore[method-assign]
+        r.loop = ControlLoop(driver, SafetyLayer(), 100.0, 100.0).start()
+        y0 = driver.p[1]
+        try:
+            with pytest.raises(TaskFailed, match="the grasp of the cup did not hold"):  # the step ran to its end
+                r._step({"step": 1, "action": "grasp", "actor": "robot gripper", "object": "cup"}, driver,
+                        {"cup": SceneItem("cup", "cup", KEY)}, None)  # type: ignore[arg-type]
+        finally:
+            r.loop.stop()
+        assert r.loop.closed_reason is None
+        done = next(e for e in r.task.events if e["event"] == "step_done")
+        assert done["chunks"] == 3 and done["chunk_ms_p50"] >= 500
+        # three parts of 8 cm, each from where the last chunk was observed: at least two parts' worth, no more
+        # than the three parts and one chunk's poses ahead
+        assert 0.16 <= driver.p[1] - y0 <= 0.32 + 0.08, driver.p
