@@ -106,16 +106,30 @@ class Command:
     closed: bool
 
 
-def interpolate(start: np.ndarray, targets: np.ndarray, closed: Iterable[bool], substeps: int) -> list[Command]:
-    """Commands between consecutive targets (4x4, from `start`), `substeps` per target: linear in position,
-    slerp in rotation; the gripper command of each target is held over the span that leads to it. One vectorised
-    Slerp: this runs in the gateway beside the control loop's thread, and a slerp per command held the GIL."""
+def chunk_start(moved_s: float, poses: int, policy_hz: float, rate_hz: float) -> tuple[int, int]:
+    """Where a chunk starts that comes `moved_s` of the robot's time after the observation it answers: the poses
+    already due (pose k is due (k + 1) / policy_hz after it, as the policy learnt) are skipped, all but the last of
+    `poses` at most, and the first one left is reached in the commands (at `rate_hz`) until it is due, one at least.
+    Returns (poses skipped, commands to the first one left)."""
+    skip = min(poses - 1, int(moved_s * policy_hz + 1e-9))
+    return skip, max(1, round(((skip + 1) / policy_hz - moved_s) * rate_hz))
+
+
+def interpolate(start: np.ndarray, targets: np.ndarray, closed: Iterable[bool], substeps: int,
+                first: int | None = None) -> list[Command]:
+    """Commands between consecutive targets (4x4, from `start`), `substeps` per target (`first` to the first one,
+    where the first target is due sooner or later than a whole span away): linear in position, slerp in rotation;
+    the gripper command of each target is held over the span that leads to it. One vectorised Slerp: this runs in
+    the gateway beside the control loop's thread, and a slerp per command held the GIL."""
     frames = np.concatenate([start[None], targets])
     closed = [bool(c) for c in closed]
-    times = (np.arange(len(closed) * substeps) + 1) / substeps  # in units of targets: k - 1 < t <= k for target k
+    first = substeps if first is None else first
+    # in units of targets: k - 1 < t <= k for target k
+    times = np.r_[np.arange(1, first + 1) / first, 1 + np.arange(1, (len(closed) - 1) * substeps + 1) / substeps]
+    span = np.r_[np.zeros(first, dtype=int), 1 + np.arange((len(closed) - 1) * substeps) // substeps]
     positions = np.stack([np.interp(times, np.arange(len(frames)), frames[:, :3, 3][:, i]) for i in range(3)], 1)
     quats = Slerp(np.arange(len(frames)), Rotation.from_matrix(frames[:, :3, :3]))(times).as_quat()
-    return [Command(p, q, closed[n // substeps]) for n, (p, q) in enumerate(zip(positions, quats, strict=True))]
+    return [Command(p, q, closed[k]) for k, p, q in zip(span, positions, quats, strict=True)]
 
 
 class StreamClosed(RuntimeError):

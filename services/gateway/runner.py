@@ -22,7 +22,15 @@ import trimesh
 from funcanon.objects import MeshError, load_mesh
 from funcanon.policy.chunking import ChunkFollower
 from funcanon.robot.camera import RealSenseCamera, load_camera_pose
-from funcanon.robot.control import ControlLoop, StepObserver, StreamClosed, chunk_targets, close_on_arrival, interpolate
+from funcanon.robot.control import (
+    ControlLoop,
+    StepObserver,
+    StreamClosed,
+    chunk_start,
+    chunk_targets,
+    close_on_arrival,
+    interpolate,
+)
 from funcanon.robot.franka import FrankaDriver
 from funcanon.robot.safety import Limits, SafetyLayer
 from funcanon.robot.scene import RegisteredScene, TrackedScene
@@ -313,7 +321,10 @@ class Runner:
             except grpc.RpcError as e:
                 chunks.put(e)
 
-        stream = self.policy.StreamActions(outgoing(), timeout=self.s.step_limit_s + 30)
+        # the stream's deadline is wall time and the step's limit the robot's, which a slow sim keeps behind the
+        # wall's: the limit + 30 s cut a pour off at 40 Hz, so it allows a sim down to a tenth of real time (each
+        # chunk has its own timeout besides)
+        stream = self.policy.StreamActions(outgoing(), timeout=10 * self.s.step_limit_s + 30)
         threading.Thread(target=read, args=(stream,), daemon=True).start()
         observe = self._observer(driver, obj_name, o_frame, o_symmetric, None if actor is None else actor_name, a_frame)
         t0, k, started = time.monotonic(), 0, driver.clock()
@@ -326,7 +337,7 @@ class Runner:
                 self._check()
                 if driver.clock() - started > self.s.step_limit_s:  # the robot's time: a slow sim gets its 20 s
                     raise TaskFailed(f"step {step['step']} ({verb}) ran past its {self.s.step_limit_s:g} s limit")
-                asked = time.monotonic()
+                asked, queued = time.monotonic(), len(self.loop.queue)  # the commands left of the plan now
                 requests.put(policy_pb2.PolicyObservation(
                     relative_pose=observe.poses().ravel().tolist(), verb=verb, object_mesh_key=obj.mesh_key,
                     actor_mesh_key="" if actor is None else actor.mesh_key, object_category=obj.category,
@@ -347,13 +358,16 @@ class Runner:
                 # behind the part, the rest of the plan it follows: carried out only while the next chunk is late
                 ahead = part[:0] if follower.done else follower.ahead()
                 targets = chunk_targets(o_world, np.r_[part, ahead][:, :9], a_frame, grasp)
-                skip = min(len(part) - 1, int((time.monotonic() - asked) * POLICY_HZ))  # latency: it moved on
+                # the robot's time since the observation: the commands carried out meanwhile (none where it held
+                # still, as before a step's first chunk), and the chunk carried out chunk_ahead_s ahead of that
+                moved = max(0, queued - len(self.loop.queue)) / self.s.rate_hz + self.s.chunk_ahead_s
+                skip, first = chunk_start(moved, len(part), POLICY_HZ, self.s.rate_hz)
                 # a new part replaces the rest of the last, so a grasp's close comes where its step ends; the poses
                 # ahead keep the gripper as the part leaves it
                 closed = close_on_arrival(part[:, 9] > 0.5, self.loop.last_command_closed())
                 closed = np.r_[closed, np.repeat(closed[-1], len(ahead))]
                 substeps = int(self.s.rate_hz / POLICY_HZ)
-                self.loop.push(interpolate(self.loop.last_sent(), targets[skip:], closed[skip:], substeps))
+                self.loop.push(interpolate(self.loop.last_sent(), targets[skip:], closed[skip:], substeps, first))
                 if not follower.done:  # observed twice, one pose apart, as the policy learnt (10 Hz)
                     spare = len(ahead) * substeps / self.s.rate_hz
                     self._wait_idle(spare + self.s.lead_s + 1.0 / POLICY_HZ)
@@ -365,6 +379,7 @@ class Runner:
             self._wait_idle(0.0)
         finally:
             requests.put(None)
+            stream.cancel()  # done with it, however the step ended (a no-op once the server has closed it)
         self.loop.end_stream()
         settled = self._settle(driver) if verb == "grasp" or verb in RELEASE_AFTER else None
         self.task.event("step_done", step=step["step"], chunks=k, leaps=follower.leaps,

@@ -25,6 +25,10 @@ class GatewaySettings(ServiceSettings):
     # of its 8 poses, as in one process; 0.4 s stalled more pours: 13 of 30 past the step limit against 3,
     # bench/results/gateway_lead). The rest of the chunk is queued behind each part, so a late chunk (443 ms once,
     # beside franky-sim) has the lead, the chunk's 0.8 s more and watchdog_ms before the watchdog holds the arm
+    chunk_ahead_s: float = 0.1  # carry each chunk out this far ahead of its timing (the poses due by the robot's
+    # time since the observation, plus this, are skipped): seed 5 x 10 on one slow spell, 0.0 s 1 of 10 into the
+    # cup, 0.1 s 5, 0.2 s 4 (the skip by the wall's time before, which ran 0.1-0.2 s ahead there, 7 and 4);
+    # bench/results/gateway_ahead
     max_tasks: int = 1  # tasks running at once (one robot)
     loop_priority: int = 10  # SCHED_FIFO priority of the control loop's thread (needs CAP_SYS_NICE); 0: normal
     gil_switch_ms: float = 0.5  # how long another thread may hold the GIL before the control loop's turn (Python: 5)

@@ -15,6 +15,7 @@ from funcanon.robot.control import (
     ControlLoop,
     StepObserver,
     StreamClosed,
+    chunk_start,
     chunk_targets,
     close_on_arrival,
     interpolate,
@@ -103,6 +104,24 @@ def test_interpolate_spans_each_target() -> None:
     cmds = interpolate(matrix(np.array([0.0, 0.0, 0.3]), DOWN), targets, [False, True], 4)
     assert len(cmds) == 8 and np.allclose(cmds[3].position, [0.1, 0.0, 0.3]) and cmds[-1].closed
     assert np.allclose(cmds[1].position, [0.05, 0.0, 0.3])
+
+
+def test_interpolate_reaches_the_first_target_in_its_own_number_of_commands() -> None:
+    """A first target due sooner than a whole span (the chunk came late): `first` commands to it, then `substeps`
+    a target, the gripper held over each span as before."""
+    targets = np.stack([matrix(np.array([0.1 * k, 0.0, 0.3]), DOWN) for k in (1, 2)])
+    cmds = interpolate(matrix(np.array([0.0, 0.0, 0.3]), DOWN), targets, [False, True], 4, first=2)
+    assert len(cmds) == 6 and [c.closed for c in cmds] == [False, False, True, True, True, True]
+    assert np.allclose([c.position[0] for c in cmds], [0.05, 0.1, 0.125, 0.15, 0.175, 0.2])
+
+
+def test_a_chunk_starts_at_the_first_pose_not_yet_due_and_reaches_it_when_due() -> None:
+    """Pose k of a chunk is due (k + 1) / 10 s after the observation (10 Hz poses, 100 Hz commands)."""
+    assert chunk_start(0.0, 8, 10.0, 100.0) == (0, 10)  # the robot held still: nothing is due yet
+    assert chunk_start(0.05, 8, 10.0, 100.0) == (0, 5)  # half a pose's span gone: the first pose in 5 commands
+    assert chunk_start(0.3, 8, 10.0, 100.0) == (3, 10)  # three due and skipped (no float shortfall at 0.3 s)
+    assert chunk_start(0.27, 8, 10.0, 100.0) == (2, 3)
+    assert chunk_start(2.0, 8, 10.0, 100.0) == (7, 1)  # very late: the part's last pose, at once
 
 
 def test_interpolate_slerps_rotation_within_each_span() -> None:

@@ -23,7 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from funcanon.objects import make_object
 from funcanon.robot.control import ControlLoop
-from funcanon.robot.safety import SafetyLayer
+from funcanon.robot.safety import Limits, SafetyLayer
 from funcanon.robot.scene import RegisteredScene
 from funcanon.transfer import matrix
 from services.aligner.app import create_app
@@ -165,11 +165,26 @@ class SlowSim:
         return self.observe()
 
 
+class Stream:
+    """A stand-in for a gRPC response stream: the chunks, and `cancel`, which the runner calls when a step ends."""
+
+    def __init__(self, chunks: Iterator[policy_pb2.ActionChunk]) -> None:
+        self.chunks, self.cancelled = chunks, False
+
+    def __iter__(self) -> Iterator[policy_pb2.ActionChunk]:
+        return self.chunks
+
+    def cancel(self) -> None:
+        self.cancelled = True
+
+
 class Unending:
     """A policy stream whose every chunk stays where the hand is and never gets on with the step (progress 0)."""
 
-    def StreamActions(self, requests: Iterator[policy_pb2.PolicyObservation], timeout: float
-                      ) -> Iterator[policy_pb2.ActionChunk]:
+    def StreamActions(self, requests: Iterator[policy_pb2.PolicyObservation], timeout: float) -> Stream:
+        return Stream(self.chunks(requests))
+
+    def chunks(self, requests: Iterator[policy_pb2.PolicyObservation]) -> Iterator[policy_pb2.ActionChunk]:
         for r in requests:
             here = np.asarray(r.relative_pose).reshape(-1, 9)[-1]
             yield policy_pb2.ActionChunk(horizon=16, poses=np.tile(here, 16).tolist(), gripper=[0.0] * 16,
@@ -202,8 +217,10 @@ class Late:
     def __init__(self, delay_s: float) -> None:
         self.delay_s = delay_s
 
-    def StreamActions(self, requests: Iterator[policy_pb2.PolicyObservation], timeout: float
-                      ) -> Iterator[policy_pb2.ActionChunk]:
+    def StreamActions(self, requests: Iterator[policy_pb2.PolicyObservation], timeout: float) -> Stream:
+        return Stream(self.chunks(requests))
+
+    def chunks(self, requests: Iterator[policy_pb2.PolicyObservation]) -> Iterator[policy_pb2.ActionChunk]:
         for n, r in enumerate(requests):
             if n:
                 time.sleep(self.delay_s)
@@ -236,3 +253,48 @@ def test_a_chunk_later_than_the_lead_and_the_watchdog_is_bridged_by_the_rest_of_
         # three parts of 8 cm, each from where the last chunk was observed: at least two parts' worth, no more
         # than the three parts and one chunk's poses ahead
         assert 0.16 <= driver.p[1] - y0 <= 0.32 + 0.08, driver.p
+
+
+class Recording(SlowSim):
+    """SlowSim, keeping every position it was sent."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.sent: list[np.ndarray] = []
+
+    def command(self, position: np.ndarray, quat: np.ndarray) -> None:
+        super().command(position, quat)
+        self.sent.append(np.array(position))
+
+
+class SlowFirst(Late):
+    """Late's chunks, the first of them `delay_s` late and the others in time."""
+
+    def chunks(self, requests: Iterator[policy_pb2.PolicyObservation]) -> Iterator[policy_pb2.ActionChunk]:
+        delay, self.delay_s = self.delay_s, 0.0
+        time.sleep(delay)
+        yield from super().chunks(requests)
+
+
+@pytest.mark.parametrize(("ahead_s", "first_step_m"), [(0.0, 0.001), (0.1, 0.002)])
+def test_a_step_s_first_chunk_is_timed_from_the_robot_holding_still_not_from_its_latency(
+        ahead_s: float, first_step_m: float) -> None:
+    """The robot held still while the first chunk took 0.4 s: none of its poses is due yet, so the hand heads for
+    its first pose (1 cm away) over one pose's span, or, carried `ahead_s` ahead, for its second; skipped by the
+    wall's time it jumped 4 poses on."""
+    driver = Recording()
+    with runner(Task("pick up the cup", "sim", {}), chunk_ahead_s=ahead_s, settle_s=0.1) as r:
+        r.info = policy_pb2.PolicyInfo(obs_horizon=2, horizon=16, n_action_steps=8, symmetric_yaw="world")
+        r.policy = SlowFirst(0.4)  # type: ignore[assignment]
+        r._frame = lambda obj, verb, role: (np.eye(4), False)  # type: ignore[method-assign]
+        free = Limits(max_acceleration=1e3, max_rotational_acceleration=1e3)  # the first command as it was sent
+        r.loop = ControlLoop(driver, SafetyLayer(free), 100.0, 1000.0).start()
+        y0 = driver.p[1]
+        try:
+            with pytest.raises(TaskFailed, match="did not hold"):
+                r._step({"step": 1, "action": "grasp", "actor": "robot gripper", "object": "cup"}, driver,
+                        {"cup": SceneItem("cup", "cup", KEY)}, None)  # type: ignore[arg-type]
+        finally:
+            r.loop.stop()
+    moved = [p[1] - y0 for p in driver.sent if abs(p[1] - y0) > 1e-9]
+    assert moved and moved[0] == pytest.approx(first_step_m, abs=1e-6)
