@@ -377,9 +377,11 @@ class Runner:
                     o_world = observe.object_world
                 k += 1
             self._wait_idle(0.0)
+        except BaseException:
+            stream.cancel()  # the step failed: nothing more is wanted from the stream, however far the server is
+            raise
         finally:
             requests.put(None)
-            stream.cancel()  # done with it, however the step ended (a no-op once the server has closed it)
         self.loop.end_stream()
         settled = self._settle(driver) if verb == "grasp" or verb in RELEASE_AFTER else None
         self.task.event("step_done", step=step["step"], chunks=k, leaps=follower.leaps,

@@ -182,7 +182,8 @@ class Unending:
     """A policy stream whose every chunk stays where the hand is and never gets on with the step (progress 0)."""
 
     def StreamActions(self, requests: Iterator[policy_pb2.PolicyObservation], timeout: float) -> Stream:
-        return Stream(self.chunks(requests))
+        self.stream = Stream(self.chunks(requests))
+        return self.stream
 
     def chunks(self, requests: Iterator[policy_pb2.PolicyObservation]) -> Iterator[policy_pb2.ActionChunk]:
         for r in requests:
@@ -208,6 +209,7 @@ def test_a_step_s_time_limit_runs_on_the_robot_s_clock_not_the_wall_s() -> None:
         finally:
             r.loop.stop()
         assert time.monotonic() - t0 >= 2.0 and driver.clock() >= 0.5
+        assert r.policy.stream.cancelled  # a failed step cancels its stream
 
 
 class Late:
@@ -218,7 +220,8 @@ class Late:
         self.delay_s = delay_s
 
     def StreamActions(self, requests: Iterator[policy_pb2.PolicyObservation], timeout: float) -> Stream:
-        return Stream(self.chunks(requests))
+        self.stream = Stream(self.chunks(requests))
+        return self.stream
 
     def chunks(self, requests: Iterator[policy_pb2.PolicyObservation]) -> Iterator[policy_pb2.ActionChunk]:
         for n, r in enumerate(requests):
@@ -247,7 +250,7 @@ def test_a_chunk_later_than_the_lead_and_the_watchdog_is_bridged_by_the_rest_of_
                         {"cup": SceneItem("cup", "cup", KEY)}, None)  # type: ignore[arg-type]
         finally:
             r.loop.stop()
-        assert r.loop.closed_reason is None
+        assert r.loop.closed_reason is None and not r.policy.stream.cancelled  # the stream ended with the step
         done = next(e for e in r.task.events if e["event"] == "step_done")
         assert done["chunks"] == 3 and done["chunk_ms_p50"] >= 500
         # three parts of 8 cm, each from where the last chunk was observed: at least two parts' worth, no more
