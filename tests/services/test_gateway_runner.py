@@ -12,6 +12,7 @@ import os
 import threading
 import time
 import uuid
+from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -166,7 +167,7 @@ class SlowSim:
 
 
 class Stream:
-    """A stand-in for a gRPC response stream: the chunks, and `cancel`, which the runner calls when a step ends."""
+    """A stand-in for a gRPC response stream: the chunks, and `cancel`, which the runner calls when a step fails."""
 
     def __init__(self, chunks: Iterator[policy_pb2.ActionChunk]) -> None:
         self.chunks, self.cancelled = chunks, False
@@ -178,12 +179,22 @@ class Stream:
         self.cancelled = True
 
 
-class Unending:
-    """A policy stream whose every chunk stays where the hand is and never gets on with the step (progress 0)."""
+class StandIn(ABC):
+    """A policy service's StreamActions over the chunks a subclass makes; the last stream kept to look at."""
+
+    stream: Stream
 
     def StreamActions(self, requests: Iterator[policy_pb2.PolicyObservation], timeout: float) -> Stream:
         self.stream = Stream(self.chunks(requests))
         return self.stream
+
+    @abstractmethod
+    def chunks(self, requests: Iterator[policy_pb2.PolicyObservation]) -> Iterator[policy_pb2.ActionChunk]:
+        """The chunks it answers the requests with."""
+
+
+class Unending(StandIn):
+    """A policy stream whose every chunk stays where the hand is and never gets on with the step (progress 0)."""
 
     def chunks(self, requests: Iterator[policy_pb2.PolicyObservation]) -> Iterator[policy_pb2.ActionChunk]:
         for r in requests:
@@ -212,16 +223,12 @@ def test_a_step_s_time_limit_runs_on_the_robot_s_clock_not_the_wall_s() -> None:
         assert r.policy.stream.cancelled  # a failed step cancels its stream
 
 
-class Late:
+class Late(StandIn):
     """A policy stream whose chunks after the first come `delay_s` late and move the hand 1 cm a pose along y;
     their progress runs on from chunk to chunk, and the third's part ends the step."""
 
     def __init__(self, delay_s: float) -> None:
         self.delay_s = delay_s
-
-    def StreamActions(self, requests: Iterator[policy_pb2.PolicyObservation], timeout: float) -> Stream:
-        self.stream = Stream(self.chunks(requests))
-        return self.stream
 
     def chunks(self, requests: Iterator[policy_pb2.PolicyObservation]) -> Iterator[policy_pb2.ActionChunk]:
         for n, r in enumerate(requests):
