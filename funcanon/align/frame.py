@@ -1,7 +1,7 @@
 """The functional frame (DESIGN.md): origin v_o, z up, x the heading from the central axis to v_o.
 
-Also the Geom-only ablation's frame (principal axes of the footprint, no recognition) and the closed-form
-alignment yaw between two objects.
+Also where a place's v_o moves when a part overhangs it, the Geom-only ablation's frame (principal axes of the
+footprint, no recognition) and the closed-form alignment yaw between two objects.
 """
 
 from __future__ import annotations
@@ -9,10 +9,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from funcanon.geometry import principal_heading, wrap
 
 ON_AXIS = 0.12  # v_o closer to the axis than this fraction of the body radius lies "on the axis"
+HAND_CLEARANCE = 0.03  # m: an overhang this near v_o (horizontally) is in the way of a hand lowering an object
+OVERHUNG = 0.1  # the fraction of the floor near v_o that must be covered: an arch, not a noisy wall's stray ray
+FLOOR_BAND = 0.01  # m: upward-facing points this near the lowest accepted point are the floor
+WALL_RISE = 0.02  # m: accepted points this far above the floor are walls that bound a placed object
 
 
 @dataclass
@@ -31,13 +36,39 @@ def heading(point: np.ndarray, axis_xy: np.ndarray) -> float:
 def functional_frame(accepted: np.ndarray, axis_xy: np.ndarray, body_radius: float,
                      asymmetric: dict[str, np.ndarray]) -> FrameResult:
     """v_o = mean of the accepted points; its heading about the axis, or the next asymmetric part's."""
-    v = accepted.mean(axis=0)
+    return oriented(accepted.mean(axis=0), axis_xy, body_radius, asymmetric)
+
+
+def oriented(v: np.ndarray, axis_xy: np.ndarray, body_radius: float, asymmetric: dict[str, np.ndarray]
+             ) -> FrameResult:
+    """The frame at v_o: heading about the axis to v_o, or to the next asymmetric part, or symmetric."""
     if np.linalg.norm(v[:2] - axis_xy) >= ON_AXIS * body_radius:
         return FrameResult(v, heading(v, axis_xy), False, "functional_point")
     for name, pts in asymmetric.items():
         if len(pts) and np.linalg.norm(pts.mean(axis=0)[:2] - axis_xy) >= ON_AXIS * body_radius:
             return FrameResult(v, heading(pts.mean(axis=0), axis_xy), False, name)
     return FrameResult(v, 0.0, True, None)
+
+
+def clear_of_overhang(frame: FrameResult, points: np.ndarray, normals: np.ndarray, covered: np.ndarray,
+                      accepted: np.ndarray, axis_xy: np.ndarray, body_radius: float,
+                      asymmetric: dict[str, np.ndarray]) -> FrameResult:
+    """A place's v_o where an object lowered from above can reach it. When the floor near v_o is covered by another
+    part (a basket's carrying handle arches over the middle of its floor), v_o moves, at the same height, over the
+    accepted floor point farthest from the walls and from the overhang's shadow; otherwise (a bowl, a pot: nothing
+    overhangs; a shelf: everything does) the frame is returned unchanged. `covered` is a ray cue, so a tenth of the
+    floor near v_o must be covered (a noisy wall hides a few floor points from the sky)."""
+    z = points[:, 2]
+    floor_z = float(z[accepted].min())
+    floor = (normals[:, 2] > 0.8) & (z < floor_z + FLOOR_BAND)
+    shadow = floor & covered
+    free = floor & accepted & ~covered
+    near = np.linalg.norm(points[:, :2] - frame.point[:2], axis=1) < HAND_CLEARANCE
+    if not free.any() or (shadow & near).sum() < OVERHUNG * max((floor & near).sum(), 1):
+        return frame
+    obstacles = np.vstack([points[accepted & (z >= floor_z + WALL_RISE), :2], points[shadow, :2]])
+    spot = points[free][int(np.argmax(cKDTree(obstacles).query(points[free, :2])[0]))]
+    return oriented(np.array([spot[0], spot[1], frame.point[2]]), axis_xy, body_radius, asymmetric)
 
 
 def geometric_frame(points: np.ndarray, axis_xy: np.ndarray) -> FrameResult:

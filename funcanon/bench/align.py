@@ -18,7 +18,9 @@ import numpy as np
 import trimesh
 
 from funcanon.align import AlignError, align_detailed
-from funcanon.align.frame import ON_AXIS, heading
+from funcanon.align.frame import clear_of_overhang, functional_frame
+from funcanon.align.parts import ASYMMETRIC_PARTS
+from funcanon.align.surface import Surface
 from funcanon.geometry import wrap
 from funcanon.objects import APPLIES, CATEGORIES, load_mesh, make_object, normalize
 
@@ -39,18 +41,16 @@ class Row:
     seconds: float
 
 
-def _gt_heading(points: np.ndarray, labels: np.ndarray, gt: list[str], axis: np.ndarray, radius: float
-                ) -> tuple[np.ndarray, float | None]:
-    """Ground-truth v_o and heading by DESIGN.md's rule, from the labelled points."""
-    v = points[np.isin(labels, gt)].mean(axis=0)
-    if np.linalg.norm(v[:2] - axis) >= ON_AXIS * radius:
-        return v, heading(v, axis)
-    for part in ("handle", "spout"):
-        if part not in gt and (labels == part).any():
-            p = points[labels == part].mean(axis=0)
-            if np.linalg.norm(p[:2] - axis) >= ON_AXIS * radius:
-                return v, heading(p, axis)
-    return v, None
+def _gt_frame(s: Surface, labels: np.ndarray, gt: list[str], verb_role: str, axis: np.ndarray, radius: float
+              ) -> tuple[np.ndarray, float | None]:
+    """Ground-truth v_o and heading: the aligner's frame rules (DESIGN.md's, and a place's clearance of an
+    overhang) applied to the labelled points instead of the recognised ones."""
+    mask = np.isin(labels, gt)
+    asym = {p: s.points[labels == p] for p in ASYMMETRIC_PARTS if p not in gt}
+    fr = functional_frame(s.points[mask], axis, radius, asym)
+    if verb_role == "place/passive":
+        fr = clear_of_overhang(fr, s.points, s.normals, s.covered, mask, axis, radius, asym)
+    return fr.point, None if fr.symmetric else fr.yaw
 
 
 def _perturb(mesh: trimesh.Trimesh, axis: np.ndarray, condition: str, rng: np.random.Generator
@@ -99,7 +99,7 @@ def run_instance(category: str, seed: int, n_points: int = 3000) -> list[Row]:
             axis_norm = trimesh.transform_points(np.array([[*axis, 0.0]]), to_norm)[0, :2]
             body_r = float(np.median(np.linalg.norm(s.points[labels == "body", :2] - axis_norm, axis=1))) \
                 if (labels == "body").any() else s.size / 2
-            v_gt, yaw_gt = _gt_heading(s.points, labels, gt, axis_norm, body_r)
+            v_gt, yaw_gt = _gt_frame(s, labels, gt, vr, axis_norm, body_r)
             err = None
             if yaw_gt is not None:
                 err = 180.0 if a.frame.symmetric else abs(np.degrees(wrap(a.yaw_norm - yaw_gt)))

@@ -63,6 +63,30 @@ def test_other_parts(category: str, verb: str, role: str, part: str) -> None:
     assert iou(gt, a.accepted) > 0.6
 
 
+@pytest.mark.parametrize("seed", [10, 11, 12, 13])
+def test_a_baskets_place_frame_is_clear_of_its_handle(seed: int) -> None:
+    # the interior's mean lies under the carrying handle, where a hand lowering an object hits the arch (it
+    # pushed baskets 2-14 cm); v_o moves over the floor beside it, at the mean's height
+    obj = make_object("basket", seed)
+    a = align_detailed(normalize(obj.mesh.copy(), f"basket{seed}"), "place", "passive", "basket")
+    handle = a.surface.points[obj.labels[a.surface.faces] == "handle", :2]
+    mean = a.surface.points[a.accepted].mean(axis=0)
+    assert np.linalg.norm(handle - mean[:2], axis=1).min() < 0.01
+    assert np.linalg.norm(handle - a.point_norm[:2], axis=1).min() > 0.04
+    assert a.point_norm[2] == pytest.approx(mean[2])
+    floor = a.surface.points[a.accepted & (a.surface.normals[:, 2] > 0.8), :2]
+    assert np.linalg.norm(floor - a.point_norm[:2], axis=1).min() < 0.005  # over the floor, not a wall
+    assert not a.frame.symmetric and a.frame.heading_from == "functional_point"
+
+
+@pytest.mark.parametrize(("category", "seed"), [("bowl", 6), ("plant pot", 0), ("plant pot", 1), ("cupboard", 0)])
+def test_a_place_frame_nothing_overhangs_is_the_regions_mean(category: str, seed: int) -> None:
+    # nothing overhangs a bowl's or a pot's floor, and a shelf is all overhung: their v_o stays the mean
+    obj = make_object(category, seed)
+    a = align_detailed(normalize(obj.mesh.copy(), f"{category}{seed}"), "place", "passive", category)
+    np.testing.assert_array_equal(a.point_norm, a.surface.points[a.accepted].mean(axis=0))
+
+
 @pytest.mark.parametrize("yaw_deg", [0.0, 73.0, -140.0])
 def test_the_functional_point_moves_with_the_part(yaw_deg: float) -> None:
     base = make_object("kettle", 4).mesh
