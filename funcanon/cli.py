@@ -329,6 +329,7 @@ def evaluate(
     tracker: Annotated[str, typer.Option(help="ground_truth or depth")] = "ground_truth",
     noise_mm: Annotated[float, typer.Option(min=0, help="tracker position noise (mm, ground_truth)")] = 0.0,
     noise_deg: Annotated[float, typer.Option(min=0, help="tracker rotation noise (deg, ground_truth)")] = 0.0,
+    filter_window: Annotated[int, typer.Option(min=1, help="readings each tracked pose is the mean of (1: none)")] = 10,
     frames: Annotated[str, typer.Option(help="the frames the policy was trained in")] = "functional",
     record: Annotated[Path | None, typer.Option(help="write the first episode as an animated GIF")] = None,
     actor_mesh: Annotated[Path | None, typer.Option(help="your mesh (metres, z up) for the task's A")] = None,
@@ -366,7 +367,8 @@ def evaluate(
             batch = []
             for k in range(episodes):
                 r = run_policy_episode(model, task, level, 1000 * s + k, "test", tracker, noise_mm / 1000, noise_deg,
-                                       frames, record if (s, k) == (0, 0) else None, replace)
+                                       frames, record if (s, k) == (0, 0) else None, replace,
+                                       filter_window=filter_window)
                 batch.append(r)
                 bar.advance(job)
             rates.append(sum(r.success for r in batch) / episodes)

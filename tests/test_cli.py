@@ -42,6 +42,7 @@ def test_decompose_with_scene() -> None:
      ("train", "--data", "/no/such/data", "--out", "/tmp/funcanon-never"),
      # what the command line's parser refuses: a value out of its range, an unknown option, a missing one
      ("datagen", "--out", "/tmp/funcanon-never", "--per-demo", "-1"), ("eval", "--task", "pour", "--wings", "2"),
+     ("eval", "--task", "pour", "--filter-window", "0"),
      ("train", "--out", "/tmp/funcanon-never"), ("bench", "gateway", "--scenes", "seven"),
      ("bench", "gateway", "--scenes", "9-0")],
 )

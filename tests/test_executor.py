@@ -149,3 +149,22 @@ def test_the_observer_reads_a_symmetric_frame_as_a_format_6_policy_learnt() -> N
                 seen[yaw, free] = StepObserver(tracked(w, trackers, "can", None), np.eye(4), None, 2, free).poses()[-1]
     assert np.allclose(seen[0.0, True], seen[2.0, True], atol=2e-3)
     assert not np.allclose(seen[0.0, False], seen[2.0, False], atol=2e-3)
+
+
+def test_the_trackers_read_a_noisy_pose_through_the_filter() -> None:
+    """5 mm / 3 degrees of tracker noise on a can standing still: the readings the policy gets (the mean of the
+    last 10) are off by about a third as much as the raw readings (window 1)."""
+    from funcanon.objects import make_object
+    from funcanon.policy.executor import Trackers
+    from funcanon.sim.tracking import true_pose
+    from funcanon.sim.world import World
+
+    with World(seed=0) as w:
+        w.add_object("can", make_object("can", 1), (0.1, 0.1))
+        w.step(60)
+        true = true_pose(w, "can")
+        off = {}
+        for window in (1, 10):
+            trackers = Trackers(w, ["can"], "ground_truth", 0.005, 3.0, 0, {}, window=window)
+            off[window] = np.median([np.linalg.norm(trackers.pose("can")[:3, 3] - true[:3, 3]) for _ in range(60)][10:])
+    assert off[10] < 0.5 * off[1], off

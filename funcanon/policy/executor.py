@@ -21,6 +21,7 @@ from funcanon.policy.dataset import gripper_cloud, verb_embedding
 from funcanon.policy.model import FuncDiffuser, Observation
 from funcanon.policy.perception import perceive
 from funcanon.robot.control import StepObserver, chunk_targets, close_on_arrival
+from funcanon.robot.filtering import DEFAULT_WINDOW, PoseFilter
 from funcanon.schemas import GRIPPER, RELEASE_AFTER, AVOStep
 from funcanon.sim.camera import Camera, Recorder
 from funcanon.sim.replay import follow, grasp_transform
@@ -49,15 +50,17 @@ class ExecutionResult:
 
 
 class Trackers:
-    """One tracker per object: ground truth (with noise) or depth images from a fixed camera."""
+    """One tracker per object: ground truth (with noise) or depth images from a fixed camera; each reading passes
+    through the object's `PoseFilter` (the mean of its last `window` readings, in the hand's frame while held)."""
 
     def __init__(self, world: World, names: list[str], kind: str, noise_m: float, noise_deg: float, seed: int,
-                 meshes: dict[str, object]) -> None:
+                 meshes: dict[str, object], window: int = DEFAULT_WINDOW) -> None:
         if kind not in TRACKERS:
             raise ValueError(f"unknown tracker '{kind}': choose ground_truth or depth")
         self.world, self.kind = world, kind
         self.camera = Camera(eye=(0.55, -0.55, 0.65), target=(0.02, 0.0, 0.05))
         self.trackers: dict[str, PoseTracker] = {}
+        self.filters = {name: PoseFilter(window) for name in names}
         for k, name in enumerate(names):
             if kind == "ground_truth":
                 t: PoseTracker = GroundTruthTracker(world, name, noise_m, noise_deg, seed=seed + k)
@@ -70,13 +73,16 @@ class Trackers:
             self.trackers[name] = t
 
     def pose(self, name: str) -> np.ndarray:
+        held = self.world.held() == name
+        hand = matrix(*self.world.ee_pose())
         if self.kind == "ground_truth":
-            return self.trackers[name].track(None, None)  # type: ignore[arg-type]
-        rgb, depth, seg = self.camera.rgbd(self.world)
-        tracker = self.trackers[name]
-        assert isinstance(tracker, DepthTracker)
-        return tracker.follow(rgb, depth, matrix(*self.world.ee_pose()), self.world.held() == name,
-                              ignore=seg == self.world.robot)
+            reading = self.trackers[name].track(None, None)  # type: ignore[arg-type]
+        else:
+            rgb, depth, seg = self.camera.rgbd(self.world)
+            tracker = self.trackers[name]
+            assert isinstance(tracker, DepthTracker)
+            reading = tracker.follow(rgb, depth, hand, held, ignore=seg == self.world.robot)
+        return self.filters[name](reading, hand if held else None)
 
 
 def tracked(world: World, trackers: Trackers, obj: str, actor: str | None
@@ -110,13 +116,13 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
                        variant: str = "functional", record: str | Path | None = None,
                        replace: dict[str, ProceduralObject] | None = None, step_limit_s: float = 15.0,
                        monolithic: bool = False, categories: Mapping[str, str] | None = None,
-                       scene: Scene | None = None) -> ExecutionResult:
+                       scene: Scene | None = None, filter_window: int = DEFAULT_WINDOW) -> ExecutionResult:
     """One episode of `task` driven by the policy in closed loop. `categories` (role -> category) names the
     scene's categories as the sim service does (tasks.sample_scene); `scene` is used instead of a draw, placed
     as a data set's replay places it for `seed` (`funcanon.datagen.target_scene`: a training episode's own
     scene); `replace` puts a user's objects in place of the scene's (by role); `variant` picks the frames the
     policy was trained in; `monolithic` runs the task as one step (for a policy trained on `funcanon datagen
-    --monolithic`)."""
+    --monolithic`); `filter_window` is how many readings each tracked pose is the mean of (1: none)."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     if scene is None:
@@ -138,7 +144,7 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
     with build_world(scene, seed, rng) as world:
         recorder = Recorder().attach(world) if record is not None else None
         trackers = Trackers(world, list(by_name), tracker, noise_m, noise_deg, seed,
-                            {n: o.mesh for n, o in by_name.items()})
+                            {n: o.mesh for n, o in by_name.items()}, filter_window)
         grasp: np.ndarray | None = None
         held_ever = False
         for step in steps:

@@ -31,6 +31,7 @@ from funcanon.robot.control import (
     close_on_arrival,
     interpolate,
 )
+from funcanon.robot.filtering import PoseFilter
 from funcanon.robot.franka import FrankaDriver
 from funcanon.robot.safety import Limits, SafetyLayer
 from funcanon.robot.scene import RegisteredScene, TrackedScene
@@ -285,11 +286,17 @@ class Runner:
 
     def _observer(self, driver: SimDriver | FrankaTaskDriver, obj: str, o_frame: np.ndarray, o_symmetric: bool,
                   actor: str | None, a_frame: np.ndarray | None) -> StepObserver:
-        """A step's observations from the driver's poses (the actor None: the gripper's TCP), the object's frame read
-        as the served checkpoint learnt it (PolicyConfig.symmetric_yaw), as many as it takes (obs_horizon)."""
+        """A step's observations from the driver's poses (the actor None: the gripper's TCP), each object's smoothed
+        by its `PoseFilter` as the executor's are, the object's frame read as the served checkpoint learnt it
+        (PolicyConfig.symmetric_yaw), as many as it takes (obs_horizon)."""
+        filters = {name: PoseFilter() for name in (obj, actor) if name is not None}
+
         def bodies() -> tuple[np.ndarray, np.ndarray]:
             state = driver.observe()
-            return state.objects[obj], state.ee if actor is None else state.objects[actor]
+
+            def read(name: str) -> np.ndarray:
+                return filters[name](state.objects[name], state.ee if state.held == name else None)
+            return read(obj), state.ee if actor is None else read(actor)
 
         return StepObserver(bodies, o_frame, a_frame, self.info.obs_horizon,
                             free_yaw(self.info.symmetric_yaw, o_symmetric))
