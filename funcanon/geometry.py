@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 
@@ -35,3 +36,11 @@ def principal_heading(xy: np.ndarray, weights: np.ndarray | None = None) -> tupl
     if float((w * (d @ major) ** 3).sum()) < 0:
         major = -major
     return float(np.arctan2(major[1], major[0])), float(evals[0] / max(evals[-1], 1e-18))
+
+
+def clearest(candidates_xy: np.ndarray, obstacles_xy: np.ndarray) -> tuple[int, float]:
+    """The candidate farthest (in plan) from every obstacle point, and that distance: where to put something down
+    clear of walls and overhangs."""
+    d = cKDTree(obstacles_xy).query(candidates_xy)[0]
+    k = int(np.argmax(d))
+    return k, float(d[k])

@@ -9,9 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from funcanon.geometry import principal_heading, wrap
+from funcanon.geometry import clearest, principal_heading, wrap
 
 ON_AXIS = 0.12  # v_o closer to the axis than this fraction of the body radius lies "on the axis"
 HAND_CLEARANCE = 0.03  # m: an overhang this near v_o (horizontally) is in the way of a hand lowering an object
@@ -67,7 +66,7 @@ def clear_of_overhang(frame: FrameResult, points: np.ndarray, normals: np.ndarra
     if not free.any() or (shadow & near).sum() < OVERHUNG * max((floor & near).sum(), 1):
         return frame
     obstacles = np.vstack([points[accepted & (z >= floor_z + WALL_RISE), :2], points[shadow, :2]])
-    spot = points[free][int(np.argmax(cKDTree(obstacles).query(points[free, :2])[0]))]
+    spot = points[free][clearest(points[free, :2], obstacles)[0]]
     return oriented(np.array([spot[0], spot[1], frame.point[2]]), axis_xy, body_radius, asymmetric)
 
 

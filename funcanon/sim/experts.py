@@ -15,10 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from funcanon.geometry import principal_heading, wrap
+from funcanon.geometry import clearest, principal_heading, wrap
 from funcanon.objects.families import ProceduralObject
 from funcanon.sim.cavity import Cavity
 from funcanon.sim.world import DOWN, ROBOT_BASE, World
@@ -83,9 +82,9 @@ def free_floor_point(receptacle: ProceduralObject, clearance: float) -> np.ndarr
     floor = pts[inner & up & (pts[:, 2] < floor_z + 0.01)]
     # walls that rise 2 cm above the floor bound the object's footprint (a bowl's gentle curve does not)
     obstacles = pts[(inner & (pts[:, 2] >= floor_z + 0.02)) | handle][:, :2]
-    d = cKDTree(obstacles).query(floor[:, :2])[0]
-    best = floor[int(np.argmax(d))]
-    if d.max() < clearance:
+    k, d = clearest(floor[:, :2], obstacles)
+    best = floor[k]
+    if d < clearance:
         raise ValueError(f"a {receptacle.category} has no free floor {clearance:.3f} m from its walls")
     return np.array([best[0], best[1], floor_z])
 
