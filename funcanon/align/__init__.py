@@ -13,7 +13,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from funcanon.align.features import EXTRACTORS, FeatureError, make_extractor
-from funcanon.align.frame import alignment_yaw, clear_of_overhang, functional_frame, geometric_frame
+from funcanon.align.frame import alignment_yaw, frame_for, geometric_frame
 from funcanon.align.parts import ASYMMETRIC_PARTS, RoleError, part_masks
 from funcanon.align.recognition import CLASSIFIERS, VLMSettings, recognise_rules, recognise_vlm
 from funcanon.align.regions import DEFAULT_REGIONS, propose_regions
@@ -22,7 +22,7 @@ from funcanon.geometry import pose_matrix
 from funcanon.objects.mesh_io import MeshError, NormalizedMesh, load_mesh, mesh_sha256, normalize
 from funcanon.schemas import FunctionalFrame, Pose, Region
 
-ALGORITHM_VERSION = "align-4"
+ALGORITHM_VERSION = "align-5"
 MODES = ("functional", "geom-only")
 
 __all__ = ["ALGORITHM_VERSION", "CLASSIFIERS", "EXTRACTORS", "MODES", "AlignError", "Alignment", "align",
@@ -118,10 +118,8 @@ def align_detailed(mesh: MeshInput, action: str, role: str, category: str | None
             if not accepted.any():
                 raise AlignError(f"no region of this object serves ({action}, {role})")
             asym = {p: surface.points[masks[p]] for p in ASYMMETRIC_PARTS if p != part}
-            fr = functional_frame(surface.points[accepted], surface.axis_xy, body_r, asym)
-            if (action, role) == ("place", "passive"):
-                fr = clear_of_overhang(fr, surface.points, surface.normals, surface.covered, accepted,
-                                       surface.axis_xy, body_r, asym)
+            fr = frame_for(f"{action}/{role}", part, surface.points, surface.normals, surface.covered, accepted,
+                           surface.axis_xy, body_r, asym)
     except RoleError as e:
         raise AlignError(str(e)) from None
     timings["recognition_s"] = time.perf_counter() - t0

@@ -18,7 +18,7 @@ import numpy as np
 import trimesh
 
 from funcanon.align import AlignError, align_detailed
-from funcanon.align.frame import clear_of_overhang, functional_frame
+from funcanon.align.frame import frame_for
 from funcanon.align.parts import ASYMMETRIC_PARTS
 from funcanon.align.surface import Surface
 from funcanon.geometry import wrap
@@ -43,13 +43,12 @@ class Row:
 
 def _gt_frame(s: Surface, labels: np.ndarray, gt: list[str], verb_role: str, axis: np.ndarray, radius: float
               ) -> tuple[np.ndarray, float | None]:
-    """Ground-truth v_o and heading: the aligner's frame rules (DESIGN.md's, and a place's clearance of an
-    overhang) applied to the labelled points instead of the recognised ones."""
+    """Ground-truth v_o and heading: the aligner's frame rules (`frame_for`: DESIGN.md's, a body grasp's reach, a
+    place's clearance of an overhang) applied to the labelled points instead of the recognised ones."""
     mask = np.isin(labels, gt)
     asym = {p: s.points[labels == p] for p in ASYMMETRIC_PARTS if p not in gt}
-    fr = functional_frame(s.points[mask], axis, radius, asym)
-    if verb_role == "place/passive":
-        fr = clear_of_overhang(fr, s.points, s.normals, s.covered, mask, axis, radius, asym)
+    fr = frame_for(verb_role, gt[0] if len(gt) == 1 else None, s.points, s.normals, s.covered, mask, axis, radius,
+                   asym)
     return fr.point, None if fr.symmetric else fr.yaw
 
 
