@@ -72,9 +72,8 @@ POURING = {TASK_VERBS['pour'], TASK_VERBS['water']}  # the verbs whose replay ma
 # raised by LIFT_M; 6: relative poses in a symmetric object's frame at world heading 0 (`observed_frame`); 7: the
 # expert grasps a round object facing along the direction from the robot's base, not at its body's random yaw; 8: a
 # transferred grasp that closed above its object is replayed lowered to the expert's grip (`grip_height`); 9: so is
-# one that closed above the top of its object's handle (`_closed_above`); 10: a body's grasp frame at the part the
-# fingers reach (`align-5`, `funcanon.align.frame.within_reach`)
-FORMAT_VERSION = 10
+# one that closed above the top of its object's handle (`_closed_above`)
+FORMAT_VERSION = 9
 # how far a kept demonstration may push its receiving object: the policy learns the actor's poses in that object's
 # frame, and where the object was knocked the frame moved under them (data format 4 kept such pours: README)
 STILL_M, STILL_DEG = 0.005, 5.0

@@ -48,24 +48,20 @@ def test_functional_transfer_replays_onto_another_instance(put_in_demo) -> None:
 
 
 def test_a_failed_replay_is_reported_as_failed(put_in_demo) -> None:  # type: ignore[no-untyped-def]
-    # a cookie is 8 mm thin: a can's grasp, carried over by the geometric frames (the centroids), closes above it
+    # a cookie is 8 mm thin: a can's grasp, carried over by the frames, closes above it
     scene = sample_scene("put_in", "category", "train", np.random.default_rng(100))
-    r = transfer_episode(put_in_demo, base_scene("put_in"), scene, 100, "geom-only")
+    r = transfer_episode(put_in_demo, base_scene("put_in"), scene, 100, "functional")
     assert scene.objects["object"].category == "cookie"
     assert not r.success and r.subtask_success == [False, False]
 
 
 def test_a_grasp_that_closed_above_a_thin_object_is_replayed_lowered(put_in_demo) -> None:  # type: ignore[no-untyped-def]
     scene = sample_scene("put_in", "category", "train", np.random.default_rng(100))
-    r = transfer_episode(put_in_demo, base_scene("put_in"), scene, 100, "geom-only", aim=1)
+    r = transfer_episode(put_in_demo, base_scene("put_in"), scene, 100, "functional", aim=1)
     cookie = scene.objects["object"]
     assert r.replays == 2 and r.success and r.subtask_success == [True, True]
     # lowered by about the gap between the can's grip carried over and the expert's grip of the cookie
     assert 0.01 < r.lowered < 0.04 and r.lowered > float(cookie.mesh.bounds[1, 2])
-    # the functional frames of a body's grasp lie where the fingers reach (align-5): the can's grip carried over
-    # lands at the cookie's, the first replay holds
-    functional = transfer_episode(put_in_demo, base_scene("put_in"), scene, 100, "functional", aim=1)
-    assert functional.replays == 1 and functional.success and functional.lowered == 0.0
 
 
 def test_a_demonstration_that_knocks_its_receiving_object_is_not_kept(put_in_demo) -> None:  # type: ignore[no-untyped-def]

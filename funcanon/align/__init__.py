@@ -22,7 +22,7 @@ from funcanon.geometry import pose_matrix
 from funcanon.objects.mesh_io import MeshError, NormalizedMesh, load_mesh, mesh_sha256, normalize
 from funcanon.schemas import FunctionalFrame, Pose, Region
 
-ALGORITHM_VERSION = "align-5"
+ALGORITHM_VERSION = "align-4"
 MODES = ("functional", "geom-only")
 
 __all__ = ["ALGORITHM_VERSION", "CLASSIFIERS", "EXTRACTORS", "MODES", "AlignError", "Alignment", "align",
@@ -118,7 +118,7 @@ def align_detailed(mesh: MeshInput, action: str, role: str, category: str | None
             if not accepted.any():
                 raise AlignError(f"no region of this object serves ({action}, {role})")
             asym = {p: surface.points[masks[p]] for p in ASYMMETRIC_PARTS if p != part}
-            fr = frame_for(f"{action}/{role}", part, surface.points, surface.normals, surface.covered, accepted,
+            fr = frame_for(f"{action}/{role}", surface.points, surface.normals, surface.covered, accepted,
                            surface.axis_xy, body_r, asym)
     except RoleError as e:
         raise AlignError(str(e)) from None

@@ -1,8 +1,7 @@
 """The functional frame (DESIGN.md): origin v_o, z up, x the heading from the central axis to v_o.
 
-Also where v_o moves for two verbs (a place's when a part overhangs it, a body grasp's to the part the fingers
-reach), the Geom-only ablation's frame (principal axes of the footprint, no recognition) and the closed-form
-alignment yaw between two objects.
+Also where a place's v_o moves when a part overhangs it, the Geom-only ablation's frame (principal axes of the
+footprint, no recognition) and the closed-form alignment yaw between two objects.
 """
 
 from __future__ import annotations
@@ -18,7 +17,6 @@ HAND_CLEARANCE = 0.03  # m: an overhang this near v_o (horizontally) is in the w
 OVERHUNG = 0.1  # the fraction of the floor near v_o that must be covered: an arch, not a noisy wall's stray ray
 FLOOR_BAND = 0.01  # m: upward-facing points this near the lowest accepted point are the floor
 WALL_RISE = 0.02  # m: accepted points this far above the floor are walls that bound a placed object
-FINGER_REACH = 0.06  # m: a hand closing from above holds a body by its top this deep (the expert grips its middle)
 
 
 @dataclass
@@ -72,22 +70,10 @@ def clear_of_overhang(frame: FrameResult, points: np.ndarray, normals: np.ndarra
     return oriented(np.array([spot[0], spot[1], frame.point[2]]), axis_xy, body_radius, asymmetric)
 
 
-def within_reach(points: np.ndarray, axis_xy: np.ndarray, body_radius: float, asymmetric: dict[str, np.ndarray]
-                 ) -> FrameResult:
-    """A body grasped from above is held by the part of it the fingers reach: v_o is the mean of the accepted
-    `points` within FINGER_REACH of their top, so the grip lies as far from v_o on a tall can as on a short one or
-    an apple (the mean of the whole body lies half its height down, which moves with the height)."""
-    top = float(points[:, 2].max())
-    return oriented(points[points[:, 2] >= top - FINGER_REACH].mean(axis=0), axis_xy, body_radius, asymmetric)
-
-
-def frame_for(verb_role: str, part: str | None, points: np.ndarray, normals: np.ndarray, covered: np.ndarray,
-              accepted: np.ndarray, axis_xy: np.ndarray, body_radius: float, asymmetric: dict[str, np.ndarray]
-              ) -> FrameResult:
-    """The functional frame of the `accepted` surface points (a mask over `points`) for "verb/role", the region's
-    `part` recognised: DESIGN.md's mean and heading, a body grasp's `within_reach`, a place's `clear_of_overhang`."""
-    if (verb_role, part) == ("grasp/passive", "body"):
-        return within_reach(points[accepted], axis_xy, body_radius, asymmetric)
+def frame_for(verb_role: str, points: np.ndarray, normals: np.ndarray, covered: np.ndarray, accepted: np.ndarray,
+              axis_xy: np.ndarray, body_radius: float, asymmetric: dict[str, np.ndarray]) -> FrameResult:
+    """The functional frame of the `accepted` surface points (a mask over `points`) for "verb/role": DESIGN.md's
+    mean and heading, and for a place `clear_of_overhang`."""
     frame = functional_frame(points[accepted], axis_xy, body_radius, asymmetric)
     if verb_role == "place/passive":
         frame = clear_of_overhang(frame, points, normals, covered, accepted, axis_xy, body_radius, asymmetric)

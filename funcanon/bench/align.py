@@ -43,12 +43,11 @@ class Row:
 
 def _gt_frame(s: Surface, labels: np.ndarray, gt: list[str], verb_role: str, axis: np.ndarray, radius: float
               ) -> tuple[np.ndarray, float | None]:
-    """Ground-truth v_o and heading: the aligner's frame rules (`frame_for`: DESIGN.md's, a body grasp's reach, a
-    place's clearance of an overhang) applied to the labelled points instead of the recognised ones."""
+    """Ground-truth v_o and heading: the aligner's frame rules (`frame_for`: DESIGN.md's, and a place's clearance
+    of an overhang) applied to the labelled points instead of the recognised ones."""
     mask = np.isin(labels, gt)
     asym = {p: s.points[labels == p] for p in ASYMMETRIC_PARTS if p not in gt}
-    fr = frame_for(verb_role, gt[0] if len(gt) == 1 else None, s.points, s.normals, s.covered, mask, axis, radius,
-                   asym)
+    fr = frame_for(verb_role, s.points, s.normals, s.covered, mask, axis, radius, asym)
     return fr.point, None if fr.symmetric else fr.yaw
 
 

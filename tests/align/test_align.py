@@ -9,10 +9,8 @@ import pytest
 import trimesh
 
 from funcanon.align import AlignError, align, align_detailed, align_pair
-from funcanon.align.frame import FINGER_REACH
 from funcanon.geometry import wrap
 from funcanon.objects import load_mesh, make_object, normalize
-from funcanon.sim.experts import grip_height
 
 YCB = Path(__file__).resolve().parents[2].parent / "shared" / "meshes" / "ycb"
 
@@ -87,25 +85,6 @@ def test_a_place_frame_nothing_overhangs_is_the_regions_mean(category: str, seed
     obj = make_object(category, seed)
     a = align_detailed(normalize(obj.mesh.copy(), f"{category}{seed}"), "place", "passive", category)
     np.testing.assert_array_equal(a.point_norm, a.surface.points[a.accepted].mean(axis=0))
-
-
-def test_a_body_grasp_frame_lies_where_the_fingers_reach() -> None:
-    # the expert grips a body 3 cm below its top (half-way down a low one); the mean of the whole body lies half
-    # its height down, which put a tall can's grip 4 cm above v_o and an apple's 1 cm: the policy carried the
-    # cans' offset onto apples. Within the fingers' reach of the top the grip lies within 1.5 cm of v_o on all
-    offsets = {}
-    for category, seeds in (("can", (0, 1, 3)), ("apple", (0, 2)), ("cookie", (0,))):
-        for seed in seeds:
-            obj = make_object(category, seed)
-            a = align_detailed(normalize(obj.mesh.copy(), f"{category}{seed}"), "grasp", "passive", category)
-            assert a.frame.part == "body" and a.frame.symmetric
-            top = a.surface.points[a.accepted, 2].max()
-            reach = a.accepted & (a.surface.points[:, 2] >= top - FINGER_REACH)
-            np.testing.assert_allclose(a.point_norm, a.surface.points[reach].mean(axis=0))
-            offsets[category, seed] = grip_height(obj) - a.point_norm[2]  # the object sits at the origin
-    assert all(abs(v) < 0.015 for v in offsets.values()), offsets
-    cans = [v for (c, _), v in offsets.items() if c == "can"]
-    assert max(cans) - min(cans) < 0.002  # as far below the top on a 9.6 cm can as on a 14 cm one
 
 
 @pytest.mark.parametrize("yaw_deg", [0.0, 73.0, -140.0])
