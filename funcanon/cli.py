@@ -330,6 +330,8 @@ def evaluate(
     noise_mm: Annotated[float, typer.Option(min=0, help="tracker position noise (mm, ground_truth)")] = 0.0,
     noise_deg: Annotated[float, typer.Option(min=0, help="tracker rotation noise (deg, ground_truth)")] = 0.0,
     filter_window: Annotated[int, typer.Option(min=1, help="readings each tracked pose is the mean of (1: none)")] = 10,
+    grasp_attempts: Annotated[int, typer.Option(min=1, help="grasps per step where the fingers close on nothing "
+                                                       "(1: the paper's protocol)")] = 1,
     frames: Annotated[str, typer.Option(help="the frames the policy was trained in")] = "functional",
     record: Annotated[Path | None, typer.Option(help="write the first episode as an animated GIF")] = None,
     actor_mesh: Annotated[Path | None, typer.Option(help="your mesh (metres, z up) for the task's A")] = None,
@@ -368,7 +370,7 @@ def evaluate(
             for k in range(episodes):
                 r = run_policy_episode(model, task, level, 1000 * s + k, "test", tracker, noise_mm / 1000, noise_deg,
                                        frames, record if (s, k) == (0, 0) else None, replace,
-                                       filter_window=filter_window)
+                                       filter_window=filter_window, grasp_attempts=grasp_attempts)
                 batch.append(r)
                 bar.advance(job)
             rates.append(sum(r.success for r in batch) / episodes)
@@ -376,13 +378,15 @@ def evaluate(
     mean, std = float(np.mean(rates)), float(np.std(rates))
     sub = subtask_rates([r.subtask_success for r in results])
     failures = sorted({r.failure for r in results if r.failure})
+    regrasped = sum(r.regrasps > 0 for r in results)  # episodes where a grasp ran again
     if as_json:
         typer.echo(json.dumps({"task": task, "level": level, "episodes": episodes * seeds,
                                "success_rate_mean": round(mean, 4), "success_rate_std": round(std, 4),
-                               "subtask_success_rate": sub, "failures": failures}))
+                               "subtask_success_rate": sub, "failures": failures,
+                               "regrasped": regrasped}))
         return
     typer.echo(f"{task} at {level} level: success {mean:.0%} ± {std:.0%} over {seeds} seeds of {episodes}; "
-               f"Sub1-SR {sub[0]:.0%}, Sub2-SR {sub[1]:.0%}")
+               f"Sub1-SR {sub[0]:.0%}, Sub2-SR {sub[1]:.0%}" + (f"; {regrasped} regrasped" if regrasped else ""))
     for f in failures:
         typer.echo(f"  failure: {f}")
 

@@ -9,11 +9,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
-from funcanon.policy.config import DEFAULT_CKPT
-from funcanon.policy.executor import run_policy_episode
+from funcanon.policy.config import DEFAULT_CKPT, PolicyConfig
+from funcanon.policy.executor import back_off, run_policy_episode
+from funcanon.policy.model import Observation
 from funcanon.policy.train import frozen_policy
-from funcanon.robot.control import from_rot6d
+from funcanon.robot.control import EMPTY_GRIP_M, from_rot6d
 from funcanon.sim.tasks import sample_scene
 
 CLI = str(Path(sys.executable).with_name("funcanon"))
@@ -25,9 +27,10 @@ def model():  # type: ignore[no-untyped-def]
 
 
 def test_default_policy_puts_the_can_in_the_bowl(model) -> None:  # type: ignore[no-untyped-def]
-    r = run_policy_episode(model, "put_in", "pose", seed=0)
+    r = run_policy_episode(model, "put_in", "pose", seed=0, grasp_attempts=2)
     assert r.success and r.subtask_success == [True, True] and r.failure is None, r
     assert [s["action"] for s in r.steps] == ["grasp", "place"] and all(s["chunks"] >= 1 for s in r.steps)
+    assert [s["attempts"] for s in r.steps] == [1, 1]  # a grasp that holds is not run again
 
 
 def test_a_failed_episode_says_why(model) -> None:  # type: ignore[no-untyped-def]
@@ -54,6 +57,50 @@ def test_a_scene_given_is_run_instead_of_a_draw(model) -> None:  # type: ignore[
 def test_monolithic_runs_the_task_as_one_step(model) -> None:  # type: ignore[no-untyped-def]
     r = run_policy_episode(model, "put_in", "pose", seed=0, monolithic=True, step_limit_s=2.0)
     assert [s["action"] for s in r.steps] == ["place"] and len(r.subtask_success) == 2
+
+
+class GraspsWhereItIs(torch.nn.Module):
+    """A stand-in policy that closes the gripper at once, wherever the hand is: every chunk holds the last observed
+    pose with the gripper closed and the step done (a grasp that closes on nothing, above the table)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.config = PolicyConfig()
+        self.anchor = torch.nn.Parameter(torch.zeros(1))
+
+    def sample(self, obs: Observation, generator: torch.Generator | None = None) -> torch.Tensor:
+        last = obs.poses[:, -1:, :].expand(-1, self.config.horizon, -1)
+        return torch.cat([last, torch.ones(*last.shape[:2], 2)], dim=-1)
+
+
+def test_a_grasp_that_closes_on_nothing_backs_off_and_runs_again() -> None:
+    policy = GraspsWhereItIs()
+    once = run_policy_episode(policy, "put_in", "pose", seed=0)  # type: ignore[arg-type]
+    twice = run_policy_episode(policy, "put_in", "pose", seed=0, grasp_attempts=2)  # type: ignore[arg-type]
+    assert [s["attempts"] for s in once.steps] == [1] and "did not hold" in str(once.failure)
+    assert [s["attempts"] for s in twice.steps] == [2] and "did not hold" in str(twice.failure)
+    assert twice.steps[0]["seconds"] > once.steps[0]["seconds"]  # type: ignore[operator]
+
+
+def test_back_off_opens_and_returns_to_where_the_step_began() -> None:
+    from funcanon.robot.control import StepObserver
+    from funcanon.sim.tasks import build_world
+    from funcanon.transfer import matrix
+
+    scene = sample_scene("put_in", "pose", "test", np.random.default_rng(0))
+    with build_world(scene, 0, np.random.default_rng(0)) as world:
+        begin = matrix(*world.ee_pose())
+        can = next(o.category for r, o in scene.objects.items() if r == "object")
+        observer = StepObserver(lambda: (matrix(*world.pose(can)), matrix(*world.ee_pose())), np.eye(4), None, 2)
+        world.move_to(begin[:3, 3] + [0.05, 0.0, -0.1])
+        world.command_gripper(True)
+        world.step(90)
+        assert world.gripper_opening() < EMPTY_GRIP_M  # closed on nothing: the fingers meet
+        back_off(world, begin, observer)
+        assert np.linalg.norm(world.ee_pose()[0] - begin[:3, 3]) < 0.01 and not world.gripper_closed
+        assert world.gripper_opening() > EMPTY_GRIP_M
+        expected = np.linalg.inv(matrix(*world.pose(can))) @ matrix(*world.ee_pose())
+        assert np.allclose(observer.poses()[:, :3], expected[:3, 3], atol=1e-3)  # no stale poses left
 
 
 def test_rot6d_poses_are_made_orthonormal() -> None:

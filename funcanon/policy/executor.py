@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 from funcanon.decompose import decompose
 from funcanon.decompose.segment import TASK_VERBS
@@ -20,7 +21,7 @@ from funcanon.policy.chunking import ChunkFollower
 from funcanon.policy.dataset import gripper_cloud, verb_embedding
 from funcanon.policy.model import FuncDiffuser, Observation
 from funcanon.policy.perception import perceive
-from funcanon.robot.control import StepObserver, chunk_targets, close_on_arrival
+from funcanon.robot.control import EMPTY_GRIP_M, StepObserver, back_off_path, chunk_targets, close_on_arrival
 from funcanon.robot.filtering import DEFAULT_WINDOW, PoseFilter
 from funcanon.schemas import GRIPPER, RELEASE_AFTER, AVOStep
 from funcanon.sim.camera import Camera, Recorder
@@ -47,6 +48,7 @@ class ExecutionResult:
     seconds: float
     instances: dict[str, tuple[str, int]]
     steps: list[dict[str, object]] = field(default_factory=list)
+    regrasps: int = 0  # grasps run again after closing on nothing
 
 
 class Trackers:
@@ -111,18 +113,31 @@ class PolicyRunner:
         return out
 
 
+def back_off(world: World, begin: np.ndarray, observer: StepObserver) -> None:
+    """After a grasp that closed on nothing: open, follow `back_off_path` to `begin` (the TCP pose its step began
+    at), then observe afresh so that the history holds no stale poses."""
+    world.command_gripper(False)
+    world.step(60)
+    for waypoint in back_off_path(matrix(*world.ee_pose()), begin):
+        world.move_to(waypoint[:3, 3], Rotation.from_matrix(waypoint[:3, :3]).as_quat())
+    for _ in range(len(observer.poses())):
+        observer()
+
+
 def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed: int = 0, split: str = "test",
                        tracker: str = "ground_truth", noise_m: float = 0.0, noise_deg: float = 0.0,
                        variant: str = "functional", record: str | Path | None = None,
                        replace: dict[str, ProceduralObject] | None = None, step_limit_s: float = 15.0,
                        monolithic: bool = False, categories: Mapping[str, str] | None = None,
-                       scene: Scene | None = None, filter_window: int = DEFAULT_WINDOW) -> ExecutionResult:
+                       scene: Scene | None = None, filter_window: int = DEFAULT_WINDOW,
+                       grasp_attempts: int = 1) -> ExecutionResult:
     """One episode of `task` driven by the policy in closed loop. `categories` (role -> category) names the
     scene's categories as the sim service does (tasks.sample_scene); `scene` is used instead of a draw, placed
     as a data set's replay places it for `seed` (`funcanon.datagen.target_scene`: a training episode's own
     scene); `replace` puts a user's objects in place of the scene's (by role); `variant` picks the frames the
     policy was trained in; `monolithic` runs the task as one step (for a policy trained on `funcanon datagen
-    --monolithic`); `filter_window` is how many readings each tracked pose is the mean of (1: none)."""
+    --monolithic`); `filter_window` is how many readings each tracked pose is the mean of (1: none); `grasp_attempts`
+    is how often a grasp may run whose fingers closed on nothing (`back_off` between), within the step's limit."""
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     if scene is None:
@@ -146,7 +161,7 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
         trackers = Trackers(world, list(by_name), tracker, noise_m, noise_deg, seed,
                             {n: o.mesh for n, o in by_name.items()}, filter_window)
         grasp: np.ndarray | None = None
-        held_ever = False
+        held_ever, regrasps = False, 0
         for step in steps:
             actor = None if step.actor == GRIPPER else by_name[step.actor]
             obj = by_name[step.object]
@@ -157,29 +172,41 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
             observer = StepObserver(tracked(world, trackers, obj.category, None if actor is None else actor.category),
                                     o_perc.frame.matrix, None if a_perc is None else a_perc.frame.matrix,
                                     cfg.obs_horizon, free_yaw(cfg.symmetric_yaw, o_perc.frame.symmetric))
-            start, chunks = world.steps, 0
-            follower = ChunkFollower(cfg.n_action_steps)
-            while not follower.done and (world.steps - start) * world.time_step < step_limit_s:
-                chunk = follower.next(runner.chunk(observer.poses(), a_cloud, o_perc.cloud, step.action))
-                chunks += 1
-                targets = chunk_targets(observer.object_world, chunk[:, :9],
-                                        None if a_perc is None else a_perc.frame.matrix, grasp)
-                # the whole part of the chunk, then the step ends if its last pose is past 0.9 of the step: the
-                # progress channel runs ahead of the poses, so ending at the first pose past 0.9 stops short
-                follow(world, targets, close_on_arrival(chunk[:, 9] > 0.5, world.gripper_closed), on_frame=observer)
-                held_ever = held_ever or world.held() is not None
+            start, chunks, leaps, attempts = world.steps, 0, 0, 0
+            begin = matrix(*world.ee_pose())
+            while True:  # a grasp whose fingers close on nothing backs off and runs again (`grasp_attempts`)
+                attempts += 1
+                follower = ChunkFollower(cfg.n_action_steps)
+                while not follower.done and (world.steps - start) * world.time_step < step_limit_s:
+                    chunk = follower.next(runner.chunk(observer.poses(), a_cloud, o_perc.cloud, step.action))
+                    chunks += 1
+                    targets = chunk_targets(observer.object_world, chunk[:, :9],
+                                            None if a_perc is None else a_perc.frame.matrix, grasp)
+                    # the whole part of the chunk, then the step ends if its last pose is past 0.9 of the step:
+                    # the progress channel runs ahead of the poses, so ending at the first pose past 0.9 stops short
+                    follow(world, targets, close_on_arrival(chunk[:, 9] > 0.5, world.gripper_closed),
+                           on_frame=observer)
+                    held_ever = held_ever or world.held() is not None
+                leaps += follower.leaps
+                if step.action != "grasp":
+                    break
+                world.command_gripper(True)  # a grasp ends closed, as a place ends open
+                world.step(90)
+                if not follower.done or attempts >= grasp_attempts or world.gripper_opening() > EMPTY_GRIP_M:
+                    break
+                back_off(world, begin, observer)
+                regrasps += 1
             done = follower.done
             entry: dict[str, object] = {"step": step.step, "action": step.action, "actor": step.actor,
-                                        "object": step.object, "chunks": chunks, "leaps": follower.leaps,
+                                        "object": step.object, "chunks": chunks, "leaps": leaps,
+                                        "attempts": attempts,
                                         "seconds": round((world.steps - start) * world.time_step, 2),
                                         # where the step ended: the actor's frame in the object's (m), as last
                                         # observed (a grasp that missed says by how much)
                                         "ended_at": np.round(observer.poses()[-1, :3], 4).tolist()}
             if not done:
                 failure = f"step {step.step} ({step.action}) ran past its {step_limit_s:.0f} s limit"
-            if step.action == "grasp":  # a grasp ends closed, as a place ends open
-                world.command_gripper(True)
-                world.step(90)
+            if step.action == "grasp":
                 if world.held() != obj.category:
                     failure = failure or f"step {step.step}: the grasp of the {obj.category} did not hold"
                 grasp = grasp_transform(world, obj.category) if world.held() == obj.category else None
@@ -201,5 +228,5 @@ def run_policy_episode(model: FuncDiffuser, task: str, level: str = "pose", seed
         subtasks = [held_ever, *subtasks]
     subtasks += [False] * (2 - len(subtasks))
     return ExecutionResult(task, level, seed, bool(all(subtasks) and failure is None), subtasks[:2], failure,
-                           round(time.perf_counter() - t0, 2), instances, log)
+                           round(time.perf_counter() - t0, 2), instances, log, regrasps)
 

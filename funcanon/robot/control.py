@@ -99,6 +99,20 @@ def close_on_arrival(closed: np.ndarray, gripper_closed: bool) -> np.ndarray:
     return np.r_[np.zeros(len(closed) - 1, dtype=bool), True]
 
 
+EMPTY_GRIP_M = 0.002  # fingers closer than this once closed hold nothing (what a robot's gripper width says)
+LIFT_M = 0.08  # how far a grasp that closed on nothing lifts before it returns to where its step began
+
+
+def back_off_path(hand: np.ndarray, begin: np.ndarray, lift_m: float = LIFT_M) -> np.ndarray:
+    """(3, 4, 4) TCP waypoints out of a grasp that closed on nothing, back to the pose its step began at (a state
+    the policy has seen, where a grasp starts): straight up by `lift_m`, across at that height (or the begin pose's,
+    where higher) with the begin pose's orientation, and down to it."""
+    up, over = hand.copy(), begin.copy()
+    up[2, 3] += lift_m
+    over[2, 3] = max(begin[2, 3], up[2, 3])
+    return np.stack([up, over, begin])
+
+
 @dataclass(frozen=True)
 class Command:
     position: np.ndarray

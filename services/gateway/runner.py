@@ -26,6 +26,7 @@ from funcanon.robot.control import (
     ControlLoop,
     StepObserver,
     StreamClosed,
+    back_off_path,
     chunk_start,
     chunk_targets,
     close_on_arrival,
@@ -52,6 +53,11 @@ SETTLE_STILL = 6  # observations 20 ms apart within 1 mm of each other: the hand
 
 class TaskFailed(RuntimeError):
     """A step could not go on; the message is the task's failure reason."""
+
+
+class GraspMissed(TaskFailed):
+    """A grasp that did not hold (the driver's word: the sim's physics, a real gripper's fingers that met): the
+    step may back off and run again (`grasp_attempts`)."""
 
 
 @dataclass
@@ -144,7 +150,7 @@ class Runner:
             for step in plan:
                 self.task.step = step["step"]
                 self.task.event("step", **step)
-                grasp = self._step(step, driver, scene, grasp)
+                grasp = self._attempt(step, driver, scene, grasp)
             self._hold_gripper(self.loop.last_command_closed(), 1.0)  # let the liquid or the object settle
             self.task.subtask_success, why = driver.success()
             ok = bool(self.task.subtask_success and self.task.subtask_success[-1])
@@ -301,9 +307,38 @@ class Runner:
         return StepObserver(bodies, o_frame, a_frame, self.info.obs_horizon,
                             free_yaw(self.info.symmetric_yaw, o_symmetric))
 
+    def _attempt(self, step: dict[str, Any], driver: SimDriver | FrankaTaskDriver, scene: dict[str, SceneItem],
+                 grasp: np.ndarray | None) -> np.ndarray | None:
+        """One plan step (`_step`); a grasp that closed on nothing backs off to where the step began and runs again,
+        at most `grasp_attempts` times in all, within the step's one time limit."""
+        begin, started, attempt = driver.observe().ee, driver.clock(), 1
+        while True:
+            try:
+                return self._step(step, driver, scene, grasp, started)
+            except GraspMissed as e:
+                if attempt >= self.s.grasp_attempts:
+                    raise
+                self.task.event("regrasp", step=step["step"], attempt=attempt, reason=str(e))
+                self._back_off(begin)
+                attempt += 1
+
+    def _back_off(self, begin: np.ndarray) -> None:
+        """Open, and take the hand along `back_off_path` to `begin` at `back_off_speed`, through the safety layer."""
+        assert self.loop is not None
+        self._hold_gripper(False, 0.3)
+        last, commands = self.loop.last_sent(), []
+        for waypoint in back_off_path(last, begin):
+            span = float(np.linalg.norm(waypoint[:3, 3] - last[:3, 3])) / self.s.back_off_speed
+            commands += interpolate(last, waypoint[None], [False], max(1, int(np.ceil(span * self.s.rate_hz))))
+            last = waypoint
+        self.loop.push(commands)
+        self._wait_idle()
+        self.loop.end_stream()
+
     def _step(self, step: dict[str, Any], driver: SimDriver | FrankaTaskDriver, scene: dict[str, SceneItem],
-              grasp: np.ndarray | None) -> np.ndarray | None:
-        """One plan step closed loop; returns the grasp transform (measured when a grasp closes)."""
+              grasp: np.ndarray | None, started: float | None = None) -> np.ndarray | None:
+        """One plan step closed loop; returns the grasp transform (measured when a grasp closes). `started`: when
+        the step's time limit began (the robot's clock; now, unless an earlier attempt of it ran)."""
         assert self.loop is not None
         verb, actor_name, obj_name = step["action"], step["actor"], step["object"]
         if obj_name not in scene or (actor_name != GRIPPER and actor_name not in scene):
@@ -334,7 +369,8 @@ class Runner:
         stream = self.policy.StreamActions(outgoing(), timeout=10 * self.s.step_limit_s + 30)
         threading.Thread(target=read, args=(stream,), daemon=True).start()
         observe = self._observer(driver, obj_name, o_frame, o_symmetric, None if actor is None else actor_name, a_frame)
-        t0, k, started = time.monotonic(), 0, driver.clock()
+        t0, k = time.monotonic(), 0
+        started = driver.clock() if started is None else started
         hand_from = driver.observe().ee[:3, 3]
         follower = ChunkFollower(self.info.n_action_steps)
         latencies: list[float] = []
@@ -401,7 +437,7 @@ class Runner:
             self._hold_gripper(True, 0.4)
             state = driver.observe_grasp(obj_name)
             if state.held != obj_name:
-                raise TaskFailed(f"step {step['step']}: the grasp of the {obj.category} did not hold")
+                raise GraspMissed(f"step {step['step']}: the grasp of the {obj.category} did not hold")
             return np.asarray(np.linalg.inv(state.objects[obj_name]) @ state.ee)
         if verb in RELEASE_AFTER:
             self._hold_gripper(False, 0.3)

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from typing import Literal
 
+from pydantic import PositiveFloat, PositiveInt
+
 from services.common.settings import ServiceSettings
 
 
@@ -29,6 +31,8 @@ class GatewaySettings(ServiceSettings):
     # time since the observation, plus this, are skipped): seed 5 x 10 on one slow spell, 0.0 s 1 of 10 into the
     # cup, 0.1 s 5, 0.2 s 4 (the skip by the wall's time before, which ran 0.1-0.2 s ahead there, 7 and 4);
     # bench/results/gateway_ahead
+    grasp_attempts: PositiveInt = 1  # how often a grasp may run whose gripper closed on nothing (1: never again)
+    back_off_speed: PositiveFloat = 0.3  # m/s, the hand's way back to where such a grasp began
     max_tasks: int = 1  # tasks running at once (one robot)
     loop_priority: int = 10  # SCHED_FIFO priority of the control loop's thread (needs CAP_SYS_NICE); 0: normal
     gil_switch_ms: float = 0.5  # how long another thread may hold the GIL before the control loop's turn (Python: 5)

@@ -308,3 +308,43 @@ def test_a_step_s_first_chunk_is_timed_from_the_robot_holding_still_not_from_its
             r.loop.stop()
     moved = [p[1] - y0 for p in driver.sent if abs(p[1] - y0) > 1e-9]
     assert moved and moved[0] == pytest.approx(first_step_m, abs=1e-6)
+
+
+class ClosesAtOnce(StandIn):
+    """A policy stream whose chunks hold the hand where it is, the gripper closed and the step done: a grasp that
+    closes on nothing, wherever the hand is."""
+
+    def chunks(self, requests: Iterator[policy_pb2.PolicyObservation]) -> Iterator[policy_pb2.ActionChunk]:
+        for r in requests:
+            here = np.asarray(r.relative_pose).reshape(-1, 9)[-1]
+            yield policy_pb2.ActionChunk(horizon=16, poses=np.tile(here, 16).tolist(), gripper=[1.0] * 16,
+                                         progress=[1.0] * 16)
+
+
+@pytest.mark.parametrize("attempts", [1, 2])
+def test_a_grasp_that_closed_on_nothing_backs_off_to_where_it_began_and_runs_again(attempts: int) -> None:
+    """With `grasp_attempts` 2 the missed grasp opens, lifts `LIFT_M`, comes back to where the step began and runs
+    once more (a second stream), then fails with the reason; with 1 it fails at once and the hand never lifts."""
+    from funcanon.robot.control import LIFT_M
+
+    driver = Recording()
+    start = driver.p.copy()
+    with runner(Task("pick up the cup", "sim", {}), settle_s=0.1, grasp_attempts=attempts) as r:
+        r.info = policy_pb2.PolicyInfo(obs_horizon=2, horizon=16, n_action_steps=8, symmetric_yaw="world")
+        r.policy = ClosesAtOnce()  # type: ignore[assignment]
+        r._frame = lambda obj, verb, role: (np.eye(4), False)  # type: ignore[method-assign]
+        r.loop = ControlLoop(driver, SafetyLayer(), 100.0, 1000.0).start()
+        try:
+            with pytest.raises(TaskFailed, match="the grasp of the cup did not hold"):
+                r._attempt({"step": 1, "action": "grasp", "actor": "robot gripper", "object": "cup"}, driver,
+                           {"cup": SceneItem("cup", "cup", KEY)}, None)  # type: ignore[arg-type]
+        finally:
+            r.loop.stop()
+    kinds = [e["event"] for e in r.task.events]
+    assert kinds.count("step_done") == attempts and kinds.count("regrasp") == attempts - 1
+    highest = max(p[2] for p in driver.sent) - start[2]
+    if attempts == 1:
+        assert highest < 1e-6
+    else:
+        assert highest == pytest.approx(LIFT_M, abs=5e-3)
+        assert np.allclose(driver.p, start, atol=1e-3)  # the second attempt ran from where the first began
