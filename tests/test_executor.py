@@ -15,8 +15,9 @@ from funcanon.policy.config import DEFAULT_CKPT, PolicyConfig
 from funcanon.policy.executor import back_off, run_policy_episode
 from funcanon.policy.model import Observation
 from funcanon.policy.train import frozen_policy
-from funcanon.robot.control import EMPTY_GRIP_M, from_rot6d
-from funcanon.sim.tasks import sample_scene
+from funcanon.robot.control import EMPTY_GRIP_M, StepObserver, from_rot6d
+from funcanon.sim.tasks import build_world, sample_scene
+from funcanon.transfer import matrix
 
 CLI = str(Path(sys.executable).with_name("funcanon"))
 
@@ -79,14 +80,11 @@ def test_a_grasp_that_closes_on_nothing_backs_off_and_runs_again() -> None:
     twice = run_policy_episode(policy, "put_in", "pose", seed=0, grasp_attempts=2)  # type: ignore[arg-type]
     assert [s["attempts"] for s in once.steps] == [1] and "did not hold" in str(once.failure)
     assert [s["attempts"] for s in twice.steps] == [2] and "did not hold" in str(twice.failure)
+    assert (once.regrasps, twice.regrasps) == (0, 1)
     assert twice.steps[0]["seconds"] > once.steps[0]["seconds"]  # type: ignore[operator]
 
 
 def test_back_off_opens_and_returns_to_where_the_step_began() -> None:
-    from funcanon.robot.control import StepObserver
-    from funcanon.sim.tasks import build_world
-    from funcanon.transfer import matrix
-
     scene = sample_scene("put_in", "pose", "test", np.random.default_rng(0))
     with build_world(scene, 0, np.random.default_rng(0)) as world:
         begin = matrix(*world.ee_pose())
