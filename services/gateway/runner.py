@@ -309,8 +309,8 @@ class Runner:
 
     def _attempt(self, step: dict[str, Any], driver: SimDriver | FrankaTaskDriver, scene: dict[str, SceneItem],
                  grasp: np.ndarray | None) -> np.ndarray | None:
-        """One plan step (`_step`); a grasp that closed on nothing backs off to where the step began and runs again,
-        at most `grasp_attempts` times in all, within the step's one time limit."""
+        """One plan step (`_step`); a grasp that did not hold (`GraspMissed`) backs off to where the step began and
+        runs again, at most `grasp_attempts` times in all, within the step's one time limit."""
         begin, started, attempt = driver.observe().ee, driver.clock(), 1
         while True:
             try:
