@@ -88,7 +88,7 @@ def test_back_off_opens_and_returns_to_where_the_step_began() -> None:
     scene = sample_scene("put_in", "pose", "test", np.random.default_rng(0))
     with build_world(scene, 0, np.random.default_rng(0)) as world:
         begin = matrix(*world.ee_pose())
-        can = next(o.category for r, o in scene.objects.items() if r == "object")
+        can = scene.objects["object"].category
         observer = StepObserver(lambda: (matrix(*world.pose(can)), matrix(*world.ee_pose())), np.eye(4), None, 2)
         world.move_to(begin[:3, 3] + [0.05, 0.0, -0.1])
         world.command_gripper(True)
