@@ -311,7 +311,7 @@ class Runner:
                  grasp: np.ndarray | None) -> np.ndarray | None:
         """One plan step (`_step`); a grasp that did not hold (`GraspMissed`) backs off to where the step began and
         runs again, at most `grasp_attempts` times in all, within the step's one time limit."""
-        begin, started, attempt = driver.observe().ee, driver.clock(), 1
+        begin, started, attempt = matrix(*driver.pose()), driver.clock(), 1  # the hand alone: no camera's tracking
         while True:
             try:
                 return self._step(step, driver, scene, grasp, started)
