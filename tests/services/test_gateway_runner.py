@@ -203,19 +203,28 @@ class Unending(StandIn):
                                          progress=[0.0] * 16)
 
 
+GRASP_CUP = {"step": 1, "action": "grasp", "actor": "robot gripper", "object": "cup"}
+
+
+def wire(r: Runner, policy: StandIn, driver: Any, watchdog_ms: float = 1000.0, limits: Limits | None = None) -> None:
+    """What a step needs of the runner without the services: a served checkpoint's Info, the policy's stand-in, a
+    functional frame at each body's origin, and a control loop on `driver`, started."""
+    r.info = policy_pb2.PolicyInfo(obs_horizon=2, horizon=16, n_action_steps=8, symmetric_yaw="world")
+    r.policy = policy  # type: ignore[assignment]
+    r._frame = lambda obj, verb, role: (np.eye(4), False)  # type: ignore[method-assign]
+    r.loop = ControlLoop(driver, SafetyLayer(limits), 100.0, watchdog_ms).start()
+
+
 def test_a_step_s_time_limit_runs_on_the_robot_s_clock_not_the_wall_s() -> None:
     """A sim slower than real time gets its whole limit of sim time: the step fails no sooner than 4 times the
     limit of wall time at a quarter of the pace, and says which limit it ran past."""
     driver = SlowSim()
     with runner(Task("pick up the cup", "sim", {}), step_limit_s=0.5) as r:
-        r.info = policy_pb2.PolicyInfo(obs_horizon=2, horizon=16, n_action_steps=8, symmetric_yaw="world")
-        r.policy = Unending()  # type: ignore[assignment]
-        r._frame = lambda obj, verb, role: (np.eye(4), False)  # type: ignore[method-assign]
-        r.loop = ControlLoop(driver, SafetyLayer(), 100.0, 1000.0).start()
+        wire(r, Unending(), driver)
         t0 = time.monotonic()
         try:
             with pytest.raises(TaskFailed, match=r"step 1 \(grasp\) ran past its 0.5 s limit"):
-                r._step({"step": 1, "action": "grasp", "actor": "robot gripper", "object": "cup"}, driver,
+                r._step(GRASP_CUP, driver,
                         {"cup": SceneItem("cup", "cup", KEY)}, None)  # type: ignore[arg-type]
         finally:
             r.loop.stop()
@@ -246,14 +255,11 @@ def test_a_chunk_later_than_the_lead_and_the_watchdog_is_bridged_by_the_rest_of_
     stream); the step ends on its progress, the hand moved on, and nothing past the last part was carried out."""
     driver = SlowSim()
     with runner(Task("pick up the cup", "sim", {}), lead_s=0.1, watchdog_ms=100.0, settle_s=0.1) as r:
-        r.info = policy_pb2.PolicyInfo(obs_horizon=2, horizon=16, n_action_steps=8, symmetric_yaw="world")
-        r.policy = Late(0.5)  # type: ignore[assignment]
-        r._frame = lambda obj, verb, role: (np.eye(4), False)  # type: ignore[method-assign]
-        r.loop = ControlLoop(driver, SafetyLayer(), 100.0, 100.0).start()
+        wire(r, Late(0.5), driver, watchdog_ms=100.0)
         y0 = driver.p[1]
         try:
             with pytest.raises(TaskFailed, match="the grasp of the cup did not hold"):  # the step ran to its end
-                r._step({"step": 1, "action": "grasp", "actor": "robot gripper", "object": "cup"}, driver,
+                r._step(GRASP_CUP, driver,
                         {"cup": SceneItem("cup", "cup", KEY)}, None)  # type: ignore[arg-type]
         finally:
             r.loop.stop()
@@ -294,15 +300,12 @@ def test_a_step_s_first_chunk_is_timed_from_the_robot_holding_still_not_from_its
     wall's time it jumped 4 poses on."""
     driver = Recording()
     with runner(Task("pick up the cup", "sim", {}), chunk_ahead_s=ahead_s, settle_s=0.1) as r:
-        r.info = policy_pb2.PolicyInfo(obs_horizon=2, horizon=16, n_action_steps=8, symmetric_yaw="world")
-        r.policy = SlowFirst(0.4)  # type: ignore[assignment]
-        r._frame = lambda obj, verb, role: (np.eye(4), False)  # type: ignore[method-assign]
         free = Limits(max_acceleration=1e3, max_rotational_acceleration=1e3)  # the first command as it was sent
-        r.loop = ControlLoop(driver, SafetyLayer(free), 100.0, 1000.0).start()
+        wire(r, SlowFirst(0.4), driver, limits=free)
         y0 = driver.p[1]
         try:
             with pytest.raises(TaskFailed, match="did not hold"):
-                r._step({"step": 1, "action": "grasp", "actor": "robot gripper", "object": "cup"}, driver,
+                r._step(GRASP_CUP, driver,
                         {"cup": SceneItem("cup", "cup", KEY)}, None)  # type: ignore[arg-type]
         finally:
             r.loop.stop()
@@ -330,13 +333,10 @@ def test_a_grasp_that_closed_on_nothing_backs_off_to_where_it_began_and_runs_aga
     driver = Recording()
     start = driver.p.copy()
     with runner(Task("pick up the cup", "sim", {}), settle_s=0.1, grasp_attempts=attempts) as r:
-        r.info = policy_pb2.PolicyInfo(obs_horizon=2, horizon=16, n_action_steps=8, symmetric_yaw="world")
-        r.policy = ClosesAtOnce()  # type: ignore[assignment]
-        r._frame = lambda obj, verb, role: (np.eye(4), False)  # type: ignore[method-assign]
-        r.loop = ControlLoop(driver, SafetyLayer(), 100.0, 1000.0).start()
+        wire(r, ClosesAtOnce(), driver)
         try:
             with pytest.raises(TaskFailed, match="the grasp of the cup did not hold"):
-                r._attempt({"step": 1, "action": "grasp", "actor": "robot gripper", "object": "cup"}, driver,
+                r._attempt(GRASP_CUP, driver,
                            {"cup": SceneItem("cup", "cup", KEY)}, None)  # type: ignore[arg-type]
         finally:
             r.loop.stop()
