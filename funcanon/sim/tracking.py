@@ -4,7 +4,8 @@
 `GroundTruthTracker` reads the sim's true pose and adds the failure modes of the paper's analysis: Gaussian
 position and rotation noise, and dropped frames (the last pose is returned again, and `dropped` says so).
 `DepthTracker` registers the object's mesh to the points of a depth image: FPFH features and RANSAC for the
-first pose (inside the segmentation mask), then ICP seeded with the previous pose (or a guess) near where it was,
+first pose (inside the segmentation mask; also tried upright at every 30 degrees of heading, and the pose that
+explains most of the points seen taken), then ICP seeded with the previous pose (or a guess) near where it was,
 less the table top and any pixels it is told to ignore (the robot's own); a poor fit is not believed.
 """
 
@@ -120,6 +121,8 @@ class DepthTracker:
         self.radius = float(np.linalg.norm(mesh.extents) / 2)
         self.centre = np.asarray(mesh.bounds.mean(axis=0), dtype=float)
         self.tie = 0.03  # fitness within this of the best: as good a fit (then the upright pose is taken)
+        self.yaw_step = np.radians(30)  # the headings the first pose is also looked for at, upright
+        self.explained_tie = 0.01  # share of the points seen explained within this of the best: as good
         self.floor_z = floor_z  # the table top (world z), whose points tracking leaves out: a lifted object's fit
         # otherwise stays on the table where it stood
         self.min_fitness = 0.2  # share of model points matched below which a tracking fit is not believed
@@ -158,7 +161,8 @@ class DepthTracker:
         return pose @ flip
 
     def register(self, K: np.ndarray, rgb: np.ndarray | None, depth: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """The first pose: global registration (FPFH + RANSAC) of the mesh to the masked points, then ICP."""
+        """The first pose: ICP of the mesh to the masked points from global registration's pose (FPFH + RANSAC), from
+        it upside down, and from the mesh upright at every `yaw_step`; the pose that explains the points best."""
         o3d, reg = self.o3d, self.o3d.pipelines.registration
         self.K = np.asarray(K, dtype=float)
         points = backproject(self.K, depth, self.cam_to_world, mask.astype(bool))
@@ -177,13 +181,36 @@ class DepthTracker:
             if best is None or result.fitness > best.fitness:
                 best = result
         assert best is not None
-        # an object on a table stands upright unless the points say otherwise: a top-bottom symmetric shape (a can)
-        # fits as well upside down, and RANSAC may pick either
-        candidates = [self._icp_scored(scene, init) for init in
-                      (np.asarray(best.transformation), self._flipped(np.asarray(best.transformation)))]
-        top = max(f for _, f in candidates)
-        self.last = max((pose for pose, f in candidates if f >= top - self.tie), key=lambda pose: pose[2, 2])
+        # RANSAC's pose, the same upside down (a top-bottom symmetric shape, a can, fits as well either way), and
+        # the mesh standing upright over the points at every `yaw_step` of heading (an object stands on a table,
+        # and from one view RANSAC often takes a handle's or a spout's side for the other)
+        found = np.asarray(best.transformation)
+        inits = [found, self._flipped(found), *self._upright(points)]
+        candidates = [(pose, self._explained(scene, pose), f)
+                      for pose, f in (self._icp_scored(scene, init) for init in inits)]
+        # the poses that explain most of the points seen (a pose that leaves a handle's points unexplained is the
+        # wrong one; hidden parts of the mesh do not count against it), of those the best fits, and of those the
+        # most upright
+        top = max(c for _, c, _ in candidates)
+        good = [(pose, f) for pose, c, f in candidates if c >= top - self.explained_tie]
+        fit = max(f for _, f in good)
+        self.last = max((pose for pose, f in good if f >= fit - self.tie), key=lambda pose: pose[2, 2])
         return self.last.copy()
+
+    def _upright(self, points: np.ndarray) -> list[np.ndarray]:
+        """The mesh upright, its centre over the points' centroid and at their height, at every `yaw_step`."""
+        out = []
+        for yaw in np.arange(0.0, 2 * np.pi, self.yaw_step):
+            pose = np.eye(4)
+            pose[:3, :3] = Rotation.from_euler("z", yaw).as_matrix()
+            pose[:3, 3] = points.mean(axis=0) - pose[:3, :3] @ self.centre
+            out.append(pose)
+        return out
+
+    def _explained(self, scene: Any, pose: np.ndarray) -> float:
+        """The share of the scene's points within ICP's fine distance of the mesh at `pose`."""
+        reg = self.o3d.pipelines.registration
+        return float(reg.evaluate_registration(scene, self.model, 1.5 * self.voxel, np.linalg.inv(pose)).fitness)
 
     def start(self, K: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """Tracking from a known first pose instead of a global registration: one measured by hand, a fiducial's or
