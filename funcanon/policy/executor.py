@@ -51,6 +51,11 @@ class ExecutionResult:
     regrasps: int = 0  # grasps run again after closing on nothing
 
 
+def scene_camera() -> Camera:
+    """The fixed camera the depth tracker sees the table by: in front of the robot, to its right, looking down."""
+    return Camera(eye=(0.55, -0.55, 0.65), target=(0.02, 0.0, 0.05))
+
+
 class Trackers:
     """One tracker per object: ground truth (with noise) or depth images from a fixed camera; each reading passes
     through the object's `PoseFilter` (the mean of its last `window` readings, in the hand's frame while held)."""
@@ -60,7 +65,7 @@ class Trackers:
         if kind not in TRACKERS:
             raise ValueError(f"unknown tracker '{kind}': choose ground_truth or depth")
         self.world, self.kind = world, kind
-        self.camera = Camera(eye=(0.55, -0.55, 0.65), target=(0.02, 0.0, 0.05))
+        self.camera = scene_camera()
         self.trackers: dict[str, PoseTracker] = {}
         self.filters = {name: PoseFilter(window) for name in names}
         for k, name in enumerate(names):

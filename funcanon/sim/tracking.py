@@ -108,7 +108,7 @@ class DepthTracker:
     """Pose of a known mesh from depth images of a calibrated camera (`cam_to_world`, OpenCV convention)."""
 
     def __init__(self, mesh: trimesh.Trimesh, cam_to_world: np.ndarray, voxel: float = 0.004, seed: int = 0,
-                 floor_z: float | None = None) -> None:
+                 floor_z: float | None = None, yaw_step_deg: float | None = 30.0) -> None:
         import open3d as o3d
 
         self.o3d = o3d
@@ -121,7 +121,8 @@ class DepthTracker:
         self.radius = float(np.linalg.norm(mesh.extents) / 2)
         self.centre = np.asarray(mesh.bounds.mean(axis=0), dtype=float)
         self.tie = 0.03  # fitness within this of the best: as good a fit (then the upright pose is taken)
-        self.yaw_step = np.radians(30)  # the headings the first pose is also looked for at, upright
+        # the headings the first pose is also looked for at, upright (None: global registration's pose alone)
+        self.yaw_step = None if yaw_step_deg is None else float(np.radians(yaw_step_deg))
         self.explained_tie = 0.01  # share of the points seen explained within this of the best: as good
         self.floor_z = floor_z  # the table top (world z), whose points tracking leaves out: a lifted object's fit
         # otherwise stays on the table where it stood
@@ -199,7 +200,9 @@ class DepthTracker:
 
     def _upright(self, points: np.ndarray) -> list[np.ndarray]:
         """The mesh upright, its centre over the points' centroid and at their height, at every `yaw_step`."""
-        out = []
+        out: list[np.ndarray] = []
+        if self.yaw_step is None:
+            return out
         for yaw in np.arange(0.0, 2 * np.pi, self.yaw_step):
             pose = np.eye(4)
             pose[:3, :3] = Rotation.from_euler("z", yaw).as_matrix()

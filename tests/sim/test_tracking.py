@@ -109,6 +109,7 @@ def test_a_watering_can_registers_with_its_handle_where_it_is(yaw_deg: int) -> N
     """Seen from the executor's camera, RANSAC alone took the watering can's handle and spout for each other's side
     at all eight of these headings (the grasp frame 6-26 cm off); the mesh also tried upright at every 30 degrees,
     and the pose that explains the points seen taken, puts the handle's grasp frame within 1 cm at these seven."""
+    from funcanon.policy.executor import scene_camera
     from funcanon.policy.perception import perceive
 
     obj = make_object("watering can", 0)
@@ -116,7 +117,7 @@ def test_a_watering_can_registers_with_its_handle_where_it_is(yaw_deg: int) -> N
     with World(seed=0) as w:
         w.add_object("watering can", obj, (0.05, 0.05), yaw=float(np.radians(yaw_deg)))
         w.step(60)
-        cam = Camera(eye=(0.55, -0.55, 0.65), target=(0.02, 0.0, 0.05))
+        cam = scene_camera()
         rgb, depth, seg = cam.rgbd(w)
         pose = DepthTracker(obj.mesh, cam.pose, floor_z=0.0).register(cam.K, rgb, depth,
                                                                       seg == w.bodies["watering can"].uid)
