@@ -52,7 +52,8 @@ class ExecutionResult:
 
 
 def scene_camera() -> Camera:
-    """The fixed camera the depth tracker sees the table by: in front of the robot, to its right, looking down."""
+    """The fixed camera the depth tracker sees the table by: across the table from the robot, on its right, looking
+    down at the workspace."""
     return Camera(eye=(0.55, -0.55, 0.65), target=(0.02, 0.0, 0.05))
 
 
