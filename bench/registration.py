@@ -14,6 +14,7 @@ import argparse
 import json
 import sys
 import time
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -34,10 +35,15 @@ WAYS = {"upright headings (default)": 30.0, "global registration alone": None}
 HELD_M = 0.01  # a grasp frame further off than this: the fingers close beside the handle
 
 
+@cache
+def grasp_frame(category: str) -> np.ndarray:
+    """Instance 0's grasp frame in its mesh (the aligner's, once per category)."""
+    return perceive(make_object(category, 0).mesh, category, "grasp", "passive", "functional", 256).frame.matrix
+
+
 def register(category: str, yaw: float, yaw_step_deg: float | None) -> dict[str, float]:
     """One registration of instance 0 of `category` at heading `yaw` (rad), seen as the executor sees it."""
-    obj = make_object(category, 0)
-    grasp = perceive(obj.mesh, category, "grasp", "passive", "functional", 256).frame.matrix
+    obj, grasp = make_object(category, 0), grasp_frame(category)
     with World(seed=0) as w:
         w.add_object(category, obj, (0.05, 0.05), yaw=yaw)
         w.step(60)

@@ -109,21 +109,11 @@ def test_a_watering_can_registers_with_its_handle_where_it_is(yaw_deg: int) -> N
     """Seen from the executor's camera, RANSAC alone took the watering can's handle and spout for each other's side
     at all eight of these headings (the grasp frame 6-26 cm off); the mesh also tried upright at every 30 degrees,
     and the pose that explains the points seen taken, puts the handle's grasp frame within 1 cm at these seven."""
-    from funcanon.policy.executor import scene_camera
-    from funcanon.policy.perception import perceive
+    from bench.registration import register
 
-    obj = make_object("watering can", 0)
-    grasp = perceive(obj.mesh, "watering can", "grasp", "passive", "functional", 256).frame.matrix
-    with World(seed=0) as w:
-        w.add_object("watering can", obj, (0.05, 0.05), yaw=float(np.radians(yaw_deg)))
-        w.step(60)
-        cam = scene_camera()
-        rgb, depth, seg = cam.rgbd(w)
-        pose = DepthTracker(obj.mesh, cam.pose, floor_z=0.0).register(cam.K, rgb, depth,
-                                                                      seg == w.bodies["watering can"].uid)
-        truth = true_pose(w, "watering can")
-    assert np.linalg.norm((pose @ grasp)[:3, 3] - (truth @ grasp)[:3, 3]) < 0.01
-    assert pose_error(pose, truth)[1] < 3.0
+    r = register("watering can", float(np.radians(yaw_deg)), 30.0)
+    assert r["frame_mm"] < 10.0
+    assert r["deg"] < 3.0
 
 
 def test_pose_error_with_symmetry() -> None:
