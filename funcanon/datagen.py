@@ -11,7 +11,9 @@ Layout of an output directory (documented in the README):
   commands then, in a data set made with `push_mm`; absent before), and `step<k>/meta` (JSON: verb, actor,
   object, their categories and mesh SHA-256);
 - `meshes/<sha256>.npz`: `points` (N, 3, the object's body frame), and per (verb, role) used, `frame/<verb>/<role>`
-  (4 x 4, in the body frame) and `mask/<verb>/<role>` (N,: the functional points).
+  (4 x 4, in the body frame) and `mask/<verb>/<role>` (N,: the functional points);
+- `base/<task>-<n>.npz`: the experts' base demonstrations (`Demonstration`), and `demos/<task>-<level>-<job>.npz`
+  the validated replays (an entry's `demo`): what `derive` stores again for the other policy input.
 A job whose file is missing, unreadable or not the one indexed is redone; a finished job is not.
 """
 
@@ -20,9 +22,10 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cache
 from multiprocessing import get_context
 from pathlib import Path
@@ -416,7 +419,7 @@ def target_scene(settings: Settings, job: Job) -> tuple[Scene, int]:
 def source_demo(settings: Settings, out: Path, task: str, base: int) -> Demonstration | None:
     """Base demonstration `base` of `task` (the expert on the base instances, pose level, training split), kept
     in `out/base/` once recorded; None where the expert failed it."""
-    path = out / "base" / f"{task}-{base:04d}.npz"
+    path = _base_path(out, task, base)
     failed = path.with_suffix(".failed")
     if failed.exists():
         return None
@@ -430,10 +433,19 @@ def source_demo(settings: Settings, out: Path, task: str, base: int) -> Demonstr
         failed.parent.mkdir(parents=True, exist_ok=True)
         failed.touch()
         return None
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-    r.demonstration.save(tmp)
-    os.replace(tmp, path)
+    _save_demo(r.demonstration, path)
     return r.demonstration
+
+
+def _base_path(out: Path, task: str, base: int) -> Path:
+    return out / "base" / f"{task}-{base:04d}.npz"
+
+
+def _save_demo(demo: Demonstration, path: Path) -> None:
+    """Write atomically: a reader (another method's data set, `derive`) never sees half a file."""
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+    demo.save(tmp)
+    os.replace(tmp, path)
 
 
 def source_task(task: str, scene: Scene) -> str:
@@ -475,8 +487,14 @@ def run_job(settings: Settings, job: Job, out: Path) -> dict[str, Any]:
     if not ok:
         return {**entry, "reason": f"the {run} failed: {knocked(result_demo, scene) or 'the task was not done'}",
                 "file": None}
+    if result_demo is demo:  # the base demonstration itself, kept in base/
+        kept = _base_path(out, source, job.base)
+    else:
+        kept = out / "demos" / f"{job.key.replace('/', '-')}.npz"
+        kept.parent.mkdir(parents=True, exist_ok=True)
+        _save_demo(result_demo, kept)
     path = out / "episodes" / f"{job.key}.npz"
-    entry["file"] = str(path.relative_to(out))
+    entry["file"], entry["demo"] = str(path.relative_to(out)), str(kept.relative_to(out))
     entry["sha256"] = write_npz(path, episode_arrays(result_demo, scene, settings.frames, settings.monolithic))
     entry["meshes"] = [[o.category, o.seed, _uses(job.task, o, scene)] for o in scene.objects.values()]
     return entry
@@ -525,14 +543,7 @@ def generate(settings: Settings, out: Path, workers: int = 2,
              progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Build (or resume) the data set in `out`; returns the index."""
     validate(settings)
-    out.mkdir(parents=True, exist_ok=True)
-    index_path = out / "index.json"
-    index: dict[str, Any] = {"settings": settings.as_dict(), "jobs": {}}
-    if index_path.exists():
-        old = json.loads(index_path.read_text())
-        if not settings.made(old):
-            raise ValueError(f"{out} holds a data set made with other settings: use another --out")
-        index = old
+    index = _index(settings, out)
     todo = [j for j in jobs(settings) if not _finished(index["jobs"].get(j.key), out)]
     total, done = len(jobs(settings)), len(jobs(settings)) - len(todo)
     if progress:
@@ -543,12 +554,74 @@ def generate(settings: Settings, out: Path, workers: int = 2,
             index["jobs"][key] = entry
             write_meshes(out, entry, settings.frames)
             done += 1
-            tmp = index_path.with_suffix(".tmp")
-            tmp.write_text(json.dumps(index, indent=1))
-            os.replace(tmp, index_path)
+            _write_index(out, index)
             if progress:
                 progress(done, total)
     return index
+
+
+def derive(src: Path, out: Path, monolithic: bool) -> dict[str, Any]:
+    """The data set `generate` would make in `out` with `src`'s settings but `monolithic` (the whole task as one
+    step, or per AVO step), made from `src`'s kept replays without running them again: the replays, and which of
+    them validate, do not depend on how the policy reads them. Returns the index; ValueError where `src` is not a
+    finished data set that kept its replays (one made before they were kept: generate it instead)."""
+    try:
+        old = json.loads((src / "index.json").read_text())
+        settings = Settings.from_dict(old["settings"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{src} holds no data set to derive from ({e})") from e
+    if not settings.made(old):
+        raise ValueError(f"{src} was made by another data format: generate it again")
+    settings = replace(settings, monolithic=monolithic)
+    index = _index(settings, out)
+    for job in jobs(settings):
+        entry = old["jobs"].get(job.key)
+        if entry is None:
+            raise ValueError(f"{src} is not finished ({job.key} is not done): generate it first")
+        if entry.get("file") is not None:
+            if "demo" not in entry:
+                raise ValueError(f"{src} predates kept replays ({job.key} has none): generate the data set instead")
+            demo = Demonstration.load(src / entry["demo"])
+            arrays = episode_arrays(demo, target_scene(settings, job)[0], settings.frames, monolithic)
+            entry = {**entry, "sha256": write_npz(out / entry["file"], arrays)}
+        index["jobs"][job.key] = entry
+    for folder in ("base", "demos", "meshes"):  # meshes: the same objects and uses
+        share_files(src / folder, out / folder)
+    _write_index(out, index)
+    return index
+
+
+def _index(settings: Settings, out: Path) -> dict[str, Any]:
+    """The index in `out` to carry on (or a new one); ValueError where `out` holds another data set."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "index.json"
+    if not path.exists():
+        return {"settings": settings.as_dict(), "jobs": {}}
+    old: dict[str, Any] = json.loads(path.read_text())
+    if not settings.made(old):
+        raise ValueError(f"{out} holds a data set made with other settings: use another --out")
+    return old
+
+
+def _write_index(out: Path, index: dict[str, Any]) -> None:
+    tmp = out / "index.tmp"
+    tmp.write_text(json.dumps(index, indent=1))
+    os.replace(tmp, out / "index.json")
+
+
+def share_files(src: Path, dst: Path) -> None:
+    """Hard-link (or copy) into `dst` the files of `src` it lacks (every file here is written by renaming a new one
+    into place, so a link never sees a change): the experts' base demonstrations, which depend on the task, the
+    demonstration's number and the seed only, are recorded once for every data set."""
+    if not src.is_dir():
+        return
+    dst.mkdir(parents=True, exist_ok=True)
+    for f in src.iterdir():
+        if f.is_file() and not f.name.startswith(".") and not (dst / f.name).exists():
+            try:
+                os.link(f, dst / f.name)
+            except OSError:
+                shutil.copy2(f, dst / f.name)
 
 
 def _finished(entry: dict[str, Any] | None, out: Path) -> bool:

@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,10 +20,12 @@ from funcanon.datagen import (
     Job,
     Settings,
     base_scene,
+    derive,
     episode_arrays,
     frame_of,
     generate,
     knocked,
+    share_files,
     source_task,
     summary,
     target_scene,
@@ -184,6 +187,50 @@ def test_generate_writes_resumes_and_redoes_a_corrupt_episode(tmp_path: Path) ->
     for k, p in files.items():
         if k != broken:
             assert p.stat().st_mtime_ns == stamps[k]
+
+
+def test_a_monolithic_data_set_derived_from_the_replays_is_the_one_generated(tmp_path: Path) -> None:
+    steps = Settings(["put_in"], base_demos=1, per_demo=1, split="train", frames="functional", monolithic=False,
+                     seed=0)
+    generate(steps, tmp_path / "steps", workers=1)
+    derived = derive(tmp_path / "steps", tmp_path / "derived", monolithic=True)
+    share_files(tmp_path / "steps" / "base", tmp_path / "made" / "base")  # the expert's demonstration, not the replays
+    made = generate(replace(steps, monolithic=True), tmp_path / "made", workers=1)  # runs the replays again
+    assert derived["settings"] == made["settings"] and derived["jobs"].keys() == made["jobs"].keys()
+    assert sum(bool(e["file"]) for e in made["jobs"].values()) >= 2
+    for key, e in made["jobs"].items():
+        d = derived["jobs"][key]
+        assert (d["success"], d["file"]) == (e["success"], e["file"]), key
+        if e["file"]:
+            with np.load(tmp_path / "made" / e["file"]) as a, np.load(tmp_path / "derived" / d["file"]) as b:
+                assert a.files == b.files and not any(k.startswith("step1/") for k in a.files)
+                for k in a.files:
+                    assert np.array_equal(a[k], b[k]), (key, k)
+    # the derived set is a finished data set of those settings: generating it does nothing more
+    assert generate(replace(steps, monolithic=True), tmp_path / "derived", workers=1) == derived
+    assert sorted(p.name for p in (tmp_path / "derived" / "meshes").iterdir()) == \
+        sorted(p.name for p in (tmp_path / "made" / "meshes").iterdir())
+
+
+def test_derive_refuses_what_it_cannot_derive_from(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="no data set"):
+        derive(tmp_path / "nothing", tmp_path / "out", monolithic=True)
+    settings = Settings(["put_in"], base_demos=1, per_demo=0, split="train", frames="functional", monolithic=False,
+                        seed=0)
+    index = {"settings": settings.as_dict(), "jobs": {}}
+    (tmp_path / "src").mkdir()
+    (tmp_path / "src" / "index.json").write_text(json.dumps(index))
+    with pytest.raises(ValueError, match="not finished"):
+        derive(tmp_path / "src", tmp_path / "out", monolithic=True)
+    index["jobs"]["put_in/pose/0000-00"] = {"task": "put_in", "level": "pose", "base": 0, "copy": 0, "success": True,
+                                            "file": "episodes/put_in/pose/0000-00.npz"}  # made before replays were kept
+    (tmp_path / "src" / "index.json").write_text(json.dumps(index))
+    with pytest.raises(ValueError, match="predates kept replays"):
+        derive(tmp_path / "src", tmp_path / "out", monolithic=True)
+    (tmp_path / "src" / "index.json").write_text(json.dumps({**index, "settings": {**index["settings"],
+                                                                                   "format_version": 1}}))
+    with pytest.raises(ValueError, match="another data format"):
+        derive(tmp_path / "src", tmp_path / "out", monolithic=True)
 
 
 def test_other_settings_in_the_same_directory_are_refused(tmp_path: Path) -> None:

@@ -344,8 +344,21 @@ def test_a_tables_plan_refuses_what_it_cannot_run(tmp_path: Path) -> None:
             Plan(Budget.of(False), methods, levels, True, given)
 
 
+def test_the_tables_train_their_policies_side_by_side(tiny_data: Path, tmp_path: Path) -> None:
+    from funcanon.bench.tables import train_all
+
+    seen: dict[str, list[tuple[int, int]]] = {}
+    train_all({"a": (tiny_data, tmp_path / "a"), "b": (tiny_data, tmp_path / "b")}, 2, 0, workers=2,
+              progress=lambda what, done, total: seen.setdefault(what, []).append((done, total)))
+    assert {what: steps[-1] for what, steps in seen.items()} == {"a: training": (2, 2), "b: training": (2, 2)}
+    a, b = (torch.load(tmp_path / n / "model.pt", weights_only=False)["state_dict"] for n in "ab")
+    assert all(torch.equal(a[k], b[k]) for k in a)  # one thread each: the same seed, the same weights
+    with pytest.raises(Exception, match="no-such-data"):  # a training that fails says so, and nothing hangs
+        train_all({"c": (tmp_path / "no-such-data", tmp_path / "c"), "d": (tiny_data, tmp_path / "d")}, 2, 0)
+
+
 def test_the_methods_data_sets_share_the_experts_base_demonstrations(tmp_path: Path) -> None:
-    from funcanon.bench.tables import share_files
+    from funcanon.datagen import share_files
 
     src, dst = tmp_path / "a" / "base", tmp_path / "b" / "base"
     share_files(src, dst)  # nothing recorded yet: nothing to share

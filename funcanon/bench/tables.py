@@ -17,8 +17,7 @@ absent from its result and say "not run" in its Markdown.
 from __future__ import annotations
 
 import json
-import os
-import shutil
+import queue
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -28,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from funcanon.datagen import Settings, generate
+from funcanon.datagen import Settings, derive, generate, share_files
 from funcanon.sim.tasks import TASKS, subtask_rates
 
 LEVELS = ("pose", "instance", "category")
@@ -86,20 +85,6 @@ def _quiet(what: str, done: int, total: int) -> None:
     """No progress shown."""
 
 
-def share_files(src: Path, dst: Path) -> None:
-    """Hard-link (or copy) into `dst` the files of `src` it lacks: the experts' base demonstrations, which depend
-    on the task, the demonstration's number and the seed only, are recorded once for every method's data set."""
-    if not src.is_dir():
-        return
-    dst.mkdir(parents=True, exist_ok=True)
-    for f in src.iterdir():
-        if f.is_file() and not f.name.startswith(".") and not (dst / f.name).exists():
-            try:
-                os.link(f, dst / f.name)
-            except OSError:
-                shutil.copy2(f, dst / f.name)
-
-
 def check_work(work: Path, plan: Plan) -> None:
     """ValueError where `work` holds a checkpoint the plan would use that was trained for another number of steps
     (a quick run's, found by a full one): `checkpoint` uses what it finds."""
@@ -113,30 +98,80 @@ def check_work(work: Path, plan: Plan) -> None:
                              f"{plan.budget.train_steps}: use another --work")
 
 
-def checkpoint(method: str, work: Path, budget: Budget, seed: int = 0, log: Callable[[str], None] = print,
-               progress: Progress = _quiet) -> Path:
-    """The method's policy, trained on its data set; both are made where missing (and resumed where begun)."""
-    from funcanon.policy.train import train
-
+def data_set(method: str, work: Path, budget: Budget, seed: int = 0, log: Callable[[str], None] = print,
+             progress: Progress = _quiet) -> Path:
+    """The method's data set in `work/data/<method>`, made (or finished) where it is not: generated, the experts'
+    base demonstrations recorded once for every method; Monolithic's derived from FunCanon's replays, which are the
+    same episodes stored as one step (`datagen.derive`; generated where those replays were not kept)."""
     variant, monolithic = METHODS[method]
     data = work / "data" / method
-    ckpt = work / "ckpt" / method / "model.pt"
-    if not ckpt.exists():
-        log(f"{method}: data set ({variant} frames{', monolithic' if monolithic else ''}) ...")
-        shared = work / "data" / f"base-seed{seed}"
-        share_files(shared, data / "base")
-        generate(Settings(list(TASKS), budget.base_demos, budget.per_demo, "train", variant, monolithic, seed), data,
-                 progress=lambda done, total: progress(f"{method}: data set", done, total))
-        share_files(data / "base", shared)
-        log(f"{method}: training {budget.train_steps} steps ...")
-        train(data, ckpt.parent, budget.train_steps, seed,
-              progress=lambda step, total, _loss: progress(f"{method}: training", step, total))
-    return ckpt
+    if monolithic:
+        per_step = next(m for m, (v, mono) in METHODS.items() if v == variant and not mono)
+        source = data_set(per_step, work, budget, seed, log, progress)
+        log(f"{method}: data set ({per_step}'s replays, as one step) ...")
+        try:
+            derive(source, data, monolithic=True)
+            return data
+        except ValueError as e:
+            log(f"{method}: {e}")
+    log(f"{method}: data set ({variant} frames{', monolithic' if monolithic else ''}) ...")
+    shared = work / "data" / f"base-seed{seed}"
+    share_files(shared, data / "base")
+    generate(Settings(list(TASKS), budget.base_demos, budget.per_demo, "train", variant, monolithic, seed), data,
+             progress=lambda done, total: progress(f"{method}: data set", done, total))
+    share_files(data / "base", shared)
+    return data
+
+
+def checkpoints(methods: list[str], work: Path, budget: Budget, workers: int = 2, seed: int = 0,
+                log: Callable[[str], None] = print, progress: Progress = _quiet) -> dict[str, Path]:
+    """Each method's policy in `work/ckpt/<method>/model.pt`, trained on its data set where it is missing (and
+    resumed where begun): the data sets one after another (each runs `workers` episodes at a time), then the
+    trainings `workers` at a time, one torch thread each."""
+    ckpts = {m: work / "ckpt" / m / "model.pt" for m in methods}
+    todo = {m: data_set(m, work, budget, seed, log, progress) for m in methods if not ckpts[m].exists()}
+    if todo:
+        log(f"training {', '.join(todo)}: {budget.train_steps} steps each ...")
+        train_all({m: (data, ckpts[m].parent) for m, data in todo.items()}, budget.train_steps, seed, workers,
+                  progress)
+    return ckpts
+
+
+def train_all(runs: dict[str, tuple[Path, Path]], steps: int, seed: int, workers: int = 2,
+              progress: Progress = _quiet) -> None:
+    """Train each named (data set, output folder), `workers` at a time with one torch thread each: on two cores two
+    one-thread trainings make 1.5x the steps of one two-thread training (12-23: 3.1 steps/s each against 4.2)."""
+    if workers <= 1 or len(runs) <= 1:
+        for name, (data, out) in runs.items():
+            _train_one(name, data, out, steps, seed, lambda m: progress(f"{m[0]}: training", m[1], m[2]))
+        return
+    ctx = get_context("spawn")
+    with ctx.Manager() as manager, ctx.Pool(min(workers, len(runs)), initializer=one_torch_thread) as pool:
+        messages = manager.Queue()
+        pending = [pool.apply_async(_train_one, (name, data, out, steps, seed, messages.put))
+                   for name, (data, out) in runs.items()]
+        while pending:
+            try:
+                name, step, total = messages.get(timeout=0.5)
+                progress(f"{name}: training", step, total)
+            except queue.Empty:
+                pass
+            for done in [r for r in pending if r.ready()]:
+                done.get()  # a training's error is raised here
+                pending.remove(done)
+
+
+def _train_one(name: str, data: Path, out: Path, steps: int, seed: int,
+               report: Callable[[tuple[str, int, int]], None]) -> None:
+    """One training, its progress reported as (name, step, total)."""
+    from funcanon.policy.train import train
+
+    train(data, out, steps, seed, progress=lambda step, total, _loss: report((name, step, total)))
 
 
 def one_torch_thread() -> None:
-    """An episode worker's start: one torch thread, so that the pool's workers, one per core, do not each start a
-    thread per core and fight over them (12-18, `bench/policy_eval.py --episodes 30`, 450 episodes: 1,209 s with
+    """A pool worker's start (episodes, trainings): one torch thread, so that the pool's workers, one per core, do
+    not each start a thread per core and fight over them (12-18, `bench/policy_eval.py --episodes 30`, 450 episodes: 1,209 s with
     one thread each; with two, the same run was stopped unfinished after 2,460 s)."""
     import torch
 
@@ -173,7 +208,9 @@ def build(work: Path, plan: Plan, workers: int = 2, log: Callable[[str], None] =
     check_work(work, plan)
     budget, methods, levels = plan.budget, plan.methods, plan.levels
     t_setup = time.perf_counter()
-    ckpts = {m: plan.checkpoints.get(m) or checkpoint(m, work, budget, log=log, progress=progress) for m in methods}
+    built = checkpoints([m for m in methods if m not in plan.checkpoints], work, budget, workers, log=log,
+                        progress=progress)
+    ckpts = {m: plan.checkpoints.get(m) or built[m] for m in methods}
     seeds = [1000 * s + k for s in range(budget.seeds) for k in range(budget.episodes)]
     jobs = [(ckpts[m], m, t, lv, sd, "ground_truth", 0.0, 0.0) for m in methods for t in TASKS for lv in levels
             for sd in seeds]
