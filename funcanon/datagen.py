@@ -581,7 +581,10 @@ def derive(src: Path, out: Path, monolithic: bool) -> dict[str, Any]:
         if entry.get("file") is not None:
             if "demo" not in entry:
                 raise ValueError(f"{src} predates kept replays ({job.key} has none): generate the data set instead")
-            demo = Demonstration.load(src / entry["demo"])
+            try:
+                demo = Demonstration.load(src / entry["demo"])
+            except (OSError, ValueError, KeyError) as e:
+                raise ValueError(f"{src}: the replay of {job.key} cannot be read ({e})") from e
             arrays = episode_arrays(demo, target_scene(settings, job)[0], settings.frames, monolithic)
             entry = {**entry, "sha256": write_npz(out / entry["file"], arrays)}
         index["jobs"][job.key] = entry

@@ -210,6 +210,10 @@ def test_a_monolithic_data_set_derived_from_the_replays_is_the_one_generated(tmp
     assert generate(replace(steps, monolithic=True), tmp_path / "derived", workers=1) == derived
     assert sorted(p.name for p in (tmp_path / "derived" / "meshes").iterdir()) == \
         sorted(p.name for p in (tmp_path / "made" / "meshes").iterdir())
+    kept = next(e["demo"] for e in made["jobs"].values() if e["file"] and e["level"] != "pose")
+    (tmp_path / "steps" / kept).unlink()  # a replay lost: said, not a crash
+    with pytest.raises(ValueError, match="cannot be read"):
+        derive(tmp_path / "steps", tmp_path / "again", monolithic=True)
 
 
 def test_derive_refuses_what_it_cannot_derive_from(tmp_path: Path) -> None:

@@ -347,14 +347,38 @@ def test_a_tables_plan_refuses_what_it_cannot_run(tmp_path: Path) -> None:
 def test_the_tables_train_their_policies_side_by_side(tiny_data: Path, tmp_path: Path) -> None:
     from funcanon.bench.tables import train_all
 
-    seen: dict[str, list[tuple[int, int]]] = {}
+    seen: list[tuple[str, int, int]] = []
     train_all({"a": (tiny_data, tmp_path / "a"), "b": (tiny_data, tmp_path / "b")}, 2, 0, workers=2,
-              progress=lambda what, done, total: seen.setdefault(what, []).append((done, total)))
-    assert {what: steps[-1] for what, steps in seen.items()} == {"a: training": (2, 2), "b: training": (2, 2)}
+              progress=lambda what, done, total: seen.append((what, done, total)))
+    assert seen[-1] == ("trainings", 4, 4) and {t for _, _, t in seen} == {4}  # one bar for both: 2 + 2 steps
+    assert [d for _, d, _ in seen] == sorted(d for _, d, _ in seen)
     a, b = (torch.load(tmp_path / n / "model.pt", weights_only=False)["state_dict"] for n in "ab")
     assert all(torch.equal(a[k], b[k]) for k in a)  # one thread each: the same seed, the same weights
     with pytest.raises(Exception, match="no-such-data"):  # a training that fails says so, and nothing hangs
         train_all({"c": (tmp_path / "no-such-data", tmp_path / "c"), "d": (tiny_data, tmp_path / "d")}, 2, 0)
+
+
+def test_the_tables_set_up_derives_monolithic_from_funcanons_replays(tmp_path: Path) -> None:
+    from funcanon.bench.tables import Budget, checkpoints
+
+    said: list[str] = []
+    ckpts = checkpoints(["funcanon", "monolithic"], tmp_path, Budget(1, 0, 2, 1, 1), log=said.append)
+    assert all(p.is_file() for p in ckpts.values())
+    assert [line for line in said if "data set" in line] == [
+        "funcanon: data set (functional frames) ...", "monolithic: data set (funcanon's replays, as one step) ..."]
+    data = tmp_path / "data"
+    index = json.loads((data / "monolithic" / "index.json").read_text())
+    assert index["settings"]["monolithic"] and index["jobs"].keys() == \
+        json.loads((data / "funcanon" / "index.json").read_text())["jobs"].keys()
+    for e in index["jobs"].values():
+        if e["file"]:
+            with np.load(data / "monolithic" / e["file"]) as z:
+                assert json.loads(str(z["step0/meta"]))["actor"] == "robot gripper" and "step1/meta" not in z.files
+    # nothing was recorded for it: its demonstrations are FunCanon's files
+    for f in (data / "monolithic" / "base").iterdir():
+        assert f.stat().st_ino == (data / "funcanon" / "base" / f.name).stat().st_ino
+    assert checkpoints(["funcanon", "monolithic"], tmp_path, Budget(1, 0, 2, 1, 1), log=said.append) == ckpts
+    assert len(said) == 3  # the second time: nothing to make
 
 
 def test_the_methods_data_sets_share_the_experts_base_demonstrations(tmp_path: Path) -> None:

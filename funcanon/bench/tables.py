@@ -10,12 +10,14 @@ own data set:
 | monolithic      | functional frames, one step      |
 
 Data sets and checkpoints are built when missing (`funcanon datagen`, `funcanon train`) under `work`, unless a
-checkpoint is given for the method. A run may measure some methods and levels only; the cells it leaves out are
-absent from its result and say "not run" in its Markdown.
+checkpoint is given for the method; Monolithic's data set is FunCanon's replays stored as one step
+(`datagen.derive`), and the trainings run side by side. A run may measure some methods and levels only; the cells
+it leaves out are absent from its result and say "not run" in its Markdown.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import queue
 import time
@@ -99,15 +101,19 @@ def check_work(work: Path, plan: Plan) -> None:
 
 
 def data_set(method: str, work: Path, budget: Budget, seed: int = 0, log: Callable[[str], None] = print,
-             progress: Progress = _quiet) -> Path:
-    """The method's data set in `work/data/<method>`, made (or finished) where it is not: generated, the experts'
-    base demonstrations recorded once for every method; Monolithic's derived from FunCanon's replays, which are the
-    same episodes stored as one step (`datagen.derive`; generated where those replays were not kept)."""
+             progress: Progress = _quiet, made: dict[str, Path] | None = None) -> Path:
+    """The method's data set in `work/data/<method>`, made (or finished) where it is not and not in `made` (those
+    this run has made): generated, the experts' base demonstrations recorded once for every method; Monolithic's
+    derived from FunCanon's replays, which are the same episodes stored as one step (`datagen.derive`; generated
+    where those replays were not kept)."""
+    made = {} if made is None else made
+    if method in made:
+        return made[method]
     variant, monolithic = METHODS[method]
-    data = work / "data" / method
+    data = made[method] = work / "data" / method
     if monolithic:
         per_step = next(m for m, (v, mono) in METHODS.items() if v == variant and not mono)
-        source = data_set(per_step, work, budget, seed, log, progress)
+        source = data_set(per_step, work, budget, seed, log, progress, made)
         log(f"{method}: data set ({per_step}'s replays, as one step) ...")
         try:
             derive(source, data, monolithic=True)
@@ -129,7 +135,8 @@ def checkpoints(methods: list[str], work: Path, budget: Budget, workers: int = 2
     resumed where begun): the data sets one after another (each runs `workers` episodes at a time), then the
     trainings `workers` at a time, one torch thread each."""
     ckpts = {m: work / "ckpt" / m / "model.pt" for m in methods}
-    todo = {m: data_set(m, work, budget, seed, log, progress) for m in methods if not ckpts[m].exists()}
+    made: dict[str, Path] = {}
+    todo = {m: data_set(m, work, budget, seed, log, progress, made) for m in methods if not ckpts[m].exists()}
     if todo:
         log(f"training {', '.join(todo)}: {budget.train_steps} steps each ...")
         train_all({m: (data, ckpts[m].parent) for m, data in todo.items()}, budget.train_steps, seed, workers,
@@ -139,11 +146,18 @@ def checkpoints(methods: list[str], work: Path, budget: Budget, workers: int = 2
 
 def train_all(runs: dict[str, tuple[Path, Path]], steps: int, seed: int, workers: int = 2,
               progress: Progress = _quiet) -> None:
-    """Train each named (data set, output folder), `workers` at a time with one torch thread each: on two cores two
-    one-thread trainings make 1.5x the steps of one two-thread training (12-23: 3.1 steps/s each against 4.2)."""
+    """Train each named (data set, output folder), `workers` at a time with one torch thread each (12-23, two cores:
+    3.1 steps/s each against 4.2 for one training on two threads), their progress shown as one: "trainings", the
+    steps of all of them."""
+    done: dict[str, int] = {}
+
+    def report(message: tuple[str, int, int]) -> None:
+        done[message[0]] = message[1]
+        progress("trainings", sum(done.values()), steps * len(runs))
+
     if workers <= 1 or len(runs) <= 1:
         for name, (data, out) in runs.items():
-            _train_one(name, data, out, steps, seed, lambda m: progress(f"{m[0]}: training", m[1], m[2]))
+            _train_one(name, data, out, steps, seed, report)
         return
     ctx = get_context("spawn")
     with ctx.Manager() as manager, ctx.Pool(min(workers, len(runs)), initializer=one_torch_thread) as pool:
@@ -151,14 +165,11 @@ def train_all(runs: dict[str, tuple[Path, Path]], steps: int, seed: int, workers
         pending = [pool.apply_async(_train_one, (name, data, out, steps, seed, messages.put))
                    for name, (data, out) in runs.items()]
         while pending:
-            try:
-                name, step, total = messages.get(timeout=0.5)
-                progress(f"{name}: training", step, total)
-            except queue.Empty:
-                pass
-            for done in [r for r in pending if r.ready()]:
-                done.get()  # a training's error is raised here
-                pending.remove(done)
+            with contextlib.suppress(queue.Empty):
+                report(messages.get(timeout=0.5))
+            for finished in [r for r in pending if r.ready()]:
+                finished.get()  # a training's error is raised here
+                pending.remove(finished)
 
 
 def _train_one(name: str, data: Path, out: Path, steps: int, seed: int,
@@ -171,8 +182,8 @@ def _train_one(name: str, data: Path, out: Path, steps: int, seed: int,
 
 def one_torch_thread() -> None:
     """A pool worker's start (episodes, trainings): one torch thread, so that the pool's workers, one per core, do
-    not each start a thread per core and fight over them (12-18, `bench/policy_eval.py --episodes 30`, 450 episodes: 1,209 s with
-    one thread each; with two, the same run was stopped unfinished after 2,460 s)."""
+    not each start a thread per core and fight over them (12-18, `bench/policy_eval.py --episodes 30`, 450
+    episodes: 1,209 s with one thread each; with two, the same run was stopped unfinished after 2,460 s)."""
     import torch
 
     torch.set_num_threads(1)
