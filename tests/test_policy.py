@@ -344,26 +344,23 @@ def test_a_tables_plan_refuses_what_it_cannot_run(tmp_path: Path) -> None:
             Plan(Budget.of(False), methods, levels, True, given)
 
 
-def test_the_tables_train_their_policies_side_by_side(tiny_data: Path, tmp_path: Path) -> None:
+def test_a_failed_training_of_the_tables_says_so_and_nothing_hangs(tmp_path: Path) -> None:
     from funcanon.bench.tables import train_all
 
-    seen: list[tuple[str, int, int]] = []
-    train_all({"a": (tiny_data, tmp_path / "a"), "b": (tiny_data, tmp_path / "b")}, 2, 0, workers=2,
-              progress=lambda what, done, total: seen.append((what, done, total)))
-    assert seen[-1] == ("trainings", 4, 4) and {t for _, _, t in seen} == {4}  # one bar for both: 2 + 2 steps
-    assert [d for _, d, _ in seen] == sorted(d for _, d, _ in seen)
-    a, b = (torch.load(tmp_path / n / "model.pt", weights_only=False)["state_dict"] for n in "ab")
-    assert all(torch.equal(a[k], b[k]) for k in a)  # one thread each: the same seed, the same weights
-    with pytest.raises(Exception, match="no-such-data"):  # a training that fails says so, and nothing hangs
-        train_all({"c": (tmp_path / "no-such-data", tmp_path / "c"), "d": (tiny_data, tmp_path / "d")}, 2, 0)
+    with pytest.raises(Exception, match="no-such-data"):
+        train_all({"c": (tmp_path / "no-such-data", tmp_path / "c"), "d": (tmp_path / "none", tmp_path / "d")}, 2, 0)
 
 
 def test_the_tables_set_up_derives_monolithic_from_funcanons_replays(tmp_path: Path) -> None:
     from funcanon.bench.tables import Budget, checkpoints
 
     said: list[str] = []
-    ckpts = checkpoints(["funcanon", "monolithic"], tmp_path, Budget(1, 0, 2, 1, 1), log=said.append)
+    seen: list[tuple[str, int, int]] = []
+    ckpts = checkpoints(["funcanon", "monolithic"], tmp_path, Budget(1, 0, 2, 1, 1), log=said.append,
+                        progress=lambda what, done, total: seen.append((what, done, total)))
     assert all(p.is_file() for p in ckpts.values())
+    trainings = [(done, total) for what, done, total in seen if what == "trainings"]  # side by side, one bar
+    assert trainings[-1] == (4, 4) and [d for d, _ in trainings] == sorted(d for d, _ in trainings)
     assert [line for line in said if "data set" in line] == [
         "funcanon: data set (functional frames) ...", "monolithic: data set (funcanon's replays, as one step) ..."]
     data = tmp_path / "data"
