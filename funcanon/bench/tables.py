@@ -100,10 +100,12 @@ def check_work(work: Path, plan: Plan) -> None:
                              f"{plan.budget.train_steps}: use another --work")
 
 
-def data_set(method: str, work: Path, budget: Budget, seed: int = 0, log: Callable[[str], None] = print,
-             progress: Progress = _quiet, made: dict[str, Path] | None = None) -> Path:
+def data_set(method: str, work: Path, budget: Budget, seed: int = 0, workers: int = 2,
+             log: Callable[[str], None] = print, progress: Progress = _quiet, made: dict[str, Path] | None = None
+             ) -> Path:
     """The method's data set in `work/data/<method>`, made (or finished) where it is not and not in `made` (those
-    this run has made): generated, the experts' base demonstrations recorded once for every method; Monolithic's
+    this run has made): generated, `workers` episodes at a time, the experts' base demonstrations recorded once for
+    every method; Monolithic's
     derived from FunCanon's replays, which are the same episodes stored as one step (`datagen.derive`; generated
     where those replays were not kept)."""
     made = {} if made is None else made
@@ -113,7 +115,7 @@ def data_set(method: str, work: Path, budget: Budget, seed: int = 0, log: Callab
     data = made[method] = work / "data" / method
     if monolithic:
         per_step = next(m for m, (v, mono) in METHODS.items() if v == variant and not mono)
-        source = data_set(per_step, work, budget, seed, log, progress, made)
+        source = data_set(per_step, work, budget, seed, workers, log, progress, made)
         log(f"{method}: data set ({per_step}'s replays, as one step) ...")
         try:
             derive(source, data, monolithic=True)
@@ -124,7 +126,7 @@ def data_set(method: str, work: Path, budget: Budget, seed: int = 0, log: Callab
     shared = work / "data" / f"base-seed{seed}"
     share_files(shared, data / "base")
     generate(Settings(list(TASKS), budget.base_demos, budget.per_demo, "train", variant, monolithic, seed), data,
-             progress=lambda done, total: progress(f"{method}: data set", done, total))
+             workers, lambda done, total: progress(f"{method}: data set", done, total))
     share_files(data / "base", shared)
     return data
 
@@ -136,7 +138,8 @@ def checkpoints(methods: list[str], work: Path, budget: Budget, workers: int = 2
     trainings `workers` at a time, one torch thread each."""
     ckpts = {m: work / "ckpt" / m / "model.pt" for m in methods}
     made: dict[str, Path] = {}
-    todo = {m: data_set(m, work, budget, seed, log, progress, made) for m in methods if not ckpts[m].exists()}
+    todo = {m: data_set(m, work, budget, seed, workers, log, progress, made) for m in methods
+            if not ckpts[m].exists()}
     if todo:
         log(f"training {', '.join(todo)}: {budget.train_steps} steps each ...")
         train_all({m: (data, ckpts[m].parent) for m, data in todo.items()}, budget.train_steps, seed, workers,
@@ -147,8 +150,8 @@ def checkpoints(methods: list[str], work: Path, budget: Budget, workers: int = 2
 def train_all(runs: dict[str, tuple[Path, Path]], steps: int, seed: int, workers: int = 2,
               progress: Progress = _quiet) -> None:
     """Train each named (data set, output folder), `workers` at a time with one torch thread each (12-23, two cores:
-    3.1 steps/s each against 4.2 for one training on two threads), their progress shown as one: "trainings", the
-    steps of all of them."""
+    2.5 steps/s each side by side, against 4.2 for one training on both), their progress shown as one:
+    "trainings", the steps of all of them."""
     done: dict[str, int] = {}
 
     def report(message: tuple[str, int, int]) -> None:
