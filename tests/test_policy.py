@@ -239,6 +239,23 @@ def test_the_train_command_trains_with_the_settings_given(tiny_data: Path, tmp_p
     assert load_policy(tmp_path / "ckpt" / "model.pt").config.n_points == 64
 
 
+def test_the_steps_read_the_same_whatever_order_the_workers_finished_the_jobs_in(tmp_path: Path) -> None:
+    import shutil
+
+    from funcanon.datagen import Settings, generate
+
+    data = tmp_path / "data"
+    generate(Settings(["put_in"], 1, 1, "train", "functional", False, 0), data, workers=1)
+    shutil.copytree(data, tmp_path / "again")
+    index = json.loads((tmp_path / "again" / "index.json").read_text())
+    assert len([e for e in index["jobs"].values() if e["file"]]) >= 2
+    index["jobs"] = dict(reversed(list(index["jobs"].items())))  # as a second making of it may have finished them
+    (tmp_path / "again" / "index.json").write_text(json.dumps(index))
+    a, b = load_steps(data, SMALL.n_points), load_steps(tmp_path / "again", SMALL.n_points)
+    assert [s.verb for s in a] == [s.verb for s in b] and len(a) >= 4
+    assert all(np.array_equal(x.relative, y.relative) for x, y in zip(a, b, strict=True))
+
+
 def test_training_is_deterministic_and_resumes_to_the_same_weights(tiny_data: Path, tmp_path: Path) -> None:
     from funcanon.policy.train import train
 

@@ -121,7 +121,9 @@ def load_steps(data: Path, n_points: int) -> list[Step]:
         return cloud_in_frame(m["points"], m[f"frame/{verb}/{role}"], m[f"mask/{verb}/{role}"], n_points)
 
     steps = []
-    for entry in index["jobs"].values():
+    # in the jobs' order, not the index's: that is the order the data set's workers finished them in, which
+    # differs from one making of the same data set to the next (and with it the batches and the weights)
+    for _, entry in sorted(index["jobs"].items()):
         if not entry.get("file"):
             continue
         for meta, relative, channels, pushed in episode_steps(data / entry["file"]):
