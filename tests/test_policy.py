@@ -364,7 +364,7 @@ def test_a_tables_plan_refuses_what_it_cannot_run(tmp_path: Path) -> None:
 def test_a_failed_training_of_the_tables_says_so_and_nothing_hangs(tmp_path: Path) -> None:
     from funcanon.bench.tables import train_all
 
-    with pytest.raises(Exception, match="no-such-data"):
+    with pytest.raises(Exception, match="is not a data set"):  # whichever of the two is found failed first
         train_all({"c": (tmp_path / "no-such-data", tmp_path / "c"), "d": (tmp_path / "none", tmp_path / "d")}, 2, 0)
 
 
