@@ -319,6 +319,37 @@ def train(
     typer.echo(f"policy: {path}  (loss curve: {out / 'loss.png'})")
 
 
+@app.command("compile")
+def compile_policy(
+    ckpt: Annotated[Path | None, typer.Option(help="model.pt [default: the project's default checkpoint]")] = None,
+    cache_dir: Annotated[Path | None, typer.Option(help="where packages go [default: $FUNCANON_COMPILED_DIR, else "
+                                                        "~/.cache/funcanon/compiled]")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
+) -> None:
+    """Compile a checkpoint's sampling loop ahead of time (AOTInductor; a C++ compiler, and about 10 minutes on 2
+    cores): one package for one chunk at a time, one for batches. `eval`, the benches and the policy workers then
+    sample through them, faster on a CPU and the same to about 1e-6."""
+    ckpt = ckpt or DEFAULT_CKPT
+    if not ckpt.is_file():
+        fail(f"no checkpoint at {ckpt}")
+    from funcanon.policy.compiled import CompileError, compile_checkpoint
+    from funcanon.policy.train import CheckpointError
+
+    def progress(kind: str) -> None:
+        typer.echo(f"compiling the {kind} package of {ckpt} (minutes)...", err=True)
+
+    try:
+        report = compile_checkpoint(ckpt, cache_dir, progress)
+    except (CheckpointError, CompileError) as e:
+        fail(str(e))
+    if as_json:
+        typer.echo(json.dumps(report))
+        return
+    for p in report["packages"]:
+        typer.echo(f"{p['kind']} (batches {p['batches'][0]}-{p['batches'][1]}): {p['package']}  "
+                   f"({p['compile_seconds']} s; largest difference from the eager model {p['max_abs_diff']:.1e})")
+
+
 @app.command("eval")
 def evaluate(
     task: Annotated[str, typer.Option(help="put_in, pour or water")],

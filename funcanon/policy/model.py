@@ -4,6 +4,7 @@ normaliser that travels in the checkpoint."""
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -82,18 +83,23 @@ class FuncDiffuser(nn.Module):
                                        prediction_type=config.prediction_type, clip_sample=True)
         self.cond_dim = cond
         self._frozen_unet: torch.jit.ScriptModule | None = None
+        self._compiled: list[tuple[int, int, Callable[[torch.Tensor, torch.Tensor], torch.Tensor]]] = []
         # sampling: DDIM's step reads its schedule and keeps no state, so one set-up sampler serves every call
         self.sampler = DDIMScheduler.from_config(self.scheduler.config)  # type: ignore[attr-defined]
         self.sampler.set_timesteps(config.inference_steps)
+        self.timesteps = [int(t) for t in self.sampler.timesteps]
         self.cloud_cache: CloudMemo[torch.Tensor] = CloudMemo(256)  # features of the clouds sampling met
 
     def train(self, mode: bool = True) -> FuncDiffuser:
-        """Switch mode; the cached cloud features go (weights change only while training)."""
+        """Switch mode; the cached cloud features go, and into training the frozen and compiled forms with them
+        (weights change only while training)."""
+        if mode:
+            self._drop_inference_forms()
         self.cloud_cache.clear()
         return super().train(mode)
 
     def load_state_dict(self, *args: Any, **kwargs: Any) -> Any:
-        self.cloud_cache.clear()
+        self._drop_inference_forms()
         return super().load_state_dict(*args, **kwargs)
 
     def condition(self, obs: Observation) -> torch.Tensor:
@@ -135,21 +141,49 @@ class FuncDiffuser(nn.Module):
                 frozen.denoise(x[:n], [f[:n] for f in films])
         object.__setattr__(self, "_frozen_unet", frozen)  # not a submodule: no weights of its own to save
 
+    def use_compiled(self, runner: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+                     batches: tuple[int, int]) -> None:
+        """Sample through `runner`, a compiled sampling loop of these weights (`funcanon.policy.compiled`), for
+        batch sizes in `batches` (lowest, highest) on the CPU; the frozen or eager UNet serves the rest."""
+        self._compiled.append((*batches, runner))
+
+    def _drop_inference_forms(self) -> None:
+        """The frozen UNet and the compiled loop hold copies of the weights: they go when the weights may change."""
+        self.cloud_cache.clear()
+        object.__setattr__(self, "_frozen_unet", None)
+        self._compiled.clear()
+
     @torch.inference_mode()
     def sample(self, obs: Observation, generator: torch.Generator | None = None,
                noise: torch.Tensor | None = None) -> torch.Tensor:
         """Action chunks (B, horizon, 11) by DDIM in `inference_steps` steps, from `noise` (B, horizon, 11) or
         noise drawn from `generator`. DDIM is deterministic from its start, so given noise fixes the answer."""
         cond = self.condition(obs)
-        scheduler = self.sampler
         x = noise.to(cond.device) if noise is not None else \
             torch.randn((len(cond), self.config.horizon, ACTION_DIM), generator=generator, device=cond.device)
+        return self.denoise_chunks(x, cond)
+
+    @torch.inference_mode()
+    def denoise_chunks(self, noise: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        """Action chunks from noise (B, horizon, 11) and observation features (B, cond_dim), through the compiled
+        loop, the frozen UNet or the eager one, whichever this model has (the same answers to about 1e-6)."""
+        for low, high, runner in self._compiled if cond.device.type == "cpu" else []:
+            if low <= len(cond) <= high:
+                return runner(noise, cond)
         denoise = self.unet.denoise if self._frozen_unet is None else self._frozen_unet.denoise
-        steps, n = scheduler.timesteps.to(cond.device), len(cond)
-        # the blocks' modulations for every step at once: they do not depend on the actions being denoised
-        films = [f.view(len(steps), n, -1) for f in self.unet.modulations(steps.repeat_interleave(n),
-                                                                          cond.repeat(len(steps), 1))]
-        for k, t in enumerate(scheduler.timesteps):
-            out = denoise(x, [f[k] for f in films])
-            x = scheduler.step(out, t, x, generator=generator).prev_sample
+        x = ddim_sample(self.unet.modulations, denoise, self.sampler, self.timesteps, noise, cond)
         return self.action_normalizer.inverse(x)
+
+
+def ddim_sample(modulations: Callable[[torch.Tensor, torch.Tensor], list[torch.Tensor]],
+                denoise: Callable[[torch.Tensor, list[torch.Tensor]], torch.Tensor], sampler: DDIMScheduler,
+                timesteps: list[int], noise: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+    """DDIM from `noise` through `timesteps` (normalised actions out): the UNet blocks' modulations for every step
+    at once, as they do not depend on the actions being denoised, then a denoising pass and a DDIM step each."""
+    n, steps = cond.shape[0], torch.tensor(timesteps, device=cond.device)
+    films = [f.view(len(timesteps), n, -1) for f in modulations(steps.repeat_interleave(n),
+                                                                 cond.repeat(len(timesteps), 1))]
+    x = noise
+    for k, t in enumerate(timesteps):
+        x = sampler.step(denoise(x, [f[k] for f in films]), t, x).prev_sample  # type: ignore[attr-defined]
+    return x

@@ -158,15 +158,18 @@ def load_policy(path: Path, device: str = "cpu") -> FuncDiffuser:
 
 
 def frozen_policy(path: Path) -> FuncDiffuser:
-    """The policy at `path` with its UNet frozen for sampling, as the policy workers serve it (on a CPU it
-    samples about twice as fast as the eager network), loaded and frozen once per process for each version of the
-    file: closed-loop evaluation runs many episodes of one checkpoint."""
+    """The policy at `path` as the policy workers serve it: its UNet frozen (on a CPU about twice as fast as the
+    eager network), and sampled through its compiled package where `funcanon compile` made one; loaded once per
+    process for each version of the file: closed-loop evaluation runs many episodes of one checkpoint."""
     path = Path(path).resolve()
     return _frozen(path, path.stat().st_mtime_ns if path.exists() else 0)
 
 
 @lru_cache(maxsize=4)
 def _frozen(path: Path, _version: int) -> FuncDiffuser:
+    from funcanon.policy.compiled import attach_compiled
+
     model = load_policy(path)
     model.freeze_for_inference()
+    attach_compiled(model, path)
     return model

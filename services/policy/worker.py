@@ -19,6 +19,7 @@ import grpc
 import redis
 import torch
 
+from funcanon.policy.compiled import attach_compiled
 from funcanon.policy.inference import BatchedPolicy, CloudCache
 from funcanon.policy.train import load_policy
 from services.common.cache import ByteStore
@@ -170,6 +171,8 @@ def build_policy(s: PolicySettings, store: ByteStore) -> BatchedPolicy:
     model = load_policy(s.ckpt)
     if s.freeze:
         model.freeze_for_inference()
+    if s.compiled and (kinds := attach_compiled(model, s.ckpt)):
+        log.info("sampling through compiled packages", extra={"ckpt": str(s.ckpt), "packages": kinds})
     meshes = MeshStore(store, s.cache_ttl_s)
     policy = BatchedPolicy(model, CloudCache(meshes, s.frames, model.config.n_points, store))
     policy.warm_up()
