@@ -1,9 +1,11 @@
 """Inference cost of the policy (issue 6): 10-step DDIM sampling of one action chunk, in process, batch sizes
-1 to 128, with the UNet frozen and the clouds' features cached as the workers serve it; p50 at batch 1 (target
-<= 15 ms on this CPU), the same with the cache empty (a primitive's first chunk), the throughput curve, and the
-floor the UNet's own matrix products set on this CPU.
+1 to 128, with the clouds' features cached as the workers serve them: the UNet frozen (TorchScript), and the
+whole loop compiled ahead of time (`funcanon compile`; made here when the cache lacks it, about 10 minutes);
+p50 at batch 1 (target <= 15 ms on this CPU) of each, and the two head to head at batch 1, alternating; the same
+with the cache empty (a primitive's first chunk), the throughput curves, and the floor the UNet's own matrix
+products set on this CPU.
 
-Run: .venv/bin/python bench/policy_latency.py [--ckpt PATH] [--out FILE]
+Run: .venv/bin/python bench/policy_latency.py [--ckpt PATH] [--out FILE] [--no-compile]
      writes bench/results/policy_latency.{json,png} (or FILE and the PNG beside it)
 """
 
@@ -15,6 +17,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -23,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.common import repo_path  # noqa: E402
+from funcanon.policy.compiled import KINDS, attach_compiled, compile_checkpoint, package_path  # noqa: E402
 from funcanon.policy.config import PolicyConfig  # noqa: E402
 from funcanon.policy.model import FuncDiffuser, Observation  # noqa: E402
 from funcanon.policy.train import load_policy  # noqa: E402
@@ -94,39 +98,70 @@ def gemm_floor(model: FuncDiffuser, repeats: int) -> dict[str, float]:
             "floor_ms_batch1": round(1000 * total * model.config.inference_steps, 2)}
 
 
+def compiled_rows(frozen: FuncDiffuser, args: argparse.Namespace) -> dict[str, Any]:
+    """The compiled packages' rows, and batch 1 head to head with the frozen UNet (`frozen`), alternating five
+    times so that both see the same spells of this shared machine; compiles the checkpoint first where needed."""
+    made = None
+    if not all(package_path(args.ckpt, kind).exists() for kind in KINDS) and not args.no_compile:
+        made = compile_checkpoint(args.ckpt)
+    fast = load_policy(args.ckpt)
+    fast.freeze_for_inference()
+    kinds = attach_compiled(fast, args.ckpt)
+    if not kinds:
+        return {"packages": []}
+    rows = [measure(fast, b, args.repeats if b <= 16 else max(5, args.repeats // 4)) for b in BATCHES]
+    pairs = [(measure(frozen, 1, args.repeats)["p50_ms"], measure(fast, 1, args.repeats)["p50_ms"]) for _ in range(5)]
+    frozen_ms, compiled_ms = float(np.median([p[0] for p in pairs])), float(np.median([p[1] for p in pairs]))
+    return {"packages": kinds, "compiled_here": made, "rows": rows,
+            "batch1_cold_cache": measure(fast, 1, args.repeats, cold=True),
+            "batch1_head_to_head": {"frozen_p50_ms": frozen_ms, "compiled_p50_ms": compiled_ms,
+                                    "speedup": round(frozen_ms / compiled_ms, 2), "rounds": pairs}}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--ckpt", type=Path, default=ROOT / "funcanon" / "policy" / "default" / "model.pt")
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "policy_latency.json")
+    ap.add_argument("--no-compile", action="store_true", help="measure the compiled loop only if already cached")
     args = ap.parse_args()
     model = load_policy(args.ckpt) if args.ckpt.exists() else FuncDiffuser(PolicyConfig()).eval()
     plain = measure(model, 1, args.repeats, cold=True)  # the UNet eager and no cache: how sampling ran before
-    model.freeze_for_inference()  # as the policy workers serve it
+    model.freeze_for_inference()  # as the policy workers serve it without a compiled package
     rows = [measure(model, b, args.repeats if b <= 16 else max(5, args.repeats // 4)) for b in BATCHES]
     cold = measure(model, 1, args.repeats, cold=True)
     floor = gemm_floor(model, 4 * args.repeats)
+    compiled: dict[str, Any] = compiled_rows(model, args) if args.ckpt.exists() else {"packages": []}
     result = {"bench": "policy_latency", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "checkpoint": repo_path(args.ckpt) if args.ckpt.exists() else "random init (same shapes)",
               "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
               "inference_steps": model.config.inference_steps, "target_p50_ms_batch1": 15,
               "unet": "frozen TorchScript (freeze_for_inference)",
               "clouds": "features cached (a primitive's later chunks)",
-              "batch1_cold_cache": cold, "batch1_eager_uncached": plain, "gemm_floor": floor, "rows": rows}
+              "batch1_cold_cache": cold, "batch1_eager_uncached": plain, "gemm_floor": floor, "rows": rows,
+              "compiled": compiled}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.5), dpi=100)
-    a.plot([r["batch"] for r in rows], [r["p50_ms"] for r in rows], "o-")
-    a.set_xscale("log", base=2)
+    curves = [("frozen UNet", rows)] + ([("compiled loop", compiled["rows"])] if compiled.get("rows") else [])
+    for label, curve in curves:
+        a.plot([r["batch"] for r in curve], [r["p50_ms"] for r in curve], "o-", label=label)
+        b.plot([r["batch"] for r in curve], [r["chunks_per_s"] for r in curve], "o-", label=label)
+    a.axhline(15, color="grey", lw=0.8, ls="--", label="target at batch 1")
+    a.set_yscale("log")
+    a.yaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    for ax in (a, b):
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(BATCHES, [str(n) for n in BATCHES])
     a.set_xlabel("batch")
     a.set_ylabel("p50 latency (ms)")
-    b.plot([r["batch"] for r in rows], [r["chunks_per_s"] for r in rows], "o-")
-    b.set_xscale("log", base=2)
+    a.legend()
     b.set_xlabel("batch")
     b.set_ylabel("chunks / s")
     fig.suptitle("FuncDiffuser, 10-step DDIM, CPU")
