@@ -4,6 +4,7 @@ CLI (its two packages), then the packages against the model they came from, the 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -103,3 +104,22 @@ def test_the_compile_command_refuses_a_missing_or_foreign_checkpoint(tmp_path: P
         p = subprocess.run([str(CLI), "compile", "--ckpt", str(ckpt), "--cache-dir", str(tmp_path)],
                            capture_output=True, text=True, timeout=120)
         assert p.returncode == 2 and says in p.stderr and "Traceback" not in p.stderr
+
+
+def test_a_policy_worker_samples_through_the_packages_and_can_be_told_not_to(
+        compiled: tuple[Path, Path, dict[str, Any]], monkeypatch: pytest.MonkeyPatch) -> None:
+    from services.common.cache import ByteStore
+    from services.policy.settings import PolicySettings
+    from services.policy.worker import build_policy
+
+    ckpt, cache, _ = compiled
+    monkeypatch.setenv("FUNCANON_COMPILED_DIR", str(cache))
+    store = ByteStore(os.environ.get("REDIS_URL", "redis://127.0.0.1:6379/0"))
+    threads = torch.get_num_threads()  # a worker sets its own; give the rest of the run its threads back
+    try:
+        served = build_policy(PolicySettings(ckpt=ckpt, freeze=False), store)
+        plain = build_policy(PolicySettings(ckpt=ckpt, freeze=False, compiled=False), store)
+    finally:
+        torch.set_num_threads(threads)
+    assert [(low, high) for low, high, _ in served.model._compiled] == list(KINDS.values())
+    assert plain.model._compiled == []

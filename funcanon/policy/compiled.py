@@ -120,6 +120,8 @@ def attach_compiled(model: FuncDiffuser, ckpt: Path, cache_dir: Path | None = No
             log.warning("compiled sampler not used", extra={"error": str(e)})
             continue
         attached.append(kind)
+    if attached:
+        log.info("sampling through compiled packages", extra={"ckpt": str(ckpt), "packages": attached})
     return attached
 
 

@@ -171,8 +171,8 @@ def build_policy(s: PolicySettings, store: ByteStore) -> BatchedPolicy:
     model = load_policy(s.ckpt)
     if s.freeze:
         model.freeze_for_inference()
-    if s.compiled and (kinds := attach_compiled(model, s.ckpt)):
-        log.info("sampling through compiled packages", extra={"ckpt": str(s.ckpt), "packages": kinds})
+    if s.compiled:
+        attach_compiled(model, s.ckpt)  # logs the packages it found
     meshes = MeshStore(store, s.cache_ttl_s)
     policy = BatchedPolicy(model, CloudCache(meshes, s.frames, model.config.n_points, store))
     policy.warm_up()
