@@ -669,14 +669,16 @@ def demo(out: Annotated[Path, typer.Option(help="where the demo writes its pictu
 
     console.rule("[bold]4. The whole pipeline: instruction -> plan -> frames -> FuncDiffuser, closed loop -> sim")
     from funcanon.policy.executor import INSTRUCTIONS, run_policy_episode
-    from funcanon.policy.train import CheckpointError, load_policy
+    from funcanon.policy.train import CheckpointError, frozen_policy
 
     try:
-        model = load_policy(DEFAULT_CKPT)
+        model = frozen_policy(DEFAULT_CKPT)  # as the policy workers serve it
     except CheckpointError as e:
         console.print(f"[red]{e}[/red]: make one with `funcanon datagen` and `funcanon train` (see the README)")
         return
-    console.print(f"instruction: {INSTRUCTIONS['pour'].format(actor='mug', target='bowl')}; policy: {DEFAULT_CKPT}")
+    console.print(f"instruction: {INSTRUCTIONS['pour'].format(actor='mug', target='bowl')}; policy: {DEFAULT_CKPT}, "
+                  + ("sampled through its compiled packages" if model.compiled else
+                     "its UNet frozen (`funcanon compile` makes sampling about twice as fast)"))
     seed = 5  # one episode; the README gives the policy's success rates over many
     video = out / f"pour_policy_{seed}.gif"
     r = run_policy_episode(model, "pour", "pose", seed=seed, record=video)

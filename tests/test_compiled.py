@@ -82,7 +82,7 @@ def test_a_package_is_found_only_for_the_same_checkpoint_bytes(compiled: tuple[P
     monkeypatch.setenv("FUNCANON_COMPILED_DIR", str(cache))
     assert package_path(ckpt, "batched") == package_path(ckpt, "batched", cache)
     served = frozen_policy(ckpt)  # what eval and the benches sample with
-    assert len(served._compiled) == 2 and served._frozen_unet is not None
+    assert served.compiled and len(served._compiled) == 2 and served._frozen_unet is not None
 
 
 def test_a_broken_package_is_refused_and_the_model_samples_without_it(tmp_path: Path) -> None:
@@ -122,4 +122,4 @@ def test_a_policy_worker_samples_through_the_packages_and_can_be_told_not_to(
     finally:
         torch.set_num_threads(threads)
     assert [(low, high) for low, high, _ in served.model._compiled] == list(KINDS.values())
-    assert plain.model._compiled == []
+    assert not plain.model.compiled

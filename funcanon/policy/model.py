@@ -147,6 +147,11 @@ class FuncDiffuser(nn.Module):
         batch sizes in `batches` (lowest, highest) on the CPU; the frozen or eager UNet serves the rest."""
         self._compiled.append((*batches, runner))
 
+    @property
+    def compiled(self) -> bool:
+        """Whether some batch sizes sample through a compiled package (`use_compiled`)."""
+        return bool(self._compiled)
+
     def _drop_inference_forms(self) -> None:
         """The frozen UNet and the compiled loop hold copies of the weights: they go when the weights may change."""
         self.cloud_cache.clear()
