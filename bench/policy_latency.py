@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.common import repo_path  # noqa: E402
-from funcanon.policy.compiled import KINDS, attach_compiled, compile_checkpoint, package_path  # noqa: E402
+from funcanon.policy.compiled import attach_compiled, compile_checkpoint, package_paths  # noqa: E402
 from funcanon.policy.config import PolicyConfig  # noqa: E402
 from funcanon.policy.model import FuncDiffuser, Observation  # noqa: E402
 from funcanon.policy.train import load_policy  # noqa: E402
@@ -102,7 +102,7 @@ def compiled_rows(frozen: FuncDiffuser, args: argparse.Namespace) -> dict[str, A
     """The compiled packages' rows, and batch 1 head to head with the frozen UNet (`frozen`), alternating five
     times so that both see the same spells of this shared machine; compiles the checkpoint first where needed."""
     made = None
-    if not all(package_path(args.ckpt, kind).exists() for kind in KINDS) and not args.no_compile:
+    if not all(p.exists() for p in package_paths(args.ckpt).values()) and not args.no_compile:
         made = compile_checkpoint(args.ckpt)
     fast = load_policy(args.ckpt)
     fast.freeze_for_inference()

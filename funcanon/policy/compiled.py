@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any, cast
 
 import torch
-from diffusers import DDIMScheduler
 from torch import nn
 
 from funcanon.policy.model import ACTION_DIM, FuncDiffuser, ddim_sample
@@ -44,9 +43,8 @@ class SamplingLoop(nn.Module):
         super().__init__()
         self.unet = cast(ConditionalUnet1D, with_im2col_convs(model.unet)).eval()
         self.normalizer = copy.deepcopy(model.action_normalizer)
-        self.sampler = DDIMScheduler.from_config(model.sampler.config)
-        self.sampler.set_timesteps(model.config.inference_steps)
-        self.timesteps = [int(t) for t in self.sampler.timesteps]
+        self.sampler = copy.deepcopy(model.sampler)  # its own: forward points its tables at this module's buffers
+        self.timesteps = list(model.timesteps)
         # the schedule's tables as buffers: the compiler's freezing folds buffers in as constants, not stray tensors
         self.register_buffer("alphas_cumprod", self.sampler.alphas_cumprod.clone())
         self.register_buffer("final_alpha_cumprod", torch.as_tensor(self.sampler.final_alpha_cumprod).clone())
@@ -58,14 +56,20 @@ class SamplingLoop(nn.Module):
         return result
 
 
-def package_path(ckpt: Path, kind: str, cache_dir: Path | None = None) -> Path:
-    """Where checkpoint `ckpt`'s package of `kind` (KINDS) for this torch and CPU lives: `cache_dir`, else
-    $FUNCANON_COMPILED_DIR, else ~/.cache/funcanon/compiled."""
+def package_paths(ckpt: Path, cache_dir: Path | None = None) -> dict[str, Path]:
+    """Where checkpoint `ckpt`'s packages (one per kind of KINDS) for this torch and CPU live: `cache_dir`, else
+    $FUNCANON_COMPILED_DIR, else ~/.cache/funcanon/compiled. Reads the checkpoint once to name them."""
     digest = hashlib.sha256(Path(ckpt).read_bytes()).hexdigest()[:16]
     isa = torch.backends.cpu.get_cpu_capability().lower()
     default = Path.home() / ".cache" / "funcanon" / "compiled"
     root = cache_dir or Path(os.environ.get("FUNCANON_COMPILED_DIR") or default)
-    return root / f"{digest}-torch{torch.__version__.replace('+', '_')}-{isa}-{kind}.pt2"
+    stem = f"{digest}-torch{torch.__version__.replace('+', '_')}-{isa}"
+    return {kind: root / f"{stem}-{kind}.pt2" for kind in KINDS}
+
+
+def package_path(ckpt: Path, kind: str, cache_dir: Path | None = None) -> Path:
+    """Where checkpoint `ckpt`'s package of `kind` lives (`package_paths`)."""
+    return package_paths(ckpt, cache_dir)[kind]
 
 
 def compile_policy(model: FuncDiffuser, out: Path, kind: str) -> Path:
@@ -73,13 +77,13 @@ def compile_policy(model: FuncDiffuser, out: Path, kind: str) -> Path:
     whole or not at all). One chunk at a time ("single") is traced at batch 1 and autotuned, which lets the compiler
     choose its own small matrix-product kernels; the batched package keeps the batch free and takes the library's
     products (torch 2.13's autotuning fails on a free batch: "wrong ndim" in its product template)."""
-    low, high = KINDS[kind]
     loop = SamplingLoop(model).eval()
     n = 1 if kind == "single" else _EXAMPLE_BATCH
     example = (torch.zeros(n, model.config.horizon, ACTION_DIM), torch.zeros(n, model.cond_dim))
     if kind == "single":
         shapes = None
     else:
+        low, high = KINDS[kind]
         batch = torch.export.Dim("batch", min=low, max=high)
         shapes = ({0: batch}, {0: batch})
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -110,12 +114,11 @@ def attach_compiled(model: FuncDiffuser, ckpt: Path, cache_dir: Path | None = No
     """Sample `model` (loaded from `ckpt`) through the compiled packages `funcanon compile` made for it; the kinds
     attached, none where there is no package or it does not load (the model then samples as it did)."""
     attached = []
-    for kind, batches in KINDS.items():
-        path = package_path(ckpt, kind, cache_dir)
+    for kind, path in package_paths(ckpt, cache_dir).items():
         if not path.exists():
             continue
         try:
-            model.use_compiled(load_compiled(path), batches)
+            model.use_compiled(load_compiled(path), KINDS[kind])
         except CompileError as e:
             log.warning("compiled sampler not used", extra={"error": str(e)})
             continue
@@ -133,11 +136,12 @@ def compile_checkpoint(ckpt: Path, cache_dir: Path | None = None,
 
     model = load_policy(ckpt)
     report: dict[str, Any] = {"checkpoint": str(ckpt), "packages": []}
-    for kind, (low, high) in KINDS.items():
+    for kind, out in package_paths(ckpt, cache_dir).items():
+        low, high = KINDS[kind]
         if progress:
             progress(kind)
         t0 = time.perf_counter()
-        path = compile_policy(model, package_path(ckpt, kind, cache_dir), kind)
+        path = compile_policy(model, out, kind)
         seconds = time.perf_counter() - t0
         g = torch.Generator().manual_seed(0)
         n = min(3, high)

@@ -95,7 +95,8 @@ class FuncDiffuser(nn.Module):
         (weights change only while training)."""
         if mode:
             self._drop_inference_forms()
-        self.cloud_cache.clear()
+        else:
+            self.cloud_cache.clear()
         return super().train(mode)
 
     def load_state_dict(self, *args: Any, **kwargs: Any) -> Any:
