@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.common import repo_path  # noqa: E402
-from funcanon.bench import commit  # noqa: E402
+from funcanon.bench import commit, machine, machine_speed  # noqa: E402
 from funcanon.bench.tables import LEVELS, Budget, Plan, build  # noqa: E402
 from funcanon.datagen import file_sha256  # noqa: E402
 from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
@@ -38,6 +38,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "policy_eval.json")
     args = ap.parse_args()
     n = args.episodes
+    speed = machine_speed()
     plan = Plan(Budget.of(False), methods=("funcanon",), checkpoints={"funcanon": args.ckpt}).with_episodes(n, 1)
     with LoggedProgress() as bar, tempfile.TemporaryDirectory() as work:
         job = bar.add_task("closed-loop episodes", total=None)
@@ -51,7 +52,7 @@ def main() -> None:
            "code": commit(ROOT), "seconds": result["seconds"],
            "command": f"bench/policy_eval.py --episodes {n} (= funcanon eval --task T --level L --episodes {n} "
                       f"--seeds 1 [--noise-mm 5 --noise-deg 3 | --tracker depth]: episode seeds 0-{n - 1}, test split)",
-           "cells": cells, "robustness": robustness}
+           "cells": cells, "robustness": robustness, "machine": machine(speed)}
     path = args.out.resolve()
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1) + "\n")

@@ -26,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.common import repo_path  # noqa: E402
+from funcanon.bench import machine, machine_speed  # noqa: E402
 from funcanon.policy.compiled import attach_compiled, compile_checkpoint, package_paths  # noqa: E402
 from funcanon.policy.config import PolicyConfig  # noqa: E402
 from funcanon.policy.model import FuncDiffuser, Observation  # noqa: E402
@@ -125,6 +126,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "policy_latency.json")
     ap.add_argument("--no-compile", action="store_true", help="measure the compiled loop only if already cached")
     args = ap.parse_args()
+    speed = machine_speed()
     model = load_policy(args.ckpt) if args.ckpt.exists() else FuncDiffuser(PolicyConfig()).eval()
     plain = measure(model, 1, args.repeats, cold=True)  # the UNet eager and no cache: how sampling ran before
     model.freeze_for_inference()  # as the policy workers serve it without a compiled package
@@ -139,7 +141,7 @@ def main() -> None:
               "unet": "frozen TorchScript (freeze_for_inference)",
               "clouds": "features cached (a primitive's later chunks)",
               "batch1_cold_cache": cold, "batch1_eager_uncached": plain, "gemm_floor": floor, "rows": rows,
-              "compiled": compiled}
+              "compiled": compiled, "machine": machine(speed)}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     import matplotlib

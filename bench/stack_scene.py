@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.common import mapped, repo_path  # noqa: E402
-from funcanon.bench import commit  # noqa: E402
+from funcanon.bench import commit, describe, machine, machine_speed  # noqa: E402
 from funcanon.bench.tables import one_torch_thread  # noqa: E402
 from funcanon.datagen import Job, Settings, file_sha256, target_scene  # noqa: E402
 from funcanon.policy.config import DEFAULT_CKPT, PolicyConfig  # noqa: E402
@@ -147,7 +147,7 @@ def main() -> None:
         sys.exit(f"no checkpoint at {', '.join(missing)}")
     if args.data is not None and not (args.data / "index.json").is_file():
         sys.exit(f"{args.data} is not a data set: no index.json")
-    t0 = time.perf_counter()
+    t0, speed = time.perf_counter(), machine_speed()
     sources = [(str(c), "stack") for c in ckpts] + [(EXPERT, "stack")]
     jobs = [(c, "stack", str(s)) for c, _ in sources for s in range(args.episodes)]
     if args.data is not None:
@@ -175,7 +175,7 @@ def main() -> None:
            "step_limit_s": STEP_LIMIT_S, "command": command, "rows": rows,
            "episodes": [{**r, "ckpt": r["ckpt"] if r["ckpt"] in (EXPERT, *RECORDED) else repo_path(Path(r["ckpt"])),
                          "scenes": r["scenes"] if r["scenes"] == "stack" else repo_path(Path(r["scenes"]))}
-                        for r in runs]}
+                        for r in runs], "machine": (stamp := machine(speed))}
     results = ROOT / "bench" / "results"
     results.mkdir(parents=True, exist_ok=True)
     (results / "stack_scene.json").write_text(json.dumps(out, indent=1) + "\n")
@@ -186,6 +186,7 @@ def main() -> None:
              "|---|---|---|---|---|"]
     lines += [f"| {r['checkpoint']} | {r['scenes']} | {r['successes']} of {r['episodes']} | {r['grasped']} of "
               f"{r['episodes']} | {'; '.join(r['failures']) or '-'} |" for r in rows]
+    lines += ["", f"While it ran, {describe(stamp)}."]
     (results / "stack_scene.md").write_text("\n".join(lines) + "\n")
     for r in rows:
         print(f"{r['checkpoint']} on {r['scenes']} scenes: {r['successes']} of {r['episodes']} (grasp held "

@@ -11,6 +11,7 @@ import numpy as np
 import typer
 
 from funcanon.bench import commit as bench_commit
+from funcanon.bench import describe, machine, machine_speed
 from funcanon.policy.config import DEFAULT_CKPT
 
 app = typer.Typer(help="FunCanon: functional object canonicalization for robot manipulation.",
@@ -476,10 +477,12 @@ def bench_tables(
             check_budget(earlier, plan.budget.__dict__)  # before hours of work, not after
     except ValueError as e:
         fail(f"--add: {e}")
+    speed = machine_speed()
     with LoggedProgress() as bar:
         job = bar.add_task("tables", total=None)
         result = build(work, plan, workers, bar.console.print,
                        lambda what, done, total: bar.update(job, description=what, completed=done, total=total))
+    result["machine"] = machine(speed)
     commit = bench_commit()
     written = write(result, out, shlex.join(["funcanon", *sys.argv[1:]]), commit, earlier)
     shown = written if earlier is not None else result  # with --add: the whole table, this run's cells among them
@@ -514,17 +517,19 @@ def bench_serve(
     def log(message: str) -> None:
         typer.echo(message, err=True)
 
+    speed = machine_speed()
     with tempfile.TemporaryDirectory(prefix="funcanon-serve-") as work:
         result = run(counts, duration, Path(work), ckpt or DEFAULT_CKPT, workers,
                      os.environ.get("FUNCANON_REDIS_URL"), kill, log)
     result["summary"] = summary(result)
     commit = bench_commit()
     command = f"funcanon bench serve --clients {clients} --duration {duration:g} --workers {workers}"
-    result.update(command=command, commit=commit, cpu_count=os.cpu_count())
+    result.update(command=command, commit=commit, cpu_count=os.cpu_count(), machine=machine(speed))
     out.mkdir(parents=True, exist_ok=True)
     (out / "serve.json").write_text(json.dumps(result, indent=1) + "\n")
     (out / "serve.md").write_text(f"# Policy serving (`{command}`, commit {result['commit']})\n\n"
-                                  f"{markdown(result)}\n\nSummary: {json.dumps(result['summary'])}\n")
+                                  f"{markdown(result)}\n\nSummary: {json.dumps(result['summary'])}\n\n"
+                                  f"While it ran, {describe(result['machine'])}.\n")
     typer.echo(json.dumps(result) if as_json else markdown(result))
 
 
@@ -547,13 +552,14 @@ def bench_gateway(
         seeds = parse_scenes(scenes)
     except ValueError as e:
         fail(str(e))
+    speed = machine_speed()
     try:
         result = run(runs, port_offset, log=lambda m: typer.echo(m, err=True), scenes=seeds)
     except StackError as e:
         fail(str(e))
     commit = bench_commit()
     command = f"funcanon bench gateway --runs {runs}" + (f" --scenes {scenes}" if scenes != "5" else "")
-    result.update(command=command, commit=commit)
+    result.update(command=command, commit=commit, machine=machine(speed))
     out.mkdir(parents=True, exist_ok=True)
     (out / "gateway.json").write_text(json.dumps(result, indent=1) + "\n")
     keys = ("command_rate_hz", "jitter_p99_ms", "watchdog_hold_ms", "estop_ms", "e2e_seconds", "e2e_success")
@@ -562,7 +568,7 @@ def bench_gateway(
                          f"({r['failure'] or 'ok'})"
                          for i, r in enumerate(result["e2e_runs"]))
     (out / "gateway.md").write_text(f"# Gateway (`{result['command']}`, commit {result['commit']})\n\n{table}\n\n"
-                                    f"{runs_md}\n")
+                                    f"{runs_md}\n\nWhile it ran, {describe(result['machine'])}.\n")
     typer.echo(json.dumps(result) if as_json else table)
 
 

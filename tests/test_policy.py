@@ -451,8 +451,9 @@ def test_a_run_adds_its_methods_to_the_tables_of_an_earlier_run_of_the_same_budg
     full = Budget.of(False)
     assert "Made in 150 s: 50 s of data sets and training, 100 s of episodes." in markdown(run("funcanon", 0.5, full))
     write(run("funcanon", 0.5, full), tmp_path, "funcanon bench tables --methods funcanon", "aaa111")
-    write(run("monolithic", 0.2, full), tmp_path, "funcanon bench tables --methods monolithic", "bbb222",
-          existing(tmp_path))
+    stamp = {"gemm_gmacs_per_s": [9.5, 12.0], "probe_shape": [16, 960, 192], "torch_threads": 2, "cpus": 2}
+    write({**run("monolithic", 0.2, full), "machine": stamp}, tmp_path,
+          "funcanon bench tables --methods monolithic", "bbb222", existing(tmp_path))
     both = existing(tmp_path)
     assert both is not None and set(both["table2"]) == {"funcanon", "monolithic"} and both["seconds"] == 200.0
     assert [r["commit"] for r in both["runs"]] == ["aaa111", "bbb222"] and both["commit"] == "bbb222"
@@ -461,6 +462,8 @@ def test_a_run_adds_its_methods_to_the_tables_of_an_earlier_run_of_the_same_budg
     md = (tmp_path / "tables.md").read_text()  # each row's run is named
     assert "- `funcanon bench tables --methods funcanon` at commit aaa111 (today, 100 s of episodes)" in md
     assert "- `funcanon bench tables --methods monolithic` at commit bbb222" in md
+    assert both["runs"][1]["machine"] == stamp and "machine" not in both["runs"][0]  # each run's spell, where known
+    assert "ran at 9.5 G MAC/s at the start and 12 at the end" in md
     write(run("monolithic", 0.3, full), tmp_path, "again", "ccc333", both)  # a method run again replaces its cells
     assert existing(tmp_path)["table2"]["monolithic"]["success_rate_mean"] == 0.3  # type: ignore[index]
     with pytest.raises(ValueError, match="another budget"):

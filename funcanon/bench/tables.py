@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from funcanon.bench import describe
 from funcanon.datagen import Settings, derive, generate, share_files
 from funcanon.sim.tasks import TASKS, subtask_rates
 
@@ -333,12 +334,13 @@ def merge(earlier: dict[str, Any], run: dict[str, Any]) -> dict[str, Any]:
     """`run`'s cells added to an earlier result of the same budget, replacing the earlier cells of the methods it
     measured, so baselines can be run one at a time into one table; `runs` lists every run's command and commit."""
     check_budget(earlier, run["budget"])
-    merged = {**earlier, **{k: run[k] for k in ("date", "command", "commit")}}
+    latest: dict[str, Any] = {k: run[k] for k in ("date", "command", "commit", "machine") if k in run}
+    merged = {**earlier, **latest}
     for key in ("checkpoints", "table1", "table2", "robustness"):
         merged[key] = {**earlier[key], **run[key]}
     merged["seconds"] = round(earlier["seconds"] + run["seconds"], 1)
     merged.pop("setup_seconds", None)
-    keys = ("command", "commit", "date", "seconds", "setup_seconds")
+    keys = ("command", "commit", "date", "seconds", "setup_seconds", "machine")
     before = earlier.get("runs") or [{k: earlier[k] for k in keys if k in earlier}]
     merged["runs"] = [*before, {k: run[k] for k in keys if k in run}]
     merged.pop("failures", None)  # a field of older results: the reasons are kept per cell now
@@ -355,8 +357,9 @@ def provenance(result: dict[str, Any]) -> str:
     """The command and commit that made the tables, one line each for merged tables' runs (their methods' cells
     come from different runs)."""
     runs = result.get("runs") or [result]
-    lines = [f"`{r['command']}` at commit {r['commit']}" + (f" ({r['date']}, {r['seconds']:.0f} s of episodes)"
-                                                          if len(runs) > 1 else "") for r in runs]
+    lines = [f"`{r['command']}` at commit {r['commit']}"
+             + (f" ({r['date']}, {r['seconds']:.0f} s of episodes)" if len(runs) > 1 else "")
+             + (f"; {describe(r['machine'])}" if "machine" in r else "") for r in runs]
     return "".join(f"{'- ' if len(runs) > 1 else ''}{line}\n" for line in lines)
 
 
