@@ -451,7 +451,7 @@ def test_a_run_adds_its_methods_to_the_tables_of_an_earlier_run_of_the_same_budg
     full = Budget.of(False)
     assert "Made in 150 s: 50 s of data sets and training, 100 s of episodes." in markdown(run("funcanon", 0.5, full))
     write(run("funcanon", 0.5, full), tmp_path, "funcanon bench tables --methods funcanon", "aaa111")
-    stamp = {"gemm_gmacs_per_s": [9.5, 12.0], "probe_shape": [16, 960, 192], "torch_threads": 2, "cpus": 2}
+    stamp = {"gemm_gmacs_per_s": [9.5, 12.0], "probe_shapes": [[16, 320, 64]], "torch_threads": 2, "cpus": 2}
     write({**run("monolithic", 0.2, full), "machine": stamp}, tmp_path,
           "funcanon bench tables --methods monolithic", "bbb222", existing(tmp_path))
     both = existing(tmp_path)

@@ -9,7 +9,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-PROBE_SHAPE = (16, 960, 192)  # (rows, inner, columns): the default UNet's widest convolution at batch 1, as a product
+# (rows, inner, columns): the default UNet's convolutions at its three levels at batch 1, as products (16 poses
+# and 64 channels, 8 and 128, 4 and 192; kernel 5). Small products are what a shared CPU's slow spells slow most.
+PROBE_SHAPES = ((16, 320, 64), (8, 640, 128), (4, 960, 192))
 
 
 def commit(cwd: Path | None = None) -> str:
@@ -22,25 +24,28 @@ def commit(cwd: Path | None = None) -> str:
 
 
 def machine_speed(seconds: float = 0.3) -> float:
-    """G multiply-accumulates per second of one small matrix product (`PROBE_SHAPE`) on this process's torch
-    threads: the median of five blocks. A shared machine's speed drifts by 3x over a day; this says which spell a
-    result was measured on."""
+    """G multiply-accumulates per second of the small matrix products of `PROBE_SHAPES` on this process's torch
+    threads (all their MACs over the sum of each one's median time). A shared machine's speed drifts by 2-3x over
+    a day; this says which spell a result was measured on."""
     import torch
 
-    rows, inner, cols = PROBE_SHAPE
     g = torch.Generator().manual_seed(0)
-    a, b = torch.randn(rows, inner, generator=g), torch.randn(inner, cols, generator=g)
-    for _ in range(50):
-        torch.mm(a, b)
-    rates = []
-    for _ in range(5):
-        n, t0 = 0, time.perf_counter()
-        while (elapsed := time.perf_counter() - t0) < seconds / 5:
-            for _ in range(20):
-                torch.mm(a, b)
-            n += 20
-        rates.append(rows * inner * cols * n / elapsed / 1e9)
-    return round(sorted(rates)[2], 2)
+    macs, total = 0, 0.0
+    for rows, inner, cols in PROBE_SHAPES:
+        a, b = torch.randn(rows, inner, generator=g), torch.randn(inner, cols, generator=g)
+        for _ in range(50):
+            torch.mm(a, b)
+        calls = []
+        for _ in range(5):
+            n, t0 = 0, time.perf_counter()
+            while (elapsed := time.perf_counter() - t0) < seconds / 5 / len(PROBE_SHAPES):
+                for _ in range(10):
+                    torch.mm(a, b)
+                n += 10
+            calls.append(elapsed / n)
+        macs += rows * inner * cols
+        total += sorted(calls)[2]
+    return round(macs / total / 1e9, 2)
 
 
 def machine(speed_before: float) -> dict[str, Any]:
@@ -48,12 +53,12 @@ def machine(speed_before: float) -> dict[str, Any]:
     threads and the CPUs."""
     import torch
 
-    return {"gemm_gmacs_per_s": [speed_before, machine_speed()], "probe_shape": list(PROBE_SHAPE),
+    return {"gemm_gmacs_per_s": [speed_before, machine_speed()], "probe_shapes": [list(s) for s in PROBE_SHAPES],
             "torch_threads": torch.get_num_threads(), "cpus": os.cpu_count()}
 
 
 def describe(stamp: dict[str, Any]) -> str:
     """A `machine` stamp in words, for the results' Markdown."""
     start, end = stamp["gemm_gmacs_per_s"]
-    return (f"the CPU's probe product ({'x'.join(map(str, stamp['probe_shape']))}, {stamp['torch_threads']} torch "
-            f"threads) ran at {start:g} G MAC/s at the start and {end:g} at the end")
+    return (f"the CPU's probe products (the UNet's at batch 1, {stamp['torch_threads']} torch threads) ran at "
+            f"{start:g} G MAC/s at the start and {end:g} at the end")
