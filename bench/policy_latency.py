@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.common import repo_path  # noqa: E402
-from funcanon.bench import machine, machine_speed  # noqa: E402
+from funcanon.bench import commit, machine, machine_speed  # noqa: E402
 from funcanon.policy.compiled import attach_compiled, compile_checkpoint, package_paths  # noqa: E402
 from funcanon.policy.config import PolicyConfig  # noqa: E402
 from funcanon.policy.model import FuncDiffuser, Observation  # noqa: E402
@@ -135,6 +135,7 @@ def main() -> None:
     floor = gemm_floor(model, 4 * args.repeats)
     compiled: dict[str, Any] = compiled_rows(model, args) if args.ckpt.exists() else {"packages": []}
     result = {"bench": "policy_latency", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+              "code": commit(ROOT),
               "checkpoint": repo_path(args.ckpt) if args.ckpt.exists() else "random init (same shapes)",
               "torch_threads": torch.get_num_threads(), "cpu_count": os.cpu_count(),
               "inference_steps": model.config.inference_steps, "target_p50_ms_batch1": 15,
