@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +53,8 @@ def test_the_compiled_loop_samples_what_the_model_samples(compiled: tuple[Path, 
     for p in report["packages"]:
         assert p["package"] == str(package_path(ckpt, p["kind"], cache)) and Path(p["package"]).is_file()
         assert p["max_abs_diff"] < 1e-4
+        with zipfile.ZipFile(p["package"]) as z:  # the weights beside the library, not inside it (less memory)
+            assert any(n.endswith("_weights.blob") for n in z.namelist())
     eager = load_policy(ckpt)
     fast = load_policy(ckpt)
     assert attach_compiled(fast, ckpt, cache) == list(KINDS)

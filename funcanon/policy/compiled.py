@@ -27,6 +27,11 @@ log = logging.getLogger(__name__)
 MAX_BATCH = 256  # the largest batch a package takes; larger ones sample on the frozen UNet
 KINDS = {"single": (1, 1), "batched": (2, MAX_BATCH)}  # the packages a checkpoint gets, and the batches each takes
 _EXAMPLE_BATCH = 3  # torch.export fixes a dimension traced at size 1: trace at 3 to keep the batch free
+# the folded weights (about 110 MB a package) in a file of their own beside the native library, not inside it: a
+# process copies them into memory on loading either way, and inside the library their pages stay resident too
+# (about 100 MB more a package, measured: docs/experiments.md)
+WEIGHTS_BESIDE_LIBRARY = {"aot_inductor.package_constants_in_so": False,
+                          "aot_inductor.package_constants_on_disk_format": "binary_blob"}
 
 Runner = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -92,7 +97,7 @@ def compile_policy(model: FuncDiffuser, out: Path, kind: str) -> Path:
         with torch.no_grad():
             program = torch.export.export(loop, example, dynamic_shapes=shapes)
             torch._inductor.aoti_compile_and_package(program, package_path=str(tmp), inductor_configs={
-                "freezing": True, "max_autotune": kind == "single"})
+                "freezing": True, "max_autotune": kind == "single", **WEIGHTS_BESIDE_LIBRARY})
     except Exception as e:  # the compiler's failures come as many types; one line says which
         tmp.unlink(missing_ok=True)
         raise CompileError(f"could not compile the sampler: {type(e).__name__}: {str(e).splitlines()[0][:300]}"
