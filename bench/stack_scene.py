@@ -147,7 +147,8 @@ def main() -> None:
         sys.exit(f"no checkpoint at {', '.join(missing)}")
     if args.data is not None and not (args.data / "index.json").is_file():
         sys.exit(f"{args.data} is not a data set: no index.json")
-    t0, speed = time.perf_counter(), machine_speed()
+    speed = machine_speed()
+    t0 = time.perf_counter()
     sources = [(str(c), "stack") for c in ckpts] + [(EXPERT, "stack")]
     jobs = [(c, "stack", str(s)) for c, _ in sources for s in range(args.episodes)]
     if args.data is not None:
