@@ -14,7 +14,16 @@ from typing import Any
 import pytest
 import torch
 
-from funcanon.policy.compiled import KINDS, MAX_BATCH, CompileError, attach_compiled, load_compiled, package_path
+from funcanon.policy.compiled import (
+    BATCH_LADDER,
+    KINDS,
+    MAX_BATCH,
+    CompileError,
+    attach_compiled,
+    load_compiled,
+    package_path,
+    padded,
+)
 from funcanon.policy.config import ACTION_DIM, PolicyConfig
 from funcanon.policy.model import FuncDiffuser, Observation
 from funcanon.policy.train import frozen_policy, load_policy, save_policy
@@ -61,7 +70,7 @@ def test_the_compiled_loop_samples_what_the_model_samples(compiled: tuple[Path, 
     used: list[int] = []
     for k, (low, high, runner) in enumerate(fast._compiled):  # spy on which package answers
         fast._compiled[k] = (low, high, lambda x, c, r=runner, n=low: used.append(n) or r(x, c))
-    for b in (1, 3, 5):  # the single package, and the batched one at batches other than the one it was traced at
+    for b in (1, 3, 7):  # the single package, the batched one at a batch it was not traced at, and one padded
         obs, noise = _obs(b), torch.randn(b, TINY.horizon, ACTION_DIM, generator=torch.Generator().manual_seed(b))
         expected = eager.sample(obs, noise=noise)
         torch.testing.assert_close(fast.sample(obs, noise=noise), expected, atol=1e-4, rtol=1e-4)
@@ -98,6 +107,22 @@ def test_a_broken_package_is_refused_and_the_model_samples_without_it(tmp_path: 
     assert attach_compiled(model, ckpt, tmp_path) == [] and model._compiled == []
     assert model.sample(_obs(1), noise=torch.zeros(1, TINY.horizon, ACTION_DIM)).shape == (1, TINY.horizon,
                                                                                            ACTION_DIM)
+
+
+def test_the_batched_package_meets_only_the_ladders_batch_sizes() -> None:
+    seen: list[int] = []
+
+    def rowwise(noise: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:  # a runner whose rows are their own
+        seen.append(len(cond))
+        return noise * cond[:, :1, None] + 1
+
+    run = padded(rowwise)
+    for n in (2, 3, 5, 12, 13, 64, 65, MAX_BATCH):
+        noise, cond = torch.randn(n, 8, ACTION_DIM), torch.randn(n, 4)
+        torch.testing.assert_close(run(noise, cond), rowwise(noise, cond), rtol=0, atol=0)
+    assert seen[0::2] == [2, 3, 5, 12, 16, 64, 80, MAX_BATCH] and set(seen[0::2]) <= set(BATCH_LADDER)
+    assert list(BATCH_LADDER) == sorted(BATCH_LADDER) and BATCH_LADDER[0] == KINDS["batched"][0]
+    assert BATCH_LADDER[-1] == KINDS["batched"][1]
 
 
 def test_the_compile_command_refuses_a_missing_or_foreign_checkpoint(tmp_path: Path) -> None:

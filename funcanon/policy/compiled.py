@@ -27,6 +27,12 @@ log = logging.getLogger(__name__)
 MAX_BATCH = 256  # the largest batch a package takes; larger ones sample on the frozen UNet
 KINDS = {"single": (1, 1), "batched": (2, MAX_BATCH)}  # the packages a checkpoint gets, and the batches each takes
 _EXAMPLE_BATCH = 3  # torch.export fixes a dimension traced at size 1: trace at 3 to keep the batch free
+# the batch sizes the batched package runs at, about 1.25x apart; a batch between two is padded up to the next. A
+# package keeps about 12 MB for every batch size it has met (+720 MB over the sizes 2-64, measured; a third of it
+# oneDNN's cache of products), so a few sizes bound a worker's memory, at 6 % more rows on average and 20 % at most
+# (docs/experiments.md, "2026-12-24")
+BATCH_LADDER = (2, 3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 28, 32, 40, 48, 56, 64, 80, 96, 112, 128, 160, 192, 224,
+                MAX_BATCH)
 # the folded weights (about 110 MB a package) in a file of their own beside the native library, not inside it: a
 # process copies them into memory on loading either way, and inside the library their pages stay resident too
 # (about 100 MB more a package, measured: docs/experiments.md)
@@ -115,6 +121,19 @@ def load_compiled(path: Path) -> Runner:
     return runner
 
 
+def padded(runner: Runner, sizes: tuple[int, ...] = BATCH_LADDER) -> Runner:
+    """`runner` called only at the batch sizes `sizes` (ascending): a batch is padded with rows of zeros up to the
+    next size and its answer cut back to its own rows (every row is sampled on its own, so they are the same)."""
+    def run(noise: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        n = len(cond)
+        size = next((s for s in sizes if s >= n), n)
+        if size == n:
+            return runner(noise, cond)
+        pad = lambda t: torch.cat([t, t.new_zeros((size - n, *t.shape[1:]))])  # noqa: E731
+        return runner(pad(noise), pad(cond))[:n]
+    return run
+
+
 def attach_compiled(model: FuncDiffuser, ckpt: Path, cache_dir: Path | None = None) -> list[str]:
     """Sample `model` (loaded from `ckpt`) through the compiled packages `funcanon compile` made for it; the kinds
     attached, none where there is no package or it does not load (the model then samples as it did)."""
@@ -123,7 +142,8 @@ def attach_compiled(model: FuncDiffuser, ckpt: Path, cache_dir: Path | None = No
         if not path.exists():
             continue
         try:
-            model.use_compiled(load_compiled(path), KINDS[kind])
+            runner = load_compiled(path)
+            model.use_compiled(runner if kind == "single" else padded(runner), KINDS[kind])
         except CompileError as e:
             log.warning("compiled sampler not used", extra={"error": str(e)})
             continue
