@@ -125,6 +125,28 @@ def test_the_batched_package_meets_only_the_ladders_batch_sizes() -> None:
     assert BATCH_LADDER[-1] == KINDS["batched"][1]
 
 
+def test_a_model_samples_the_batched_package_padded_and_the_single_one_as_it_is(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import funcanon.policy.compiled as compiled_module
+
+    model = FuncDiffuser(TINY).eval()
+    ckpt = save_policy(model, tmp_path / "model.pt")
+    for path in compiled_module.package_paths(ckpt, tmp_path).values():
+        path.write_bytes(b"a package")
+    seen: list[tuple[str, int]] = []
+
+    def recorder(path: Path) -> compiled_module.Runner:  # a package that says which kind it is and the batch it met
+        kind = path.stem.rsplit("-")[-1]
+        return lambda x, c: seen.append((kind, len(c))) or x
+
+    monkeypatch.setattr(compiled_module, "load_compiled", recorder)
+    assert attach_compiled(model, ckpt, tmp_path) == list(KINDS)
+    for n in (1, 7, 8):
+        assert model.denoise_chunks(torch.zeros(n, TINY.horizon, ACTION_DIM), torch.zeros(n, model.cond_dim)
+                                    ).shape == (n, TINY.horizon, ACTION_DIM)
+    assert seen == [("single", 1), ("batched", 8), ("batched", 8)]
+
+
 def test_the_compile_command_refuses_a_missing_or_foreign_checkpoint(tmp_path: Path) -> None:
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")

@@ -129,7 +129,8 @@ def padded(runner: Runner, sizes: tuple[int, ...] = BATCH_LADDER) -> Runner:
         size = next((s for s in sizes if s >= n), n)
         if size == n:
             return runner(noise, cond)
-        pad = lambda t: torch.cat([t, t.new_zeros((size - n, *t.shape[1:]))])  # noqa: E731
+        def pad(t: torch.Tensor) -> torch.Tensor:
+            return torch.cat([t, t.new_zeros((size - n, *t.shape[1:]))])
         return runner(pad(noise), pad(cond))[:n]
     return run
 
