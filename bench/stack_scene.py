@@ -40,9 +40,9 @@ from funcanon.policy.dataset import (  # noqa: E402
     episode_steps,
     read_index,
     symmetric_yaw,
-    verb_embedding,
 )
 from funcanon.policy.model import Observation  # noqa: E402
+from funcanon.policy.verbs import verb_embedding  # noqa: E402
 from funcanon.sim.tasks import Scene  # noqa: E402
 
 CATEGORIES = {"actor": "kettle", "target": "cup"}

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -18,8 +17,8 @@ from scipy.spatial.transform import Rotation
 
 from funcanon.policy.config import PolicyConfig
 from funcanon.policy.model import Observation
+from funcanon.policy.verbs import verb_embedding
 from funcanon.schemas import GRIPPER
-from funcanon.text_embedding import embed
 
 
 class DataError(ValueError):
@@ -49,11 +48,6 @@ def cloud_in_frame(points: np.ndarray, frame: np.ndarray, mask: np.ndarray, n: i
     local = (np.linalg.inv(frame) @ np.c_[points, np.ones(len(points))].T).T[:, :3]
     pick = np.random.default_rng(0).permutation(len(points))[:n]
     return np.c_[local[pick], mask[pick]].astype(np.float32)
-
-
-@cache
-def verb_embedding(verb: str) -> np.ndarray:
-    return embed([verb])[0]
 
 
 def read_index(data: Path) -> dict[str, Any]:

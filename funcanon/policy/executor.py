@@ -18,9 +18,10 @@ from funcanon.decompose import decompose
 from funcanon.decompose.segment import TASK_VERBS
 from funcanon.objects.families import ProceduralObject
 from funcanon.policy.chunking import ChunkFollower
-from funcanon.policy.dataset import gripper_cloud, verb_embedding
+from funcanon.policy.dataset import gripper_cloud
 from funcanon.policy.model import FuncDiffuser, Observation
 from funcanon.policy.perception import perceive
+from funcanon.policy.verbs import verb_embedding
 from funcanon.robot.control import EMPTY_GRIP_M, StepObserver, back_off_path, chunk_targets, close_on_arrival
 from funcanon.robot.filtering import DEFAULT_WINDOW, PoseFilter
 from funcanon.schemas import GRIPPER, RELEASE_AFTER, AVOStep

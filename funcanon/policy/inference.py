@@ -8,7 +8,6 @@ import io
 import time
 from collections import Counter, OrderedDict
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import Protocol
 
 import numpy as np
@@ -16,9 +15,10 @@ import torch
 
 from funcanon.objects.mesh_io import MESH_KEY, NormalizedMesh
 from funcanon.policy.config import ACTION_DIM, POSE_DIM
-from funcanon.policy.dataset import gripper_cloud, verb_embedding
+from funcanon.policy.dataset import gripper_cloud
 from funcanon.policy.model import FuncDiffuser, Observation
 from funcanon.policy.perception import perceive
+from funcanon.policy.verbs import verb_embedding
 from funcanon.schemas import VERBS
 
 
@@ -139,11 +139,6 @@ def check(request: ChunkRequest, obs_horizon: int) -> None:
         raise RequestError("object_mesh_key is empty")
 
 
-@lru_cache(maxsize=64)
-def _verb(verb: str) -> np.ndarray:
-    return verb_embedding(verb)
-
-
 class BatchedPolicy:
     """One model, many callers: `answer` takes a batch of requests and returns, in order, a Chunk or the error for
     each. `batch_sizes` counts the forward passes by size."""
@@ -152,11 +147,6 @@ class BatchedPolicy:
         self.model, self.clouds = model, clouds
         self.device = next(model.parameters()).device
         self.batch_sizes: Counter[int] = Counter()
-
-    def warm_up(self) -> None:
-        """Embed every verb now (the text model loads on its first call, a second or so): not on a request."""
-        for verb in VERBS:
-            _verb(verb)
 
     @property
     def obs_horizon(self) -> int:
@@ -168,7 +158,7 @@ class BatchedPolicy:
         obj = self.clouds.cloud(r.object_key, r.object_category, r.verb, "passive")
         gen = torch.Generator().manual_seed(int(r.seed))
         noise = torch.randn((self.model.config.horizon, ACTION_DIM), generator=gen)
-        return np.asarray(r.poses, np.float32), actor, obj, _verb(r.verb), noise
+        return np.asarray(r.poses, np.float32), actor, obj, verb_embedding(r.verb), noise
 
     def _sample(self, inputs: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, torch.Tensor]]
                 ) -> list[Chunk]:

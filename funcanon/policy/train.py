@@ -15,8 +15,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from diffusers.optimization import get_cosine_schedule_with_warmup
-from diffusers.training_utils import EMAModel
 
 from funcanon.policy.config import PolicyConfig
 from funcanon.policy.dataset import DataError, PolicyDataset, as_observation, load_steps, symmetric_yaw
@@ -59,6 +57,11 @@ def train(data: Path | Sequence[Path], out: Path, steps: int = 4000, seed: int =
         raise DataError("the data sets read symmetric objects' frames differently (formats before 6 and after): "
                         "make the older one again")
     config = replace(config or PolicyConfig(), symmetric_yaw=yaws.pop())
+    # training's own parts of diffusers, imported here: `diffusers.training_utils` loads its models and transformers
+    # (about 55 MB), which a process that only loads and samples a checkpoint (a worker, an episode) does without
+    from diffusers.optimization import get_cosine_schedule_with_warmup
+    from diffusers.training_utils import EMAModel
+
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)

@@ -174,9 +174,7 @@ def build_policy(s: PolicySettings, store: ByteStore) -> BatchedPolicy:
     if s.compiled:
         attach_compiled(model, s.ckpt)  # logs the packages it found
     meshes = MeshStore(store, s.cache_ttl_s)
-    policy = BatchedPolicy(model, CloudCache(meshes, s.frames, model.config.n_points, store))
-    policy.warm_up()
-    return policy
+    return BatchedPolicy(model, CloudCache(meshes, s.frames, model.config.n_points, store))
 
 
 def main() -> None:

@@ -10,8 +10,8 @@ import torch
 
 from bench.stack_scene import RecordedChunks
 from funcanon.policy.config import PolicyConfig
-from funcanon.policy.dataset import verb_embedding
 from funcanon.policy.model import Observation
+from funcanon.policy.verbs import verb_embedding
 
 
 def _episode(path: Path) -> Path:
