@@ -1,8 +1,9 @@
 """The policy's verb embeddings: MiniLM's unit vectors (384-d) of the verbs of `schemas.VERBS`, kept in `verbs.json`.
 
 A process that trains or samples the policy (a worker, an episode of an evaluation) reads them here instead of
-loading the text model, which costs about 270 MB and seconds a process (measured: docs/experiments.md). The file is
-written by `python -m funcanon.policy.verbs` from MiniLM and committed; a test checks that MiniLM still gives it.
+loading the text model (sentence-transformers and MiniLM: 66 MB of a policy worker, 274 MB of a process without
+transformers, and seconds; docs/experiments.md). The file is written by `python -m funcanon.policy.verbs` from
+MiniLM and committed; a test checks that MiniLM still gives it.
 """
 
 from __future__ import annotations
