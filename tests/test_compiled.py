@@ -21,7 +21,7 @@ from funcanon.policy.compiled import (
     CompileError,
     attach_compiled,
     load_compiled,
-    package_path,
+    package_paths,
     padded,
 )
 from funcanon.policy.config import ACTION_DIM, PolicyConfig
@@ -60,7 +60,7 @@ def test_the_compiled_loop_samples_what_the_model_samples(compiled: tuple[Path, 
     ckpt, cache, report = compiled
     assert [p["kind"] for p in report["packages"]] == list(KINDS)
     for p in report["packages"]:
-        assert p["package"] == str(package_path(ckpt, p["kind"], cache)) and Path(p["package"]).is_file()
+        assert p["package"] == str(package_paths(ckpt, cache)[p["kind"]]) and Path(p["package"]).is_file()
         assert p["max_abs_diff"] < 1e-4
         with zipfile.ZipFile(p["package"]) as z:  # the weights beside the library, not inside it (less memory)
             assert any(n.endswith("_weights.blob") for n in z.namelist())
@@ -89,10 +89,10 @@ def test_a_package_is_found_only_for_the_same_checkpoint_bytes(compiled: tuple[P
     ckpt, cache, _ = compiled
     other = FuncDiffuser(TINY).eval()
     retrained = save_policy(other, tmp_path / "model.pt")
-    assert package_path(retrained, "single", cache) != package_path(ckpt, "single", cache)
+    assert package_paths(retrained, cache)["single"] != package_paths(ckpt, cache)["single"]
     assert not attach_compiled(load_policy(retrained), retrained, cache)  # nothing compiled for these weights
     monkeypatch.setenv("FUNCANON_COMPILED_DIR", str(cache))
-    assert package_path(ckpt, "batched") == package_path(ckpt, "batched", cache)
+    assert package_paths(ckpt)["batched"] == package_paths(ckpt, cache)["batched"]
     served = frozen_policy(ckpt)  # what eval and the benches sample with
     assert served.compiled and len(served._compiled) == 2 and served._frozen_unet is not None
 
@@ -100,7 +100,7 @@ def test_a_package_is_found_only_for_the_same_checkpoint_bytes(compiled: tuple[P
 def test_a_broken_package_is_refused_and_the_model_samples_without_it(tmp_path: Path) -> None:
     model = FuncDiffuser(TINY).eval()
     ckpt = save_policy(model, tmp_path / "model.pt")
-    broken = package_path(ckpt, "single", tmp_path)
+    broken = package_paths(ckpt, tmp_path)["single"]
     broken.write_bytes(b"not a package")
     with pytest.raises(CompileError, match="not a compiled sampler"):
         load_compiled(broken)
@@ -167,9 +167,12 @@ def test_a_policy_worker_samples_through_the_packages_and_can_be_told_not_to(
     store = ByteStore(os.environ.get("REDIS_URL", "redis://127.0.0.1:6379/0"))
     threads = torch.get_num_threads()  # a worker sets its own; give the rest of the run its threads back
     try:
-        served = build_policy(PolicySettings(ckpt=ckpt, freeze=False), store)
-        plain = build_policy(PolicySettings(ckpt=ckpt, freeze=False, compiled=False), store)
+        served = build_policy(PolicySettings(ckpt=ckpt), store)
+        plain = build_policy(PolicySettings(ckpt=ckpt, compiled=False), store)
+        wide = build_policy(PolicySettings(ckpt=ckpt, max_batch=MAX_BATCH + 1), store)
     finally:
         torch.set_num_threads(threads)
     assert [(low, high) for low, high, _ in served.model._compiled] == list(KINDS.values())
-    assert not plain.model.compiled
+    assert served.model._frozen_unet is None  # the packages serve every batch it can form: no frozen copy held
+    assert not plain.model.compiled and plain.model._frozen_unet is not None
+    assert wide.model.compiled and wide.model._frozen_unet is not None  # batches past the packages' are frozen

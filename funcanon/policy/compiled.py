@@ -78,11 +78,6 @@ def package_paths(ckpt: Path, cache_dir: Path | None = None) -> dict[str, Path]:
     return {kind: root / f"{stem}-{kind}.pt2" for kind in KINDS}
 
 
-def package_path(ckpt: Path, kind: str, cache_dir: Path | None = None) -> Path:
-    """Where checkpoint `ckpt`'s package of `kind` lives (`package_paths`)."""
-    return package_paths(ckpt, cache_dir)[kind]
-
-
 def compile_policy(model: FuncDiffuser, out: Path, kind: str) -> Path:
     """Export `model`'s sampling loop for the batches of `kind` and compile it into the package `out` (written
     whole or not at all). One chunk at a time ("single") is traced at batch 1 and autotuned, which lets the compiler

@@ -153,6 +153,11 @@ class FuncDiffuser(nn.Module):
         """Whether some batch sizes sample through a compiled package (`use_compiled`)."""
         return bool(self._compiled)
 
+    def compiled_for(self, batches: range) -> bool:
+        """Whether every batch size in `batches` samples through a compiled package (then a frozen UNet would
+        only hold memory)."""
+        return all(any(low <= n <= high for low, high, _ in self._compiled) for n in batches)
+
     def _drop_inference_forms(self) -> None:
         """The frozen UNet and the compiled loop hold copies of the weights: they go when the weights may change."""
         self.cloud_cache.clear()

@@ -20,7 +20,7 @@ class PolicySettings(ServiceSettings):
     max_deliveries: int = 3  # then the entry goes to the dead-letter stream and its caller gets an error
     stream_queue: int = 2  # chunks a StreamActions call holds for a slow client before dropping the oldest
     stream_request_timeout_s: float = 5.0  # per observation of a stream, within the call's deadline
-    freeze: bool = True  # trace and freeze the UNet (TorchScript) at start: faster sampling on a CPU
+    freeze: bool = True  # trace and freeze the UNet (TorchScript) at start where no compiled package serves a batch
     compiled: bool = True  # sample through the checkpoint's compiled package where `funcanon compile` made one
     torch_threads: int = 1  # per worker process: run one worker per core
     cache_ttl_s: int = 7 * 24 * 3600

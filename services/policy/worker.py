@@ -169,10 +169,10 @@ class Worker:
 def build_policy(s: PolicySettings, store: ByteStore) -> BatchedPolicy:
     torch.set_num_threads(s.torch_threads)
     model = load_policy(s.ckpt)
-    if s.freeze:
-        model.freeze_for_inference()
     if s.compiled:
         attach_compiled(model, s.ckpt)  # logs the packages it found
+    if s.freeze and not model.compiled_for(range(1, s.max_batch + 1)):  # the frozen UNet serves what they leave
+        model.freeze_for_inference()
     meshes = MeshStore(store, s.cache_ttl_s)
     return BatchedPolicy(model, CloudCache(meshes, s.frames, model.config.n_points, store))
 
