@@ -1,6 +1,7 @@
 """The stack's end-to-end task in one process: "pour water from the kettle into the cup" on the scene the sim
 service sets up for the gateway (pose level, test split, the kettle and the cup named: their instance 0), run
-closed loop by `funcanon.policy.executor` with each checkpoint given, on episode seeds 0 to N-1, and by the scripted
+closed loop by `funcanon.policy.executor` with each checkpoint given (default: the project's default and the
+stack's, `funcanon/policy/stack`), on episode seeds 0 to N-1, and by the scripted
 expert on the same scenes (whether they can be done at all); with `--data`, each checkpoint also on the data set's own
 kettle -> cup pours (the scenes it was trained on, placed as their replays were), and on those scenes the executor
 fed each episode's own recorded chunks in place of a policy's: by time (the chunk that starts where the executor
@@ -33,7 +34,7 @@ from bench.common import mapped, repo_path  # noqa: E402
 from funcanon.bench import commit, describe, machine, machine_speed  # noqa: E402
 from funcanon.bench.tables import one_torch_thread  # noqa: E402
 from funcanon.datagen import Job, Settings, file_sha256, target_scene  # noqa: E402
-from funcanon.policy.config import DEFAULT_CKPT, PolicyConfig  # noqa: E402
+from funcanon.policy.config import DEFAULT_CKPT, STACK_CKPT, PolicyConfig  # noqa: E402
 from funcanon.policy.dataset import (  # noqa: E402
     PolicyDataset,
     Step,
@@ -135,13 +136,13 @@ def training_scene(data: Path, key: str) -> tuple[Scene, int, str]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--ckpt", type=Path, action="append", help="a checkpoint (repeat for several; default: the "
-                                                               "project's default)")
+                                                               "project's default and the stack's)")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--data", type=Path, help="a `funcanon datagen` directory: run each checkpoint on its kettle -> "
                                               "cup pours' own scenes too (what it was trained on)")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
-    ckpts = [p.resolve() for p in (args.ckpt or [DEFAULT_CKPT])]
+    ckpts = [p.resolve() for p in (args.ckpt or [DEFAULT_CKPT, STACK_CKPT])]
     missing = [str(p) for p in ckpts if not p.is_file()]
     if missing:
         sys.exit(f"no checkpoint at {', '.join(missing)}")

@@ -241,6 +241,9 @@ def datagen(
     push_mm: Annotated[float, typer.Option(min=0, help="DART: push the arm off what is commanded now and then, "
                                                        "this far (std per axis; 0: never)")] = 0.0,
     push_deg: Annotated[float, typer.Option(min=0, help="... and turned this much")] = 0.0,
+    base_categories: Annotated[str | None, typer.Option(help="ROLE=CATEGORY,...: the expert's demonstrations on "
+                                                             "these categories (instance 0) instead of the tasks' "
+                                                             "base instances, e.g. actor=kettle,target=cup")] = None,
     workers: Annotated[int, typer.Option(min=1, help="processes")] = 2,
     as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
 ) -> None:
@@ -251,8 +254,12 @@ def datagen(
     from funcanon.datagen import Settings, generate, summary, validate
     from funcanon.progress import LoggedProgress
 
+    pairs = [p.partition("=") for p in _split_names(base_categories) or []]
+    if any(not role or not sep or not category for role, sep, category in pairs):
+        fail(f"--base-categories takes ROLE=CATEGORY pairs, not '{base_categories}'")
     settings = Settings(_split_names(tasks) or [], base_demos, per_demo, split, frames, monolithic, seed, aim=aim,
-                        centre_m=centre_mm / 1000, push_m=push_mm / 1000, push_deg=push_deg)
+                        centre_m=centre_mm / 1000, push_m=push_mm / 1000, push_deg=push_deg,
+                        base_categories={role.strip(): category.strip() for role, _, category in pairs})
     try:
         validate(settings)
     except ValueError as e:
@@ -567,8 +574,10 @@ def bench_gateway(
     runs_md = "\n".join(f"- run {i + 1} (scene {r['scene_seed']}): {r['status']} in {r['seconds']} s "
                          f"({r['failure'] or 'ok'})"
                          for i, r in enumerate(result["e2e_runs"]))
+    served = result["policy_checkpoint"]
     (out / "gateway.md").write_text(f"# Gateway (`{result['command']}`, commit {result['commit']})\n\n{table}\n\n"
-                                    f"{runs_md}\n\nWhile it ran, {describe(result['machine'])}.\n")
+                                    f"{runs_md}\n\nThe policy served: `{served['path']}` (SHA-256 "
+                                    f"{served['sha256'][:12]}…). While it ran, {describe(result['machine'])}.\n")
     typer.echo(json.dumps(result) if as_json else table)
 
 

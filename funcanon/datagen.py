@@ -108,9 +108,12 @@ class TransferResult:
     lowered: float = 0.0  # m: how far the kept replay lowered the grasp
 
 
-def base_scene(task: str) -> Scene:
-    """The task's base instances (its pose level), the only ones the expert runs on for the data set."""
-    return Scene(task, {role: instance(*splits.choices(task, role, "pose", "train")[0]) for role in splits.roles(task)})
+def base_scene(task: str, categories: dict[str, str] | None = None) -> Scene:
+    """The task's base instances (its pose level), the only ones the expert runs on for the data set; `categories`
+    (role -> category) puts that category's instance 0 in a role instead, as `sample_scene` does."""
+    named = categories or {}
+    return Scene(task, {role: instance(named[role], 0) if role in named else
+                        instance(*splits.choices(task, role, "pose", "train")[0]) for role in splits.roles(task)})
 
 
 def knocked(demo: Demonstration, scene: Scene) -> str | None:
@@ -378,6 +381,9 @@ class Settings:
     centre_m: float = 0.015  # ... or where it landed further than this from the centre of the target's opening
     push_m: float = 0.0  # DART: push the arm this far (std per axis) off what is commanded now and then; 0: never
     push_deg: float = 0.0  # ... and turn it this much
+    # role -> category: the base demonstrations on that category's instance 0 instead of the task's base instance
+    # (a deployment's own task demonstrated: the stack's kettle -> cup)
+    base_categories: dict[str, str] = field(default_factory=dict)
 
     @property
     def disturbance(self) -> Disturbance | None:
@@ -411,7 +417,7 @@ def target_scene(settings: Settings, job: Job) -> tuple[Scene, int]:
     """A job's scene and the seed its replay places it with (`build_world(scene, seed, default_rng(seed))`): what
     reruns one of the data set's episodes on the same scene."""
     tseed = _seed(settings, job, 1)
-    scene = base_scene(job.task) if job.level == "pose" else \
+    scene = base_scene(job.task, settings.base_categories) if job.level == "pose" else \
         sample_scene(job.task, job.level, settings.split, np.random.default_rng(tseed))
     return scene, tseed
 
@@ -428,8 +434,10 @@ def source_demo(settings: Settings, out: Path, task: str, base: int) -> Demonstr
             return Demonstration.load(path)
         except (OSError, ValueError, KeyError):
             pass  # a partial file: record it again (the expert is deterministic for its seed)
-    r = run_episode(task, "pose", _seed(settings, Job(task, base, "pose", 0), 0), split="train", demo=True)
-    if not r.success or r.demonstration is None or knocked(r.demonstration, base_scene(task)) is not None:
+    r = run_episode(task, "pose", _seed(settings, Job(task, base, "pose", 0), 0), split="train", demo=True,
+                    categories=settings.base_categories)
+    if not r.success or r.demonstration is None or \
+            knocked(r.demonstration, base_scene(task, settings.base_categories)) is not None:
         failed.parent.mkdir(parents=True, exist_ok=True)
         failed.touch()
         return None
@@ -448,11 +456,13 @@ def _save_demo(demo: Demonstration, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def source_task(task: str, scene: Scene) -> str:
+def source_task(task: str, scene: Scene, categories: dict[str, str] | None = None) -> str:
     """Whose base demonstration a transfer onto `scene` starts from: the task's own, except that a pour by a
     vessel with a low spout (a kettle) starts from the water task's (the watering can's spout frame onto the
-    kettle's: from the mug's rim frame 4 of 48 kettle -> bowl replays validated, from the watering can's 21 of 48)."""
-    if task == "pour" and low_spout(scene.objects["actor"]) and not low_spout(base_scene(task).objects["actor"]):
+    kettle's: from the mug's rim frame 4 of 48 kettle -> bowl replays validated, from the watering can's 21 of 48)
+    where the base demonstrations' vessel (`base_scene(task, categories)`) has none."""
+    if task == "pour" and low_spout(scene.objects["actor"]) and \
+            not low_spout(base_scene(task, categories).objects["actor"]):
         return "water"
     return task
 
@@ -462,7 +472,7 @@ def run_job(settings: Settings, job: Job, out: Path) -> dict[str, Any]:
     t0 = time.perf_counter()
     entry: dict[str, Any] = {"task": job.task, "level": job.level, "base": job.base, "copy": job.copy}
     scene, tseed = target_scene(settings, job)
-    source = source_task(job.task, scene)
+    source = source_task(job.task, scene, settings.base_categories)
     demo = source_demo(settings, out, source, job.base)
     if demo is None:
         return {**entry, "success": False, "reason": f"the expert's base demonstration of {source} failed",
@@ -470,15 +480,15 @@ def run_job(settings: Settings, job: Job, out: Path) -> dict[str, Any]:
     run = "replay"
     if job.level == "pose" and settings.disturbance is not None:  # the expert again, on the same scene, pushed
         r = run_episode(job.task, "pose", _seed(settings, job, 0), split="train", demo=True,
-                        disturb=settings.disturbance)
+                        categories=settings.base_categories, disturb=settings.disturbance)
         assert r.demonstration is not None
         result_demo, ok, sub, run = r.demonstration, r.success, r.subtask_success, "pushed expert's episode"
         ok = ok and knocked(result_demo, scene) is None
     elif job.level == "pose":
         result_demo, ok, sub = demo, True, [True, True]
     else:
-        t = transfer_episode(demo, base_scene(source), scene, tseed, settings.frames, settings.form, aim=settings.aim,
-                             centre_m=settings.centre_m, disturb=settings.disturbance)
+        t = transfer_episode(demo, base_scene(source, settings.base_categories), scene, tseed, settings.frames,
+                             settings.form, aim=settings.aim, centre_m=settings.centre_m, disturb=settings.disturbance)
         result_demo, ok, sub = t.demonstration, t.success, t.subtask_success
         entry.update(residual=t.residual, source=source, replays=t.replays, shift=t.shift, miss=t.miss,
                      lowered=t.lowered)
@@ -655,6 +665,8 @@ def validate(settings: Settings) -> None:
         raise ValueError("--base-demos must be at least 1, --per-demo, --aim and --centre-mm at least 0")
     if not (settings.push_m >= 0 and settings.push_deg >= 0):
         raise ValueError("--push-mm and --push-deg must be at least 0")
+    for task in settings.tasks if settings.base_categories else []:  # a role or category unknown says which
+        sample_scene(task, "pose", "train", np.random.default_rng(0), settings.base_categories)
 
 
 def summary(index: dict[str, Any]) -> dict[str, Any]:

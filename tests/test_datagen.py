@@ -30,6 +30,7 @@ from funcanon.datagen import (
     summary,
     target_scene,
     transfer_episode,
+    validate,
 )
 from funcanon.sim.tasks import Scene, instance, run_episode, sample_scene
 from funcanon.transfer import matrix
@@ -260,9 +261,32 @@ def test_a_pushed_data_set_marks_its_pushes_and_keeps_the_unpushed_base(tmp_path
         assert not z["pushed"].any()
 
 
+def test_base_categories_demonstrate_the_pairing_named(tmp_path: Path) -> None:
+    """A deployment's own task demonstrated: the stack's kettle -> cup, the expert on kettle 0 and cup 0."""
+    settings = Settings(["pour"], 1, 0, "train", "functional", False, 7,
+                        base_categories={"actor": "kettle", "target": "cup"})
+    assert base_scene("pour", settings.base_categories).objects["actor"].category == "kettle"
+    assert base_scene("pour").objects["actor"].category == "mug"  # the task's own base instances otherwise
+    scene, _ = target_scene(settings, Job("pour", 0, "pose", 0))
+    assert {r: (o.category, o.seed) for r, o in scene.objects.items()} == {"actor": ("kettle", 0), "target": ("cup", 0)}
+    assert source_task("pour", scene, settings.base_categories) == "pour"  # its own kettle's pours, not a can's
+    index = generate(settings, tmp_path, workers=1)
+    entry = index["jobs"]["pour/pose/0000-00"]
+    assert entry["success"] and entry["instances"] == {"actor": ["kettle", 0], "target": ["cup", 0]}
+    with np.load(tmp_path / entry["file"]) as z:
+        verbs = [json.loads(str(z[f"step{k}/meta"]))["verb"] for k in range(2)]
+        pour = json.loads(str(z["step1/meta"]))
+    assert verbs == ["grasp", "pour"] and (pour["actor_category"], pour["object_category"]) == ("kettle", "cup")
+    assert settings.made(json.loads((tmp_path / "index.json").read_text()))
+    with pytest.raises(ValueError, match="no role"):
+        validate(replace(settings, tasks=["put_in"]))
+    with pytest.raises(ValueError, match="unknown category"):
+        validate(replace(settings, base_categories={"actor": "samovar"}))
+
+
 def test_an_index_from_before_a_setting_was_added_still_matches(tmp_path: Path) -> None:
     settings = Settings(["put_in"], 1, 0, "train", "functional", False, 0)
-    old = {k: v for k, v in settings.as_dict().items() if k not in ("push_m", "push_deg")}
+    old = {k: v for k, v in settings.as_dict().items() if k not in ("push_m", "push_deg", "base_categories")}
     assert settings.made({"settings": old})
     assert not Settings(["put_in"], 1, 0, "train", "functional", False, 0, push_m=0.02).made({"settings": old})
     assert not settings.made({"settings": {**old, "format_version": 1}})
@@ -272,6 +296,8 @@ def test_an_index_from_before_a_setting_was_added_still_matches(tmp_path: Path) 
 @pytest.mark.parametrize(("args", "needle"), [
     (["--tasks", "juggle"], "unknown task"), (["--frames", "magic"], "unknown frames"),
     (["--split", "dev"], "unknown split"), (["--push-mm", "-1"], "push-mm"),
+    (["--base-categories", "kettle"], "ROLE=CATEGORY"), (["--tasks", "pour", "--base-categories", "cook=kettle"],
+                                                          "no role cook"),
 ])
 def test_cli_refuses_bad_input_in_one_line(tmp_path: Path, args: list[str], needle: str) -> None:
     cli = Path(sys.executable).with_name("funcanon")

@@ -4,6 +4,7 @@ and the control loop alone on a sim session to time the watchdog's hold after a 
 
 from __future__ import annotations
 
+import hashlib
 import tempfile
 import time
 from collections.abc import Callable
@@ -117,7 +118,9 @@ def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = pr
             log(f"watchdog: held {np.round(holds, 2).tolist()} ms past its deadline")
         finally:
             down(Path(tmp), log=lambda _: None)
-    return summarise(tasks, holds, estop_ms, float(gw["FUNCANON_RATE_HZ"]), float(gw["FUNCANON_WATCHDOG_MS"]))
+    ckpt = Path(by_name["policy"].env["FUNCANON_CKPT"])  # what the stack served (docker-compose.yml's)
+    return {**summarise(tasks, holds, estop_ms, float(gw["FUNCANON_RATE_HZ"]), float(gw["FUNCANON_WATCHDOG_MS"])),
+            "policy_checkpoint": {"path": str(ckpt), "sha256": hashlib.sha256(ckpt.read_bytes()).hexdigest()}}
 
 
 def summarise(tasks: list[dict[str, Any]], holds: list[float], estop_ms: float | None, rate_hz: float,
