@@ -17,8 +17,9 @@ import pytest
 import yaml
 
 from funcanon.policy.config import STACK_CKPT
+from services.common.processes import ROOT
 from services.gateway import bench
-from services.stack import COMPOSE, ROOT, Service, down, load, status, up
+from services.stack import COMPOSE, Service, down, load, status, up
 from tests.servers import franky_sim, franky_sim_address
 
 OFFSET = 11000 + os.getpid() % 2000  # the compose ports + OFFSET stay under 65536

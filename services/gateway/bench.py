@@ -16,6 +16,7 @@ import numpy as np
 
 from funcanon.robot.control import Command, ControlLoop
 from funcanon.robot.safety import SafetyLayer
+from services.common.processes import ROOT
 from services.gateway.drivers import SimDriver
 from services.gateway.runner import TERMINAL
 from services.stack import down, load, up
@@ -118,7 +119,8 @@ def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = pr
             log(f"watchdog: held {np.round(holds, 2).tolist()} ms past its deadline")
         finally:
             down(Path(tmp), log=lambda _: None)
-    ckpt = Path(by_name["policy"].env["FUNCANON_CKPT"])  # what the stack served (docker-compose.yml's)
+    # what the stack served (docker-compose.yml's): the launcher runs the services in ROOT, where a relative path is
+    ckpt = ROOT / by_name["policy"].env["FUNCANON_CKPT"]
     return {**summarise(tasks, holds, estop_ms, float(gw["FUNCANON_RATE_HZ"]), float(gw["FUNCANON_WATCHDOG_MS"])),
             "policy_checkpoint": {"path": str(ckpt), "sha256": hashlib.sha256(ckpt.read_bytes()).hexdigest()}}
 
