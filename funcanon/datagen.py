@@ -110,10 +110,9 @@ class TransferResult:
 
 def base_scene(task: str, categories: dict[str, str] | None = None) -> Scene:
     """The task's base instances (its pose level), the only ones the expert runs on for the data set; `categories`
-    (role -> category) puts that category's instance 0 in a role instead, as `sample_scene` does."""
-    named = categories or {}
-    return Scene(task, {role: instance(named[role], 0) if role in named else
-                        instance(*splits.choices(task, role, "pose", "train")[0]) for role in splits.roles(task)})
+    (role -> category) names a role's category, as the expert's episode names it (`sample_scene`: the pose level
+    has one instance a role, so its draw is no draw). ValueError for an unknown role or category."""
+    return sample_scene(task, "pose", "train", np.random.default_rng(0), categories)
 
 
 def knocked(demo: Demonstration, scene: Scene) -> str | None:
@@ -666,7 +665,7 @@ def validate(settings: Settings) -> None:
     if not (settings.push_m >= 0 and settings.push_deg >= 0):
         raise ValueError("--push-mm and --push-deg must be at least 0")
     for task in settings.tasks if settings.base_categories else []:  # a role or category unknown says which
-        sample_scene(task, "pose", "train", np.random.default_rng(0), settings.base_categories)
+        base_scene(task, settings.base_categories)
 
 
 def summary(index: dict[str, Any]) -> dict[str, Any]:

@@ -4,7 +4,6 @@ and the control loop alone on a sim session to time the watchdog's hold after a 
 
 from __future__ import annotations
 
-import hashlib
 import tempfile
 import time
 from collections.abc import Callable
@@ -14,6 +13,7 @@ from typing import Any
 import httpx
 import numpy as np
 
+from funcanon.datagen import file_sha256
 from funcanon.robot.control import Command, ControlLoop
 from funcanon.robot.safety import SafetyLayer
 from services.common.processes import ROOT
@@ -122,7 +122,7 @@ def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = pr
     # what the stack served (docker-compose.yml's): the launcher runs the services in ROOT, where a relative path is
     ckpt = ROOT / by_name["policy"].env["FUNCANON_CKPT"]
     return {**summarise(tasks, holds, estop_ms, float(gw["FUNCANON_RATE_HZ"]), float(gw["FUNCANON_WATCHDOG_MS"])),
-            "policy_checkpoint": {"path": str(ckpt), "sha256": hashlib.sha256(ckpt.read_bytes()).hexdigest()}}
+            "policy_checkpoint": {"path": str(ckpt), "sha256": file_sha256(ckpt)}}
 
 
 def summarise(tasks: list[dict[str, Any]], holds: list[float], estop_ms: float | None, rate_hz: float,
