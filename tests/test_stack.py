@@ -109,6 +109,7 @@ def test_bad_requests_get_a_reason(stack: tuple[str, list[Service], Path]) -> No
                                ({**POUR, "driver": "franka", "scene": [{"name": "kettle", "category": "kettle",
                                                                        "mesh_key": "0" * 64}]}, 422, "pose"),
                                ({**POUR, "sim": {"level": "galaxy"}}, 422, "level"),
+                               ({**POUR, "policy_seed": -1}, 422, "policy_seed"),
                                *[({**POUR, "driver": "franka", "scene": [{"name": "kettle", "category": "kettle",
                                                                          **mesh, "pose": IN_FRONT}]}, 422, needle)
                                  for mesh, needle in [({}, "mesh_key or the mesh file"),
@@ -119,8 +120,9 @@ def test_bad_requests_get_a_reason(stack: tuple[str, list[Service], Path]) -> No
         r = httpx.post(url + "/tasks", json=body, timeout=10)
         assert r.status_code == code and needle in r.text, (body, r.text)
     assert httpx.get(url + "/tasks/nope", timeout=10).status_code == 404
-    task = run_task(url, {"instruction": "pour water from the dolomiti bear into the cup"})
+    task = run_task(url, {"instruction": "pour water from the dolomiti bear into the cup", "policy_seed": 7})
     assert task["status"] == "failed" and "dolomiti bear" in task["failure"]  # no such object in the sim
+    assert task["policy_seed"] == 7  # given back, to repeat the run
 
 
 def test_the_estop_stops_the_task_and_latches(stack: tuple[str, list[Service], Path]) -> None:

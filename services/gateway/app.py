@@ -11,6 +11,7 @@ import binascii
 import hashlib
 import json
 import math
+import secrets
 import threading
 from collections.abc import AsyncIterator
 from typing import Any, Literal
@@ -105,6 +106,9 @@ class TaskRequest(BaseModel):
                                             "each with its pose; the sim driver brings its own scene")
     driver: Literal["sim", "franka"] = "sim"
     sim: SimOptions = SimOptions(task=None, level="pose", seed=0)
+    policy_seed: int | None = Field(None, ge=0, le=2**63 - 1, description="the policy's sampling noise for the "
+                                    "task (each chunk's is drawn from it, its step and its number); default: a new "
+                                    "one each task, given back in the task's record so that a run can be repeated")
 
 
 def create_app(settings: GatewaySettings | None = None) -> FastAPI:
@@ -148,7 +152,8 @@ def create_app(settings: GatewaySettings | None = None) -> FastAPI:
                 key, data, fmt = upload
                 meshes[key] = data, fmt
             scene.append({**o.model_dump(exclude={"mesh", "mesh_format"}), "mesh_key": key})
-        task = Task(req.instruction, req.driver, req.sim.model_dump(), scene, meshes)
+        task = Task(req.instruction, req.driver, req.sim.model_dump(), scene, meshes,
+                    policy_seed=secrets.randbits(63) if req.policy_seed is None else req.policy_seed)
         tasks[task.id] = task
         runner = runners[task.id] = Runner(task, settings, estopped)
         runner.start()

@@ -86,7 +86,8 @@ def watchdog_holds(sim_target: str, rate_hz: float, watchdog_ms: float, trials: 
 def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = print,
         scenes: list[int] | None = None) -> dict[str, Any]:
     """`runs` pours end to end, run k on the scene of seed `scenes[k % len(scenes)]` (default: the issue's task, seed
-    5, every time), then one e-stopped pour and the watchdog's trials."""
+    5, every time) with the policy's noise of seed k (`policy_seed`: a run can be repeated), then one e-stopped
+    pour and the watchdog's trials."""
     scenes = scenes or [SCENE]
     with tempfile.TemporaryDirectory(prefix="funcanon-gateway-") as tmp:
         services = load(port_offset=port_offset)
@@ -98,10 +99,10 @@ def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = pr
             tasks = []
             for k in range(runs):
                 seed = scenes[k % len(scenes)]
-                task, seconds = run_task(url, {**POUR, "sim": {"seed": seed}})
+                task, seconds = run_task(url, {**POUR, "sim": {"seed": seed}, "policy_seed": k})
                 loop = _loop_event(task)
-                tasks.append({"scene_seed": seed, "status": task["status"], "failure": task["failure"],
-                              "seconds": round(seconds, 2),
+                tasks.append({"scene_seed": seed, "policy_seed": k, "status": task["status"],
+                              "failure": task["failure"], "seconds": round(seconds, 2),
                               "command_rate_hz": loop["command_rate_hz"], "jitter_p99_ms": loop["jitter_p99_ms"],
                               "safety": loop["safety"], "scheduling": loop.get("scheduling"),
                               "timing": loop.get("timing"),

@@ -51,6 +51,13 @@ POLICY_HZ = 10.0  # the rate of a chunk's poses
 SETTLE_STILL = 6  # observations 20 ms apart within 1 mm of each other: the hand has stopped (see Runner._settle)
 
 
+def chunk_seed(policy_seed: int, step: int, k: int) -> int:
+    """The policy's noise seed for chunk `k` of plan step `step`: its own for every chunk of every task (the same
+    seed for every task's k-th chunk would draw one sample of the policy's noise over and over), and the same again
+    for a task given the same `policy_seed`."""
+    return int(np.random.SeedSequence([policy_seed, step, k]).generate_state(2, np.uint64)[0] >> 1)
+
+
 class TaskFailed(RuntimeError):
     """A step could not go on; the message is the task's failure reason."""
 
@@ -69,6 +76,7 @@ class Task:
     # key -> (file, format) of the meshes uploaded with the task that the aligner has not had yet (sent with their
     # first frame; none is kept once the task ends)
     meshes: dict[str, tuple[bytes, str]] = field(default_factory=dict)
+    policy_seed: int = 0  # the task's sampling noise: chunk k of step s is sampled with chunk_seed(policy_seed, s, k)
     id: str = field(default_factory=lambda: uuid.uuid4().hex[:16])
     status: str = "queued"
     step: int | None = None
@@ -86,7 +94,8 @@ class Task:
             self.changed.notify_all()
 
     def public(self) -> dict[str, Any]:
-        return {"id": self.id, "instruction": self.instruction, "driver": self.driver, "status": self.status,
+        return {"id": self.id, "instruction": self.instruction, "driver": self.driver,
+                "policy_seed": self.policy_seed, "status": self.status,
                 "step": self.step, "failure": self.failure, "plan": self.plan,
                 "subtask_success": self.subtask_success, "events": self.events}
 
@@ -385,7 +394,7 @@ class Runner:
                     relative_pose=observe.poses().ravel().tolist(), verb=verb, object_mesh_key=obj.mesh_key,
                     actor_mesh_key="" if actor is None else actor.mesh_key, object_category=obj.category,
                     actor_category="" if actor is None else actor.category, timestamp=time.time(), step_index=k,
-                    seed=k))
+                    seed=chunk_seed(self.task.policy_seed, step["step"], k)))
                 try:
                     chunk = chunks.get(timeout=self.s.chunk_timeout_s)
                 except queue.Empty:

@@ -348,3 +348,38 @@ def test_a_grasp_that_closed_on_nothing_backs_off_to_where_it_began_and_runs_aga
     else:
         assert highest == pytest.approx(LIFT_M, abs=5e-3)
         assert np.allclose(driver.p, start, atol=1e-3)  # the second attempt ran from where the first began
+
+
+class Seeds(Late):
+    """Late's chunks, in time, keeping the noise seed each request asked for."""
+
+    def __init__(self) -> None:
+        super().__init__(0.0)
+        self.seeds: list[int] = []
+
+    def chunks(self, requests: Iterator[policy_pb2.PolicyObservation]) -> Iterator[policy_pb2.ActionChunk]:
+        def kept() -> Iterator[policy_pb2.PolicyObservation]:
+            for r in requests:
+                self.seeds.append(r.seed)
+                yield r
+        yield from super().chunks(kept())
+
+
+def test_every_chunk_of_a_task_draws_its_own_noise_and_a_task_s_policy_seed_repeats_it() -> None:
+    """Each chunk asks for a seed of its own, and two tasks for different ones (the policy's k-th chunk was
+    sampled with seed k in every task, so a scene the first draw missed was missed every time); a task given the
+    same policy_seed asks for the same seeds again."""
+    asked = []
+    for policy_seed in (1, 2, 1):
+        with runner(Task("pick up the cup", "sim", {}, policy_seed=policy_seed), settle_s=0.1) as r:
+            policy, driver = Seeds(), SlowSim()
+            wire(r, policy, driver)
+            try:
+                with pytest.raises(TaskFailed, match="did not hold"):
+                    r._step(GRASP_CUP, driver, {"cup": SceneItem("cup", "cup", KEY)}, None)  # type: ignore[arg-type]
+            finally:
+                r.loop.stop()
+            asked.append(policy.seeds)
+    assert len(asked[0]) == 3 and len(set(asked[0])) == 3
+    assert not set(asked[0]) & set(asked[1]) and asked[2] == asked[0]
+    assert all(0 <= s < 2**63 for s in asked[0] + asked[1])
