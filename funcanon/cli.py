@@ -571,8 +571,8 @@ def bench_gateway(
     (out / "gateway.json").write_text(json.dumps(result, indent=1) + "\n")
     keys = ("command_rate_hz", "jitter_p99_ms", "watchdog_hold_ms", "estop_ms", "e2e_seconds", "e2e_success")
     table = "\n".join(["| measure | value |", "|---|---|", *[f"| {k} | {result[k]} |" for k in keys]])
-    runs_md = "\n".join(f"- run {i + 1} (scene {r['scene_seed']}): {r['status']} in {r['seconds']} s "
-                         f"({r['failure'] or 'ok'})"
+    runs_md = "\n".join(f"- run {i + 1} (scene {r['scene_seed']}, policy seed {r['policy_seed']}): {r['status']} "
+                         f"in {r['seconds']} s ({r['failure'] or 'ok'})"
                          for i, r in enumerate(result["e2e_runs"]))
     served = result["policy_checkpoint"]
     (out / "gateway.md").write_text(f"# Gateway (`{result['command']}`, commit {result['commit']})\n\n{table}\n\n"

@@ -77,28 +77,37 @@ def policy_miss(failure: str | None) -> bool:
         failure.startswith("the task's success check failed in the sim: ") or failure.startswith("step "))
 
 
-def test_a_pour_runs_over_the_services_in_the_sim(stack: tuple[str, list[Service], Path]) -> None:
-    """The whole path works: plan, frames, chunks, commands, the sim's verdict. Whether the pour succeeds is
-    the policy's doing, and the control loop runs in real time, so runs differ: the default policy succeeds in
-    some (bench/results/gateway.json counts them); a miss must be the policy's, with its reason."""
+POLICY_SEEDS = 4  # pours tried, policy_seed 0, 1, ...: the stack's policy pours seed 5's scene 8 times in 10
+
+
+def test_a_pour_runs_over_the_services_in_the_sim_and_succeeds(stack: tuple[str, list[Service], Path]) -> None:
+    """The whole path works: plan, frames, chunks, commands, the sim's verdict, and the kettle's water ends in the
+    cup. Whether one pour succeeds is the policy's doing (its sampling noise, and the control loop's real time),
+    so the task is posted again with the next policy_seed until it does, at most POLICY_SEEDS times (8 of 10 on
+    the issue's scene, bench/results/gateway.json: 4 misses in a row about 1 time in 600); every miss must be the
+    policy's, with its reason."""
     url, _, state = stack
-    task = run_task(url, POUR)
-    assert [(s["action"], s["object"]) for s in task["plan"]] == [("grasp", "kettle"), ("pour", "cup")]
-    scene = next(e for e in task["events"] if e["event"] == "plan")["scene"]
-    assert sorted(scene.values()) == ["cup", "kettle"]
-    assert task["status"] == "succeeded" or policy_miss(task["failure"]), task["failure"]
-    done = [e for e in task["events"] if e["event"] == "step_done"]
-    assert done and all(e["chunks"] >= 1 for e in done)
-    if task["status"] == "succeeded":
-        assert task["subtask_success"] == [True, True] and len(done) == 2
-    loop = next(e for e in task["events"] if e["event"] == "loop")
-    assert loop["command_rate_hz"] > 50 and loop["watchdog_hold_ms"] is None
-    assert loop["scheduling"].startswith(("SCHED_FIFO priority 10", "normal scheduling"))  # it says which it got
-    # the gateway never sends a malformed command; a refusal can only be the policy's target out of the workspace
-    # or out of reach, which the safety layer is there to catch (one run in about twenty has one)
-    refusals = {k: v for k, v in loop["safety"].items() if k in ("invalid", "estop", "workspace", "unreachable")}
-    assert loop["refused"] == sum(refusals.values()) and not refusals.get("invalid") and not refusals.get("estop")
-    assert all(all(status(state)["services"][n]["alive"]) for n in ("gateway", "sim", "policy"))
+    for policy_seed in range(POLICY_SEEDS):
+        task = run_task(url, {**POUR, "policy_seed": policy_seed})
+        assert task["policy_seed"] == policy_seed
+        assert [(s["action"], s["object"]) for s in task["plan"]] == [("grasp", "kettle"), ("pour", "cup")]
+        scene = next(e for e in task["events"] if e["event"] == "plan")["scene"]
+        assert sorted(scene.values()) == ["cup", "kettle"]
+        assert task["status"] == "succeeded" or policy_miss(task["failure"]), task["failure"]
+        done = [e for e in task["events"] if e["event"] == "step_done"]
+        assert done and all(e["chunks"] >= 1 for e in done)
+        loop = next(e for e in task["events"] if e["event"] == "loop")
+        assert loop["command_rate_hz"] > 50 and loop["watchdog_hold_ms"] is None
+        assert loop["scheduling"].startswith(("SCHED_FIFO priority 10", "normal scheduling"))  # it says which
+        # the gateway never sends a malformed command; a refusal can only be the policy's target out of the
+        # workspace or out of reach, which the safety layer is there to catch (one run in about twenty has one)
+        refusals = {k: v for k, v in loop["safety"].items() if k in ("invalid", "estop", "workspace", "unreachable")}
+        assert loop["refused"] == sum(refusals.values()) and not refusals.get("invalid") and not refusals.get("estop")
+        assert all(all(status(state)["services"][n]["alive"]) for n in ("gateway", "sim", "policy"))
+        if task["status"] == "succeeded":
+            break
+    assert task["status"] == "succeeded", f"{POLICY_SEEDS} pours missed, the last: {task['failure']}"
+    assert task["subtask_success"] == [True, True] and len(done) == 2
 
 
 def test_bad_requests_get_a_reason(stack: tuple[str, list[Service], Path]) -> None:
