@@ -51,11 +51,11 @@ POLICY_HZ = 10.0  # the rate of a chunk's poses
 SETTLE_STILL = 6  # observations 20 ms apart within 1 mm of each other: the hand has stopped (see Runner._settle)
 
 
-def chunk_seed(policy_seed: int, step: int, k: int) -> int:
-    """The policy's noise seed for chunk `k` of plan step `step`: its own for every chunk of every task (the same
-    seed for every task's k-th chunk would draw one sample of the policy's noise over and over), and the same again
-    for a task given the same `policy_seed`."""
-    return int(np.random.SeedSequence([policy_seed, step, k]).generate_state(2, np.uint64)[0] >> 1)
+def chunk_seed(policy_seed: int, step: int, attempt: int, k: int) -> int:
+    """The policy's noise seed for chunk `k` of an attempt at plan step `step`: its own for every chunk of every task
+    (the same seed for every task's k-th chunk would draw one sample of the policy's noise over and over, and a
+    grasp run again would repeat its miss), and the same again for a task given the same `policy_seed`."""
+    return int(np.random.SeedSequence([policy_seed, step, attempt, k]).generate_state(1, np.uint64)[0] >> 1)
 
 
 class TaskFailed(RuntimeError):
@@ -76,7 +76,7 @@ class Task:
     # key -> (file, format) of the meshes uploaded with the task that the aligner has not had yet (sent with their
     # first frame; none is kept once the task ends)
     meshes: dict[str, tuple[bytes, str]] = field(default_factory=dict)
-    policy_seed: int = 0  # the task's sampling noise: chunk k of step s is sampled with chunk_seed(policy_seed, s, k)
+    policy_seed: int = 0  # the task's sampling noise, from which each chunk's is drawn (chunk_seed)
     id: str = field(default_factory=lambda: uuid.uuid4().hex[:16])
     status: str = "queued"
     step: int | None = None
@@ -323,7 +323,7 @@ class Runner:
         begin, started, attempt = matrix(*driver.pose()), driver.clock(), 1  # the hand alone: no camera's tracking
         while True:
             try:
-                return self._step(step, driver, scene, grasp, started)
+                return self._step(step, driver, scene, grasp, started, attempt)
             except GraspMissed as e:
                 if attempt >= self.s.grasp_attempts:
                     raise
@@ -345,9 +345,10 @@ class Runner:
         self.loop.end_stream()
 
     def _step(self, step: dict[str, Any], driver: SimDriver | FrankaTaskDriver, scene: dict[str, SceneItem],
-              grasp: np.ndarray | None, started: float | None = None) -> np.ndarray | None:
+              grasp: np.ndarray | None, started: float | None = None, attempt: int = 1) -> np.ndarray | None:
         """One plan step closed loop; returns the grasp transform (measured when a grasp closes). `started`: when
-        the step's time limit began (the robot's clock; now, unless an earlier attempt of it ran)."""
+        the step's time limit began (the robot's clock; now, unless an earlier attempt of it ran); `attempt`: which
+        attempt at the step this is (its chunks' noise is its own)."""
         assert self.loop is not None
         verb, actor_name, obj_name = step["action"], step["actor"], step["object"]
         if obj_name not in scene or (actor_name != GRIPPER and actor_name not in scene):
@@ -394,7 +395,7 @@ class Runner:
                     relative_pose=observe.poses().ravel().tolist(), verb=verb, object_mesh_key=obj.mesh_key,
                     actor_mesh_key="" if actor is None else actor.mesh_key, object_category=obj.category,
                     actor_category="" if actor is None else actor.category, timestamp=time.time(), step_index=k,
-                    seed=chunk_seed(self.task.policy_seed, step["step"], k)))
+                    seed=chunk_seed(self.task.policy_seed, step["step"], attempt, k)))
                 try:
                     chunk = chunks.get(timeout=self.s.chunk_timeout_s)
                 except queue.Empty:

@@ -180,12 +180,20 @@ class Stream:
 
 
 class StandIn(ABC):
-    """A policy service's StreamActions over the chunks a subclass makes; the last stream kept to look at."""
+    """A policy service's StreamActions over the chunks a subclass makes; the last stream kept to look at, and the
+    noise seed of every request."""
 
     stream: Stream
 
+    def __init__(self) -> None:
+        self.seeds: list[int] = []
+
     def StreamActions(self, requests: Iterator[policy_pb2.PolicyObservation], timeout: float) -> Stream:
-        self.stream = Stream(self.chunks(requests))
+        def kept() -> Iterator[policy_pb2.PolicyObservation]:
+            for r in requests:
+                self.seeds.append(r.seed)
+                yield r
+        self.stream = Stream(self.chunks(kept()))
         return self.stream
 
     @abstractmethod
@@ -237,6 +245,7 @@ class Late(StandIn):
     their progress runs on from chunk to chunk, and the third's part ends the step."""
 
     def __init__(self, delay_s: float) -> None:
+        super().__init__()
         self.delay_s = delay_s
 
     def chunks(self, requests: Iterator[policy_pb2.PolicyObservation]) -> Iterator[policy_pb2.ActionChunk]:
@@ -342,27 +351,13 @@ def test_a_grasp_that_closed_on_nothing_backs_off_to_where_it_began_and_runs_aga
             r.loop.stop()
     kinds = [e["event"] for e in r.task.events]
     assert kinds.count("step_done") == attempts and kinds.count("regrasp") == attempts - 1
+    assert len(set(r.policy.seeds)) == len(r.policy.seeds) == attempts  # a grasp run again draws new noise
     highest = max(p[2] for p in driver.sent) - start[2]
     if attempts == 1:
         assert highest < 1e-6
     else:
         assert highest == pytest.approx(LIFT_M, abs=5e-3)
         assert np.allclose(driver.p, start, atol=1e-3)  # the second attempt ran from where the first began
-
-
-class Seeds(Late):
-    """Late's chunks, in time, keeping the noise seed each request asked for."""
-
-    def __init__(self) -> None:
-        super().__init__(0.0)
-        self.seeds: list[int] = []
-
-    def chunks(self, requests: Iterator[policy_pb2.PolicyObservation]) -> Iterator[policy_pb2.ActionChunk]:
-        def kept() -> Iterator[policy_pb2.PolicyObservation]:
-            for r in requests:
-                self.seeds.append(r.seed)
-                yield r
-        yield from super().chunks(kept())
 
 
 def test_every_chunk_of_a_task_draws_its_own_noise_and_a_task_s_policy_seed_repeats_it() -> None:
@@ -372,7 +367,7 @@ def test_every_chunk_of_a_task_draws_its_own_noise_and_a_task_s_policy_seed_repe
     asked = []
     for policy_seed in (1, 2, 1):
         with runner(Task("pick up the cup", "sim", {}, policy_seed=policy_seed), settle_s=0.1) as r:
-            policy, driver = Seeds(), SlowSim()
+            policy, driver = Late(0.0), SlowSim()
             wire(r, policy, driver)
             try:
                 with pytest.raises(TaskFailed, match="did not hold"):
