@@ -217,6 +217,7 @@ def test_a_policy_worker_killed_mid_task_never_leaves_it_running(stack: tuple[st
     pids = status(state)["services"]["policy-worker"]["pids"]
     task = run_task(url, LONG_POUR, during=lambda _: os.kill(pids[0], signal.SIGKILL))
     assert task["status"] in ("succeeded", "failed")
+    assert 0 <= task["policy_seed"] < 2**63  # none was given: one was drawn for the task, and given back
     if task["status"] == "failed":
         assert task["failure"]  # a reason, e.g. the policy's chunk came too late
     events = [e["event"] for e in task["events"]]
