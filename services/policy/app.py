@@ -16,6 +16,8 @@ from services.policy.convert import PolicyError, as_json
 from services.policy.dispatch import Dispatcher
 from services.policy.settings import PolicySettings
 
+UINT64_MAX = 2**64 - 1  # the largest step_index and seed policy.proto carries
+
 
 class PredictBody(BaseModel):
     """One observation, as PolicyObservation in policy.proto."""
@@ -27,8 +29,8 @@ class PredictBody(BaseModel):
     object_category: str | None = Field(None, max_length=40)
     actor_category: str | None = Field(None, max_length=40)
     timestamp: float = 0.0
-    step_index: int = Field(0, ge=0)
-    seed: int = Field(0, ge=0)
+    step_index: int = Field(0, ge=0, le=UINT64_MAX)
+    seed: int = Field(0, ge=0, le=UINT64_MAX)
     timeout_ms: float = Field(2000.0, gt=0, le=60_000, description="the request's deadline")
 
 

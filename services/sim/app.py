@@ -20,7 +20,7 @@ from services.sim.settings import SimSettings
 class ResetRequest(BaseModel):
     task: str = Field(examples=["pour"])
     level: str = "pose"
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=2**31 - 1, description="the scene's draw (sim.proto's int32, as over gRPC)")
     split: str = "test"
     categories: dict[str, str] = Field(default_factory=dict, examples=[{"actor": "kettle", "target": "cup"}],
                                        description="role -> category a role must take, in place of the level's draw")

@@ -181,6 +181,9 @@ def test_http_mirror(stack: Stack) -> None:
     assert r.status_code == 422 and "unknown verb" in r.json()["detail"]
     r = httpx.post(url, json={**body, "object_mesh_key": "e" * 64}, timeout=20)
     assert r.status_code == 404 and "e" * 64 in r.json()["detail"]
+    for field in ("seed", "step_index"):  # the wire's uint64: a larger number is refused, not a 500
+        r = httpx.post(url, json={**body, field: 2**64}, timeout=20)
+        assert r.status_code == 422 and field in r.text, r.text
     r = httpx.post(url, content=b'{"relative_pose": [[NaN]], "verb": "grasp", "object_mesh_key": "x"}',
                    headers={"content-type": "application/json"}, timeout=20)
     assert r.status_code == 422

@@ -110,6 +110,9 @@ def test_http_mirror(pool: SessionPool) -> None:
                          headers={"content-type": "application/json"}, timeout=10)
         assert bad.status_code == 422 and "finite" in bad.json()["detail"]
         assert httpx.post(url + "/sessions", json={"task": "juggle"}, timeout=10).status_code == 422
+        for seed in (-1, 2**31):  # the seeds gRPC's int32 carries, over HTTP too
+            r = httpx.post(url + "/sessions", json={"task": "pour", "seed": seed}, timeout=10)
+            assert r.status_code == 422 and "seed" in r.text, r.text
         assert httpx.get(url + "/sessions/nope", timeout=10).status_code == 404
         assert httpx.delete(f"{url}/sessions/{sid}", timeout=10).status_code == 204
         assert httpx.delete(f"{url}/sessions/{sid}", timeout=10).status_code == 404
