@@ -120,11 +120,11 @@ def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = pr
             log(f"watchdog: held {np.round(holds, 2).tolist()} ms past its deadline")
         finally:
             down(Path(tmp), log=lambda _: None)
-    # what the stack served (docker-compose.yml's): the launcher runs the services in ROOT, where a relative path is
-    ckpt = ROOT / by_name["policy"].env["FUNCANON_CKPT"]
+    # what the stack served (docker-compose.yml's, as written there): the launcher runs the services in ROOT, where a
+    # relative path is
+    served = by_name["policy"].env["FUNCANON_CKPT"]
     return {**summarise(tasks, holds, estop_ms, float(gw["FUNCANON_RATE_HZ"]), float(gw["FUNCANON_WATCHDOG_MS"])),
-            "policy_checkpoint": {"path": str(ckpt.relative_to(ROOT) if ckpt.is_relative_to(ROOT) else ckpt),
-                                  "sha256": file_sha256(ckpt)}}
+            "policy_checkpoint": {"path": served, "sha256": file_sha256(ROOT / served)}}
 
 
 def summarise(tasks: list[dict[str, Any]], holds: list[float], estop_ms: float | None, rate_hz: float,
