@@ -24,11 +24,11 @@ from scipy.spatial.transform import Rotation
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from funcanon.geometry import from_rot6d  # noqa: E402
+from funcanon.policy.checkpoint import load_policy  # noqa: E402
 from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
 from funcanon.policy.dataset import PolicyDataset, Step, as_observation, load_steps  # noqa: E402
 from funcanon.policy.model import FuncDiffuser  # noqa: E402
-from funcanon.policy.train import load_policy  # noqa: E402
-from funcanon.robot.control import from_rot6d  # noqa: E402
 
 
 def _turn(a: np.ndarray, b: np.ndarray) -> np.ndarray:

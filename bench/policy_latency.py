@@ -27,10 +27,10 @@ sys.path.insert(0, str(ROOT))
 
 from bench.common import repo_path  # noqa: E402
 from funcanon.bench import commit, machine, machine_speed  # noqa: E402
+from funcanon.policy.checkpoint import load_policy  # noqa: E402
 from funcanon.policy.compiled import attach_compiled, compile_checkpoint, package_paths  # noqa: E402
 from funcanon.policy.config import PolicyConfig  # noqa: E402
 from funcanon.policy.model import FuncDiffuser, Observation  # noqa: E402
-from funcanon.policy.train import load_policy  # noqa: E402
 
 BATCHES = (1, 2, 4, 8, 16, 32, 64, 128)
 

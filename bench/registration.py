@@ -23,9 +23,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from funcanon.policy.executor import scene_camera  # noqa: E402
+
 from funcanon.bench import commit  # noqa: E402
 from funcanon.objects import make_object  # noqa: E402
-from funcanon.policy.executor import scene_camera  # noqa: E402
 from funcanon.policy.perception import perceive  # noqa: E402
 from funcanon.sim.tracking import DepthTracker, pose_error, true_pose  # noqa: E402
 from funcanon.sim.world import World  # noqa: E402

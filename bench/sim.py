@@ -21,9 +21,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.common import mapped  # noqa: E402
+from funcanon.sim.splits import LEVELS  # noqa: E402
 from funcanon.sim.tasks import TASKS, EpisodeResult, run_episode, subtask_rates  # noqa: E402
-
-LEVELS = ("pose", "instance", "category")
 
 
 def _episode(args: tuple[str, str, int]) -> EpisodeResult:

@@ -1,6 +1,6 @@
 """The stack's end-to-end task in one process: "pour water from the kettle into the cup" on the scene the sim
 service sets up for the gateway (pose level, test split, the kettle and the cup named: their instance 0), run
-closed loop by `funcanon.policy.executor` with each checkpoint given (default: the project's default and the
+closed loop by `funcanon.rollout.episode` with each checkpoint given (default: the project's default and the
 stack's, `funcanon/policy/stack`), on episode seeds 0 to N-1, and by the scripted
 expert on the same scenes (whether they can be done at all); with `--data`, each checkpoint also on the data set's own
 kettle -> cup pours (the scenes it was trained on, placed as their replays were), and on those scenes the executor
@@ -85,8 +85,8 @@ class RecordedChunks(torch.nn.Module):
 
 def episode(job: tuple[str, str, str]) -> dict[str, Any]:
     """One episode: (checkpoint or EXPERT, "stack" or a data set's directory, episode seed or the data set's job)."""
-    from funcanon.policy.executor import run_policy_episode
-    from funcanon.policy.train import frozen_policy
+    from funcanon.policy.compiled import frozen_policy
+    from funcanon.rollout.episode import run_policy_episode
 
     ckpt, scenes, which = job
     if ckpt == EXPERT:

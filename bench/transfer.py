@@ -37,9 +37,9 @@ from funcanon.datagen import (  # noqa: E402
     source_task,
     transfer_episode,
 )
+from funcanon.sim.splits import LEVELS  # noqa: E402
 from funcanon.sim.tasks import TASKS, sample_scene  # noqa: E402
 
-LEVELS = ("pose", "instance", "category")
 CELLS = [("functional", "frame"), ("functional", "translation"), ("geom-only", "frame"), ("raw", "frame")]
 
 

@@ -340,8 +340,8 @@ def compile_policy(
     ckpt = ckpt or DEFAULT_CKPT
     if not ckpt.is_file():
         fail(f"no checkpoint at {ckpt}")
+    from funcanon.policy.checkpoint import CheckpointError
     from funcanon.policy.compiled import CompileError, compile_checkpoint
-    from funcanon.policy.train import CheckpointError
 
     def progress(kind: str) -> None:
         typer.echo(f"compiling the {kind} package of {ckpt} (minutes)...", err=True)
@@ -394,8 +394,9 @@ def evaluate(
     replace = _user_objects(task, level, given)
     if ckpt is not None and not ckpt.is_file():  # before the policy's imports, which take seconds
         fail(f"no checkpoint at {ckpt}")
-    from funcanon.policy.executor import run_policy_episode
-    from funcanon.policy.train import CheckpointError, frozen_policy
+    from funcanon.policy.checkpoint import CheckpointError
+    from funcanon.policy.compiled import frozen_policy
+    from funcanon.rollout.episode import run_policy_episode
 
     try:
         model = frozen_policy(ckpt or DEFAULT_CKPT)  # sampled as the policy workers serve it
@@ -683,8 +684,9 @@ def demo(out: Annotated[Path, typer.Option(help="where the demo writes its pictu
                       f"physics steps, {episode.seconds:.1f} s; video: {out / f'{task}_expert.gif'}")
 
     console.rule("[bold]4. The whole pipeline: instruction -> plan -> frames -> FuncDiffuser, closed loop -> sim")
-    from funcanon.policy.executor import INSTRUCTIONS, run_policy_episode
-    from funcanon.policy.train import CheckpointError, frozen_policy
+    from funcanon.policy.checkpoint import CheckpointError
+    from funcanon.policy.compiled import frozen_policy
+    from funcanon.rollout.episode import INSTRUCTIONS, run_policy_episode
 
     try:
         model = frozen_policy(DEFAULT_CKPT)  # as the policy workers serve it

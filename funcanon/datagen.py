@@ -35,6 +35,7 @@ import numpy as np
 
 from funcanon.decompose.segment import TASK_VERBS, segment
 from funcanon.demo import Demonstration
+from funcanon.geometry import matrices, matrix, observed_frame, rot6d, to_pose7
 from funcanon.objects.families import ProceduralObject
 from funcanon.objects.mesh_io import mesh_sha256
 from funcanon.schemas import GRIPPER
@@ -57,13 +58,8 @@ from funcanon.transfer import (
     free_turns,
     gripper_flips,
     held_poses,
-    matrices,
-    matrix,
     object_frame,
-    observed_frame,
-    rot6d,
     surface_cloud,
-    to_pose7,
     transfer,
 )
 

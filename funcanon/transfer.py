@@ -22,6 +22,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from funcanon.align import align, align_detailed
+from funcanon.geometry import heading, matrices, matrix, with_yaw
 from funcanon.objects.mesh_io import NormalizedMesh
 from funcanon.schemas import GRIPPER
 
@@ -62,60 +63,6 @@ def surface_cloud(mesh: trimesh.Trimesh | NormalizedMesh, category: str | None, 
     pick = np.random.default_rng(0).choice(len(al.surface.points), min(n, len(al.surface.points)), replace=False)
     mask = al.accepted[pick] if variant != "geom-only" else np.zeros(len(pick), bool)
     return al.mesh.points_to_input(al.surface.points[pick]), mask
-
-
-def matrix(position: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
-    """4x4 from a position and a quaternion (x, y, z, w)."""
-    m = np.eye(4)
-    m[:3, :3] = Rotation.from_quat(quat_xyzw).as_matrix()
-    m[:3, 3] = position
-    return m
-
-
-def matrices(poses: np.ndarray) -> np.ndarray:
-    """(T, 4, 4) from (T, 7) position + quat_xyzw rows."""
-    poses = np.atleast_2d(poses)
-    m = np.tile(np.eye(4), (len(poses), 1, 1))
-    m[:, :3, :3] = Rotation.from_quat(poses[:, 3:7]).as_matrix()
-    m[:, :3, 3] = poses[:, :3]
-    return m
-
-
-def to_pose7(m: np.ndarray) -> np.ndarray:
-    """(T, 7) position + quat_xyzw from (T, 4, 4)."""
-    m = np.asarray(m).reshape(-1, 4, 4)
-    return np.hstack([m[:, :3, 3], Rotation.from_matrix(m[:, :3, :3]).as_quat()])
-
-
-def rot6d(m: np.ndarray) -> np.ndarray:
-    """(T, 9) position + 6-D rotation (the first two columns of the rotation matrix) from (T, 4, 4)."""
-    m = np.asarray(m).reshape(-1, 4, 4)
-    return np.hstack([m[:, :3, 3], m[:, :3, 0], m[:, :3, 1]])
-
-
-def _yaw(m: np.ndarray) -> float:
-    x = m[:3, 0]
-    return float(np.arctan2(x[1], x[0]))
-
-
-def with_yaw(m: np.ndarray, yaw: float) -> np.ndarray:
-    """A z-up frame turned about its own z to heading `yaw` in the world."""
-    out = m.copy()
-    out[:3, :3] = Rotation.from_euler("z", yaw).as_matrix()
-    return out
-
-
-def free_yaw(symmetric_yaw: str, symmetric: bool) -> bool:
-    """Whether a policy that learnt `symmetric_yaw` (PolicyConfig: "world" or "body") reads a frame at world
-    heading 0 (`observed_frame`): a symmetric one, for a policy of data format 6 or later."""
-    return symmetric and symmetric_yaw == "world"
-
-
-def observed_frame(object_world: np.ndarray, symmetric: bool) -> np.ndarray:
-    """An object's frame in the world (4x4) as the policy reads poses in it: one whose yaw is free (a cup's
-    opening) at heading 0, for its yaw is no property of the object and the same pour should read the same however
-    the cup stands; any other as it is."""
-    return with_yaw(object_world, 0.0) if symmetric else object_world
 
 
 @dataclass
@@ -179,7 +126,7 @@ def transfer(step: StepTrajectory, object_world: np.ndarray, target_symmetric: b
         return out
     target = object_world
     if target_symmetric and step.object_symmetric:  # yaw free on both sides: keep the source's heading
-        target = with_yaw(object_world, _yaw(step.object_world) + turn)
+        target = with_yaw(object_world, heading(step.object_world) + turn)
     return np.asarray(target @ step.relative)
 
 

@@ -14,19 +14,20 @@ from typing import Any
 import pytest
 import torch
 
+from funcanon.policy.checkpoint import load_policy, save_policy
 from funcanon.policy.compiled import (
     BATCH_LADDER,
     KINDS,
     MAX_BATCH,
     CompileError,
     attach_compiled,
+    frozen_policy,
     load_compiled,
     package_paths,
     padded,
 )
 from funcanon.policy.config import ACTION_DIM, PolicyConfig
 from funcanon.policy.model import FuncDiffuser, Observation
-from funcanon.policy.train import frozen_policy, load_policy, save_policy
 
 # small, and one DDIM step: a compile's time is mostly the C++ compiler's, and grows with the passes unrolled (the
 # steps' chaining is `ddim_sample`'s, which the eager model shares; `funcanon compile` checks every package it makes)

@@ -32,8 +32,8 @@ from funcanon.datagen import (
     transfer_episode,
     validate,
 )
+from funcanon.geometry import matrix
 from funcanon.sim.tasks import Scene, instance, run_episode, sample_scene
-from funcanon.transfer import matrix
 
 
 @pytest.fixture(scope="module")

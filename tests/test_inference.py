@@ -13,7 +13,7 @@ import torch
 from funcanon.objects import load_mesh, make_object
 from funcanon.policy.batching import LocalBatcher
 from funcanon.policy.config import PolicyConfig
-from funcanon.policy.inference import BatchedPolicy, Chunk, ChunkRequest, CloudCache, MeshRegistry, RequestError
+from funcanon.policy.inference import Answer, BatchedPolicy, ChunkRequest, CloudCache, MeshRegistry, RequestError
 from funcanon.policy.model import FuncDiffuser
 
 SMALL = PolicyConfig(n_points=64, down_dims=(16, 32), cloud_features=16, pose_features=16, verb_features=8)
@@ -51,10 +51,11 @@ def test_a_chunk_has_the_horizon_and_batching_does_not_change_it(setup: tuple[Ba
     alone = [policy.answer([r])[0] for r in requests]
     together = policy.answer(requests)
     for a, b in zip(alone, together, strict=True):
-        assert isinstance(a, Chunk) and isinstance(b, Chunk)
-        assert a.poses.shape == (SMALL.horizon, 9) and a.gripper.shape == a.progress.shape == (SMALL.horizon,)
-        assert np.allclose(a.poses, b.poses, atol=1e-4) and b.batch_size == 6 and a.batch_size == 1
-    assert not np.allclose(together[0].poses, together[1].poses)  # type: ignore[union-attr]
+        assert isinstance(a, Answer) and isinstance(b, Answer)
+        assert a.chunk.poses.shape == (SMALL.horizon, 9)
+        assert a.chunk.gripper.shape == a.chunk.progress.shape == (SMALL.horizon,)
+        assert np.allclose(a.chunk.poses, b.chunk.poses, atol=1e-4) and b.batch_size == 6 and a.batch_size == 1
+    assert not np.allclose(together[0].chunk.poses, together[1].chunk.poses)  # type: ignore[union-attr]
     assert policy.batch_sizes[6] >= 1
 
 
@@ -81,7 +82,7 @@ def test_bad_requests_fail_alone(setup: tuple[BatchedPolicy, str, Store], change
     fields: dict[str, object] = {"poses": POSE, "verb": "grasp", "object_key": key, **change}
     good = ChunkRequest(POSE, "grasp", key)
     out = policy.answer([good, ChunkRequest(**fields), good])  # type: ignore[arg-type]
-    assert isinstance(out[0], Chunk) and isinstance(out[2], Chunk)
+    assert isinstance(out[0], Answer) and isinstance(out[2], Answer)
     assert isinstance(out[1], RequestError) and needle in str(out[1]) and out[1].code == code
 
 
@@ -99,13 +100,13 @@ def test_a_request_that_breaks_the_model_fails_alone(setup: tuple[BatchedPolicy,
     bad = POSE.copy()
     bad[:, 0] = 9.0
     out = policy.answer([ChunkRequest(POSE, "grasp", key), ChunkRequest(bad, "grasp", key)])
-    assert isinstance(out[0], Chunk) and isinstance(out[1], RuntimeError)
+    assert isinstance(out[0], Answer) and isinstance(out[1], RuntimeError)
 
 
 def test_the_local_batcher_batches_concurrent_requests(setup: tuple[BatchedPolicy, str, Store]) -> None:
     policy, key, _ = setup
 
-    async def run() -> list[Chunk]:
+    async def run() -> list[Answer]:
         async with LocalBatcher(policy, max_batch=8) as batcher:
             results = await asyncio.gather(*[batcher.predict(ChunkRequest(POSE, "grasp", key, seed=k), 30)
                                              for k in range(20)])
@@ -118,7 +119,7 @@ def test_the_local_batcher_batches_concurrent_requests(setup: tuple[BatchedPolic
     assert len(results) == 20 and max(r.batch_size for r in results) > 1
     assert max(policy.batch_sizes) <= 8 and sum(k * v for k, v in policy.batch_sizes.items()) == 20
     alone = policy.answer([ChunkRequest(POSE, "grasp", key, seed=3)])[0]
-    assert np.allclose(results[3].poses, alone.poses, atol=1e-4)  # type: ignore[union-attr]
+    assert np.allclose(results[3].chunk.poses, alone.chunk.poses, atol=1e-4)  # type: ignore[union-attr]
 
 
 def test_a_mesh_is_registered_under_its_sha256(tmp_path: Path) -> None:

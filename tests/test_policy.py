@@ -12,14 +12,15 @@ import numpy as np
 import pytest
 import torch
 
+from funcanon.geometry import from_rot6d, matrix, rot6d
+from funcanon.policy.checkpoint import FORMAT, CheckpointError, load_policy
+from funcanon.policy.compiled import frozen_policy
 from funcanon.policy.config import ACTION_DIM, PolicyConfig
 from funcanon.policy.dataset import PolicyDataset, Step, load_steps, perturb, symmetric_yaw
 from funcanon.policy.encoders import PointCloudEncoder, ball_query, farthest_point_sample
 from funcanon.policy.model import FuncDiffuser, Normalizer, Observation
-from funcanon.policy.train import FORMAT, CheckpointError, fit_normalizers, frozen_policy, load_policy
+from funcanon.policy.train import fit_normalizers
 from funcanon.policy.unet import ConditionalUnet1D, Im2colConv1d, with_im2col_convs
-from funcanon.robot.control import from_rot6d
-from funcanon.transfer import matrix, rot6d
 
 SMALL = PolicyConfig(n_points=64, down_dims=(32, 64), cloud_features=32, pose_features=32, verb_features=16,
                      batch_size=16)
@@ -115,7 +116,7 @@ def test_settings_change_the_configuration_and_bad_ones_say_why() -> None:
 
 def test_the_point_limits_are_the_encoders_and_the_grippers() -> None:
     from funcanon.policy.config import MAX_POINTS, MIN_POINTS
-    from funcanon.policy.dataset import GRIPPER_CLOUD
+    from funcanon.policy.perception import GRIPPER_CLOUD
 
     assert len(GRIPPER_CLOUD) == MAX_POINTS and PointCloudEncoder(32).sa1.m == MIN_POINTS
 

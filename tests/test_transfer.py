@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from funcanon.geometry import matrix, observed_frame, rot6d, to_pose7
 from funcanon.objects import make_object
 from funcanon.schemas import GRIPPER
 from funcanon.transfer import (
@@ -18,11 +19,7 @@ from funcanon.transfer import (
     free_turns,
     gripper_flips,
     held_poses,
-    matrix,
     object_frame,
-    observed_frame,
-    rot6d,
-    to_pose7,
     transfer,
 )
 

@@ -29,11 +29,12 @@ def test_an_unknown_verb_is_refused_by_name() -> None:
         verbs.verb_embedding("juggle")
 
 
-def test_a_policy_worker_loads_no_text_model_and_no_transformers() -> None:
+def test_a_policy_worker_loads_no_text_model_no_transformers_and_no_training_code() -> None:
     # a worker embeds the verbs from the table and loads a checkpoint without training's imports (about 120 MB less)
-    code = ("import sys; import services.policy.worker; from funcanon.policy.train import load_policy;"
+    code = ("import sys; import services.policy.worker; from funcanon.policy.compiled import frozen_policy;"
             "from funcanon.policy.config import DEFAULT_CKPT; from funcanon.policy.verbs import verb_embedding;"
-            "load_policy(DEFAULT_CKPT); [verb_embedding(v) for v in ('grasp', 'pour')];"
-            "print(sorted({m.split('.')[0] for m in sys.modules} & {'sentence_transformers', 'transformers'}))")
+            "frozen_policy(DEFAULT_CKPT); [verb_embedding(v) for v in ('grasp', 'pour')];"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('sentence_transformers', 'transformers')"
+            " or m in ('funcanon.policy.train', 'funcanon.policy.dataset', 'diffusers.training_utils')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
     assert out.stdout.strip() == "[]", out.stdout

@@ -31,9 +31,9 @@ import numpy as np
 
 from funcanon.bench import describe
 from funcanon.datagen import Settings, derive, generate, share_files
+from funcanon.sim.splits import LEVELS
 from funcanon.sim.tasks import TASKS, subtask_rates
 
-LEVELS = ("pose", "instance", "category")
 TABLE2 = "pour/category"  # the paper's Table II: Pick, Pour (L2) under category-level substitutions
 METHODS = {"funcanon": ("functional", False), "geom-only": ("geom-only", False),
            "no-func-frame": ("raw", False), "monolithic": ("functional", True)}
@@ -195,8 +195,8 @@ def one_torch_thread() -> None:
 
 def episode(args: tuple[Path, str, str, str, int, str, float, float]) -> dict[str, Any]:
     """One closed-loop episode of (checkpoint, method, task, level, seed, tracker, noise m, noise deg), as a row."""
-    from funcanon.policy.executor import run_policy_episode
-    from funcanon.policy.train import frozen_policy
+    from funcanon.policy.compiled import frozen_policy
+    from funcanon.rollout.episode import run_policy_episode
 
     ckpt, method, task, level, seed, tracker, noise_m, noise_deg = args
     variant, monolithic = METHODS[method]

@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 
 from funcanon.decompose import lexicon as lx
 from funcanon.decompose.errors import DecomposeError
-from funcanon.schemas import GRIPPER, AVOStep, Plan
+from funcanon.schemas import GRIPPER, RELEASE_AFTER, AVOStep, Plan
 
 DEFAULT_SUPPORT = "table"  # where place / lift go when the instruction names no target
 _PRONOUN_MARK = "\0it"
@@ -133,7 +133,7 @@ def _parse_clause(tokens: list[str], verb: str, lemma: str, text: str) -> Clause
         if dest is not None:  # "take the cup to the sink" is a transport
             return replace(c, verb="place", patient=head, target=dest)
         return replace(c, patient=head)
-    if verb in ("place", "insert", "stack"):
+    if verb in RELEASE_AFTER:
         return replace(c, patient=head, target=_last(pairs, lx.DESTINATION_PREPS))
     if verb == "pour":
         if lemma == "fill":  # fill Y from X / fill Y with X / fill Y with water from X

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from funcanon.schemas import GRIPPER, AVOStep
+from funcanon.schemas import GRIPPER, RELEASE_AFTER, AVOStep
 
 ACTING_VERBS = frozenset(("place", "insert", "pour", "water", "stack", "lift", "push"))
-RELEASING_VERBS = frozenset(("place", "insert", "stack"))
 
 
 def plan_problems(steps: list[AVOStep]) -> list[str]:
@@ -30,6 +29,6 @@ def plan_problems(steps: list[AVOStep]) -> list[str]:
                 problems.append(f"{where}: the actor of {s.action} must be an object held by the gripper")
         elif s.actor != held:
             problems.append(f"{where}: '{s.actor}' acts but is not in the gripper: grasp it first")
-        if s.action in RELEASING_VERBS:
+        if s.action in RELEASE_AFTER:
             held = None
     return problems

@@ -17,7 +17,12 @@ import trimesh
 
 FORMATS = ("obj", "stl", "ply", "glb", "gltf", "off")
 DEFAULT_MAX_FACES = 500_000
-MESH_KEY = re.compile(r"^[0-9a-f]{64}$")  # a mesh's key in the services: the SHA-256 of its file
+MESH_KEY = re.compile(r"^[0-9a-f]{64}$")  # a mesh's key in the services: the SHA-256 of its file (mesh_key)
+
+
+def mesh_key(data: bytes) -> str:
+    """The key a mesh file is known by in the services and caches: the SHA-256 of its bytes."""
+    return hashlib.sha256(data).hexdigest()
 
 
 class MeshError(ValueError):
@@ -114,4 +119,4 @@ def load_mesh(source: str | Path | bytes, file_type: str | None = None, max_face
         raise MeshError(f"cannot read the file as {file_type.upper()}: {reason}") from None
     mesh = _as_trimesh(loaded)
     up = up or ("y" if file_type in ("glb", "gltf") else "z")
-    return normalize(mesh, hashlib.sha256(data).hexdigest(), name, up=up, max_faces=max_faces)
+    return normalize(mesh, mesh_key(data), name, up=up, max_faces=max_faces)

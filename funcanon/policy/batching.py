@@ -7,14 +7,14 @@ import asyncio
 import time
 from dataclasses import dataclass
 
-from funcanon.policy.inference import BatchedPolicy, Chunk, ChunkRequest
+from funcanon.policy.inference import Answer, BatchedPolicy, ChunkRequest
 
 
 @dataclass
 class _Pending:
     request: ChunkRequest
     deadline: float  # time.monotonic()
-    future: asyncio.Future[Chunk]
+    future: asyncio.Future[Answer]
 
 
 class LocalBatcher:
@@ -36,9 +36,9 @@ class LocalBatcher:
             self._task.cancel()
             await asyncio.gather(self._task, return_exceptions=True)
 
-    async def predict(self, request: ChunkRequest, timeout_s: float) -> Chunk:
+    async def predict(self, request: ChunkRequest, timeout_s: float) -> Answer:
         """The chunk for one request; raises its RequestError, or TimeoutError past `timeout_s`."""
-        future: asyncio.Future[Chunk] = asyncio.get_running_loop().create_future()
+        future: asyncio.Future[Answer] = asyncio.get_running_loop().create_future()
         await self.queue.put(_Pending(request, time.monotonic() + timeout_s, future))
         return await asyncio.wait_for(future, timeout_s)
 

@@ -13,12 +13,14 @@ import logging
 import os
 import time
 from collections.abc import Callable
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, cast
 
 import torch
 from torch import nn
 
+from funcanon.policy.checkpoint import load_policy
 from funcanon.policy.model import ACTION_DIM, FuncDiffuser, ddim_sample
 from funcanon.policy.unet import ConditionalUnet1D, with_im2col_convs
 
@@ -153,8 +155,6 @@ def compile_checkpoint(ckpt: Path, cache_dir: Path | None = None,
                        progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Compile checkpoint `ckpt`'s packages (KINDS) into its cache place and check each against the eager model it
     came from: the largest difference of their chunks from the same noise (about 1e-6 is float rounding)."""
-    from funcanon.policy.train import load_policy
-
     model = load_policy(ckpt)
     report: dict[str, Any] = {"checkpoint": str(ckpt), "packages": []}
     for kind, out in package_paths(ckpt, cache_dir).items():
@@ -173,3 +173,19 @@ def compile_checkpoint(ckpt: Path, cache_dir: Path | None = None,
         report["packages"].append({"kind": kind, "batches": [low, high], "package": str(path),
                                    "compile_seconds": round(seconds, 1), "max_abs_diff": diff})
     return report
+
+
+def frozen_policy(path: Path) -> FuncDiffuser:
+    """The policy at `path` as the policy workers serve it: its UNet frozen (on a CPU about twice as fast as the
+    eager network), and sampled through its compiled package where `funcanon compile` made one; loaded once per
+    process for each version of the file: closed-loop evaluation runs many episodes of one checkpoint."""
+    path = Path(path).resolve()
+    return _frozen(path, path.stat().st_mtime_ns if path.exists() else 0)
+
+
+@lru_cache(maxsize=4)
+def _frozen(path: Path, _version: int) -> FuncDiffuser:
+    model = load_policy(path)
+    model.freeze_for_inference()
+    attach_compiled(model, path)
+    return model

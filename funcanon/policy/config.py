@@ -13,7 +13,7 @@ STACK_CKPT = DEFAULT_CKPT.parent.parent / "stack" / "model.pt"
 POSE_DIM = 9  # position + rot6d
 ACTION_DIM = POSE_DIM + 2  # + gripper closed, progress
 MIN_POINTS = 64  # the centroids of the encoder's first set abstraction (encoders.PointCloudEncoder)
-MAX_POINTS = 448  # the points of the gripper's cloud (dataset.GRIPPER_CLOUD)
+MAX_POINTS = 448  # the points of the gripper's cloud (perception.GRIPPER_CLOUD)
 
 
 @dataclass

@@ -14,10 +14,10 @@ import numpy as np
 import torch
 
 from funcanon.objects.mesh_io import MESH_KEY, NormalizedMesh
+from funcanon.policy.chunking import ActionChunk
 from funcanon.policy.config import ACTION_DIM, POSE_DIM
-from funcanon.policy.dataset import gripper_cloud
 from funcanon.policy.model import FuncDiffuser, Observation
-from funcanon.policy.perception import perceive
+from funcanon.policy.perception import gripper_cloud, perceive
 from funcanon.policy.verbs import verb_embedding
 from funcanon.schemas import VERBS
 
@@ -43,13 +43,11 @@ class ChunkRequest:
     seed: int = 0
 
 
-@dataclass
-class Chunk:
-    """The next `horizon` poses of the actor's frame in the object's, the gripper and progress channels."""
+@dataclass(frozen=True)
+class Answer:
+    """A request's chunk, with the batch it was sampled in and how long that batch took."""
 
-    poses: np.ndarray  # (horizon, 9)
-    gripper: np.ndarray  # (horizon,) > 0.5: closed
-    progress: np.ndarray  # (horizon,)
+    chunk: ActionChunk
     batch_size: int
     compute_ms: float
 
@@ -140,7 +138,7 @@ def check(request: ChunkRequest, obs_horizon: int) -> None:
 
 
 class BatchedPolicy:
-    """One model, many callers: `answer` takes a batch of requests and returns, in order, a Chunk or the error for
+    """One model, many callers: `answer` takes a batch of requests and returns, in order, an Answer or the error for
     each. `batch_sizes` counts the forward passes by size."""
 
     def __init__(self, model: FuncDiffuser, clouds: CloudCache) -> None:
@@ -161,7 +159,7 @@ class BatchedPolicy:
         return np.asarray(r.poses, np.float32), actor, obj, verb_embedding(r.verb), noise
 
     def _sample(self, inputs: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, torch.Tensor]]
-                ) -> list[Chunk]:
+                ) -> list[Answer]:
         t0 = time.perf_counter()
         t = lambda k: torch.as_tensor(np.stack([x[k] for x in inputs]), dtype=torch.float32,  # noqa: E731
                                       device=self.device)
@@ -169,12 +167,12 @@ class BatchedPolicy:
         out = self.model.sample(obs, noise=torch.stack([x[4] for x in inputs])).cpu().numpy()
         ms = (time.perf_counter() - t0) * 1000
         self.batch_sizes[len(inputs)] += 1
-        return [Chunk(o[:, :POSE_DIM], o[:, POSE_DIM], o[:, POSE_DIM + 1], len(inputs), ms) for o in out]
+        return [Answer(ActionChunk.from_array(o), len(inputs), ms) for o in out]
 
-    def answer(self, requests: list[ChunkRequest]) -> list[Chunk | Exception]:
+    def answer(self, requests: list[ChunkRequest]) -> list[Answer | Exception]:
         """Chunks for the requests that can be answered, errors (RequestError, or what the model raised) for the
         rest. When the batch fails, each request is run alone, so one bad request fails alone."""
-        results: list[Chunk | Exception] = []
+        results: list[Answer | Exception] = []
         ready = []
         for k, r in enumerate(requests):
             try:

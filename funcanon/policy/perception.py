@@ -9,8 +9,32 @@ import numpy as np
 import trimesh
 
 from funcanon.objects.mesh_io import NormalizedMesh
-from funcanon.policy.dataset import cloud_in_frame
 from funcanon.transfer import Frame, object_frame, surface_cloud
+
+
+def _box(lo: tuple[float, float, float], hi: tuple[float, float, float], n: int) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    return rng.uniform(lo, hi, size=(n, 3))
+
+
+# the Panda's hand in its TCP frame (z is the approach direction): two fingers (the functional part) and the palm
+GRIPPER_CLOUD = np.vstack([
+    np.c_[_box((-0.01, 0.035, -0.045), (0.01, 0.045, 0.0), 96), np.ones(96)],
+    np.c_[_box((-0.01, -0.045, -0.045), (0.01, -0.035, 0.0), 96), np.ones(96)],
+    np.c_[_box((-0.03, -0.1, -0.1), (0.03, 0.1, -0.045), 256), np.zeros(256)],
+]).astype(np.float32)
+
+
+def gripper_cloud(n: int) -> np.ndarray:
+    """(n, 4): a fixed subsample of the hand's cloud, in the TCP frame."""
+    return GRIPPER_CLOUD[np.random.default_rng(0).permutation(len(GRIPPER_CLOUD))[:n]]
+
+
+def cloud_in_frame(points: np.ndarray, frame: np.ndarray, mask: np.ndarray, n: int) -> np.ndarray:
+    """(n, 4): points (body frame) in the functional frame, with the mask; a fixed subsample."""
+    local = (np.linalg.inv(frame) @ np.c_[points, np.ones(len(points))].T).T[:, :3]
+    pick = np.random.default_rng(0).permutation(len(points))[:n]
+    return np.c_[local[pick], mask[pick]].astype(np.float32)
 
 
 @dataclass

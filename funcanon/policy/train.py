@@ -5,22 +5,18 @@ to the same result; CPU by default, CUDA when present."""
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import replace
-from functools import lru_cache
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
+from funcanon.policy.checkpoint import save_file, save_policy
 from funcanon.policy.config import PolicyConfig
 from funcanon.policy.dataset import DataError, PolicyDataset, as_observation, load_steps, symmetric_yaw
 from funcanon.policy.model import FuncDiffuser
-
-FORMAT = "funcanon-policy-2"  # 2: ReLU in the set abstraction (same shapes as 1, other activations)
 
 
 def _batch(ds: PolicyDataset, seed: int, step: int, size: int) -> dict[str, torch.Tensor]:
@@ -38,12 +34,6 @@ def fit_normalizers(model: FuncDiffuser, ds: PolicyDataset) -> None:
     actions = torch.from_numpy(np.concatenate([np.c_[s.relative, s.channels] for s in ds.steps]))
     model.pose_normalizer.fit(poses)
     model.action_normalizer.fit(actions)
-
-
-def _save(obj: dict[str, Any], path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
 
 
 def train(data: Path | Sequence[Path], out: Path, steps: int = 4000, seed: int = 0, config: PolicyConfig | None = None,
@@ -100,9 +90,9 @@ def train(data: Path | Sequence[Path], out: Path, steps: int = 4000, seed: int =
         if progress:
             progress(step + 1, steps, float(np.mean(losses[-50:])))
         if (step + 1) % checkpoint_every == 0 or step + 1 == steps:
-            _save({"run": run, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                   "schedule": schedule.state_dict(), "ema": ema.state_dict(), "step": step + 1, "losses": losses},
-                  ckpt)
+            save_file({"run": run, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                       "schedule": schedule.state_dict(), "ema": ema.state_dict(), "step": step + 1,
+                       "losses": losses}, ckpt)
     ema.copy_to(model.parameters())
     path = save_policy(model, out / "model.pt", run)
     plot_losses(losses, out / "loss.png")
@@ -129,50 +119,3 @@ def plot_losses(losses: list[float], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that is missing or not one this code can load; the message says which."""
-
-
-def save_policy(model: FuncDiffuser, path: Path, run: dict[str, Any] | None = None) -> Path:
-    """`model.pt`: the weights, the config and how they were made; what `load_policy` and the services load."""
-    _save({"format": FORMAT, "config": model.config.to_dict(),
-           "state_dict": {k: v.cpu() for k, v in model.state_dict().items()}, "run": run or {}}, path)
-    return path
-
-
-def load_policy(path: Path, device: str = "cpu") -> FuncDiffuser:
-    """A trained policy from `model.pt`, in eval mode."""
-    if not path.exists():
-        raise CheckpointError(f"no checkpoint at {path}")
-    try:
-        state = torch.load(path, map_location=device, weights_only=False)
-    except Exception as e:  # torch raises many kinds on a file that is not a checkpoint
-        raise CheckpointError(f"{path} is not a policy checkpoint: {type(e).__name__}") from None
-    if not isinstance(state, dict) or state.get("format") != FORMAT:
-        raise CheckpointError(f"{path} is not a {FORMAT} checkpoint")
-    model = FuncDiffuser(PolicyConfig.from_dict(state["config"]))
-    try:
-        model.load_state_dict(state["state_dict"])
-    except RuntimeError as e:
-        raise CheckpointError(f"{path} does not fit this policy: {str(e).splitlines()[0]}") from None
-    return model.to(device).eval()
-
-
-def frozen_policy(path: Path) -> FuncDiffuser:
-    """The policy at `path` as the policy workers serve it: its UNet frozen (on a CPU about twice as fast as the
-    eager network), and sampled through its compiled package where `funcanon compile` made one; loaded once per
-    process for each version of the file: closed-loop evaluation runs many episodes of one checkpoint."""
-    path = Path(path).resolve()
-    return _frozen(path, path.stat().st_mtime_ns if path.exists() else 0)
-
-
-@lru_cache(maxsize=4)
-def _frozen(path: Path, _version: int) -> FuncDiffuser:
-    from funcanon.policy.compiled import attach_compiled
-
-    model = load_policy(path)
-    model.freeze_for_inference()
-    attach_compiled(model, path)
-    return model

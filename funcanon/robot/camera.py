@@ -10,7 +10,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from funcanon.transfer import matrix
+from funcanon.geometry import matrix
 
 
 class DepthCamera(Protocol):

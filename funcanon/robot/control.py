@@ -19,8 +19,8 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from funcanon.geometry import from_rot6d, matrix, observed_frame, relative_pose
 from funcanon.robot.safety import SafetyLayer, Verdict
-from funcanon.transfer import matrix, observed_frame, rot6d
 
 
 class Driver(Protocol):
@@ -31,23 +31,6 @@ class Driver(Protocol):
     def gripper(self, closed: bool) -> None: ...
     def tick(self) -> None: ...  # one control cycle passes (a sim steps its physics; a real arm needs nothing)
     def hold(self) -> tuple[np.ndarray, np.ndarray]: ...  # stop at the measured pose now; returns it
-
-
-def from_rot6d(v: np.ndarray) -> np.ndarray:
-    """(T, 4, 4) from (T, 9) position + rot6d, the columns made orthonormal (Gram-Schmidt)."""
-    v = np.atleast_2d(v)
-    a, b = v[:, 3:6], v[:, 6:9]
-    x = a / np.linalg.norm(a, axis=1, keepdims=True)
-    b = b - (x * b).sum(1, keepdims=True) * x
-    y = b / np.linalg.norm(b, axis=1, keepdims=True)
-    m = np.tile(np.eye(4), (len(v), 1, 1))
-    m[:, :3, 0], m[:, :3, 1], m[:, :3, 2], m[:, :3, 3] = x, y, np.cross(x, y), v[:, :3]
-    return m
-
-
-def relative_pose(object_world: np.ndarray, actor_world: np.ndarray) -> np.ndarray:
-    """(9,): the actor's functional frame in the object's, position + rot6d: what the policy observes."""
-    return np.asarray(rot6d((np.linalg.inv(object_world) @ actor_world)[None])[0])
 
 
 class StepObserver:

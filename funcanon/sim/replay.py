@@ -7,8 +7,8 @@ from collections.abc import Callable
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from funcanon.geometry import matrix
 from funcanon.sim.world import World
-from funcanon.transfer import matrix
 
 
 def approach(world: World, target: np.ndarray) -> None:

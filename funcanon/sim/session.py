@@ -4,7 +4,6 @@ the gRPC and HTTP front-ends in `services/sim` only translate."""
 
 from __future__ import annotations
 
-import hashlib
 import io
 import threading
 import time
@@ -14,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from funcanon.objects.mesh_io import mesh_sha256
+from funcanon.objects.mesh_io import mesh_key, mesh_sha256
 from funcanon.sim import splits
 from funcanon.sim.camera import Camera
 from funcanon.sim.tasks import POUR_THRESHOLD, TASKS, Scene, build_world, sample_scene, shortfall, succeeded
@@ -73,7 +72,7 @@ class Session:
             for obj in self.scene.objects.values():
                 text = obj.mesh.export(file_type="obj")
                 data = text.encode() if isinstance(text, str) else bytes(text)
-                self._files[obj.category] = (hashlib.sha256(data).hexdigest(), data)
+                self._files[obj.category] = (mesh_key(data), data)
         return self._files
 
     def observe(self) -> SimObservation:

@@ -20,10 +20,11 @@ from funcanon.align import ALGORITHM_VERSION, AlignError, align_detailed
 from funcanon.align.frame import alignment_yaw
 from funcanon.align.preview import preview_png
 from funcanon.chat import ChatUnavailable
+from funcanon.geometry import to_pose7
 from funcanon.objects import FORMATS, MeshError, load_mesh
-from funcanon.objects.mesh_io import MESH_KEY
+from funcanon.objects.mesh_io import MESH_KEY, mesh_key
 from funcanon.schemas import GRIPPER, VERBS, Pose
-from funcanon.transfer import FORMS, VARIANTS, Frame, object_frame, to_pose7, transfer_step
+from funcanon.transfer import FORMS, VARIANTS, Frame, object_frame, transfer_step
 from services.aligner.settings import AlignerSettings
 from services.common.app import create_service_app
 from services.common.cache import ByteStore
@@ -97,7 +98,7 @@ def create_app(settings: AlignerSettings | None = None, store: ByteStore | None 
             if fmt not in FORMATS:
                 raise HTTPException(422, f"unsupported mesh format '{fmt or '?'}' (from the file name): use one of "
                                          f"{', '.join(FORMATS)}")
-            sha = hashlib.sha256(data).hexdigest()
+            sha = mesh_key(data)
             return data, fmt, sha
         if key:
             stored = meshes.raw(key)

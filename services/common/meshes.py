@@ -3,10 +3,9 @@ service reads them by key, so requests carry keys and not meshes."""
 
 from __future__ import annotations
 
-import hashlib
 from collections import OrderedDict
 
-from funcanon.objects.mesh_io import DEFAULT_MAX_FACES, NormalizedMesh, load_mesh
+from funcanon.objects.mesh_io import DEFAULT_MAX_FACES, NormalizedMesh, load_mesh, mesh_key
 from services.common.cache import ByteStore
 
 
@@ -20,7 +19,7 @@ class MeshStore:
 
     def add(self, data: bytes, fmt: str) -> str:
         """Store a mesh file under its SHA-256; returns the key."""
-        sha = hashlib.sha256(data).hexdigest()
+        sha = mesh_key(data)
         self.put(sha, data, fmt)
         return sha
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 import asyncio
 import base64
 import binascii
-import hashlib
 import json
 import math
 import secrets
@@ -22,9 +21,9 @@ from prometheus_client import Gauge
 from pydantic import BaseModel, Field, field_validator, model_validator
 
 from funcanon.objects import FORMATS, MeshError, load_mesh
-from funcanon.objects.mesh_io import MESH_KEY
+from funcanon.objects.mesh_io import MESH_KEY, mesh_key
 from services.common.app import create_service_app
-from services.gateway.runner import TERMINAL, Runner, Task
+from services.gateway.runner import TERMINAL, Task, TaskRunner
 from services.gateway.settings import GatewaySettings
 
 
@@ -91,7 +90,7 @@ class SceneObject(BaseModel):
             load_mesh(self.mesh, self.mesh_format)
         except MeshError as e:
             raise HTTPException(422, f"scene object '{self.name}': its mesh does not load: {e}") from None
-        return hashlib.sha256(self.mesh).hexdigest(), self.mesh, self.mesh_format
+        return mesh_key(self.mesh), self.mesh, self.mesh_format
 
 
 class SimOptions(BaseModel):
@@ -115,7 +114,7 @@ def create_app(settings: GatewaySettings | None = None) -> FastAPI:
     settings = settings or GatewaySettings()
     app = create_service_app("gateway", settings)
     tasks: dict[str, Task] = {}
-    runners: dict[str, Runner] = {}
+    runners: dict[str, TaskRunner] = {}
     estopped = threading.Event()
     registry = app.state.metrics.registry
     Gauge("funcanon_gateway_estop_engaged", "1 while the e-stop is latched", registry=registry).set_function(
@@ -155,7 +154,7 @@ def create_app(settings: GatewaySettings | None = None) -> FastAPI:
         task = Task(req.instruction, req.driver, req.sim.model_dump(), scene, meshes,
                     policy_seed=secrets.randbits(63) if req.policy_seed is None else req.policy_seed)
         tasks[task.id] = task
-        runner = runners[task.id] = Runner(task, settings, estopped)
+        runner = runners[task.id] = TaskRunner(task, settings, estopped)
         runner.start()
         return {"id": task.id, "status": task.status, "url": f"/tasks/{task.id}"}
 

@@ -12,9 +12,10 @@ from dataclasses import dataclass
 import grpc
 import numpy as np
 
+from funcanon.geometry import matrix
 from funcanon.robot.franka import FrankaDriver
 from funcanon.robot.scene import RegisteredScene
-from funcanon.transfer import matrix
+from funcanon.rollout.paced import RobotState
 from services.common.grpc_setup import KEEPALIVE
 from services.gen.funcanon.v1 import sim_pb2, sim_pb2_grpc
 
@@ -30,23 +31,13 @@ class SceneItem:
     mesh_key: str
 
 
-@dataclass(frozen=True)
-class Observation:
-    """The hand and the objects (4 x 4 poses in the driver's frame) and what is held (None: nothing)."""
-
-    ee: np.ndarray
-    objects: dict[str, np.ndarray]
-    held: str | None
-
-
 def _pose(p: sim_pb2.Pose) -> np.ndarray:
     return matrix(np.array(p.position), np.array(p.quaternion))
 
 
 class SimDriver:
     """One sim session: `tick` steps the physics by one control period (2 or 3 steps of 1/240 s at 100 Hz), so the
-    sim's time runs behind the wall clock on a machine too slow for the rate, and `clock` is the sim's. (Sending
-    each call without waiting for its answer was tried on 12-17 and measured no better: 65 against 71 Hz.)"""
+    sim's time runs behind the wall clock on a machine too slow for the rate, and `clock` is the sim's."""
 
     checks_success = True
 
@@ -66,11 +57,11 @@ class SimDriver:
         """Seconds of the robot's time: the physics this driver has stepped (a step's time limit counts these)."""
         return self.stepped / PHYSICS_HZ
 
-    def observe(self) -> Observation:
+    def observe(self) -> RobotState:
         o = self.stub.Observe(sim_pb2.SessionRequest(session_id=self.session), timeout=self.timeout)
-        return Observation(_pose(o.ee), {s.name: _pose(s.pose) for s in o.objects}, o.held or None)
+        return RobotState(_pose(o.ee), {s.name: _pose(s.pose) for s in o.objects}, o.held or None)
 
-    def observe_grasp(self, name: str) -> Observation:
+    def observe_grasp(self, name: str) -> RobotState:
         """What the sim sees once the gripper closed for a grasp of `name` (the physics says what it holds)."""
         return self.observe()
 
@@ -132,11 +123,11 @@ class FrankaTaskDriver:
         """Seconds of the robot's time: a real arm's is the wall clock."""
         return time.monotonic()
 
-    def observe(self) -> Observation:
+    def observe(self) -> RobotState:
         ee = self._ee()
-        return Observation(ee, self.objects.observe(ee), self.objects.held)
+        return RobotState(ee, self.objects.observe(ee), self.objects.held)
 
-    def observe_grasp(self, name: str) -> Observation:
+    def observe_grasp(self, name: str) -> RobotState:
         """Once the gripper closed for a grasp of `name`: held if the fingers stopped on something."""
         if self.objects.held is None and self.arm.holding():
             self.objects.grasp(name, self._ee())

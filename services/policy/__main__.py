@@ -13,7 +13,7 @@ from contextlib import contextmanager
 import redis.asyncio as aioredis
 import uvicorn
 
-from funcanon.policy.train import load_policy
+from funcanon.policy.checkpoint import load_policy
 from services.common.cache import ByteStore
 from services.common.logging import configure_logging
 from services.policy.app import create_app

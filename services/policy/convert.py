@@ -7,8 +7,9 @@ from typing import ClassVar
 import grpc
 import numpy as np
 
+from funcanon.policy.chunking import ActionChunk
 from funcanon.policy.config import POSE_DIM, PolicyConfig
-from funcanon.policy.inference import Chunk, ChunkRequest, RequestError
+from funcanon.policy.inference import Answer, ChunkRequest, RequestError
 from services.gen.funcanon.v1 import policy_pb2
 
 
@@ -39,11 +40,24 @@ def to_request(obs: policy_pb2.PolicyObservation, obs_horizon: int) -> ChunkRequ
                         obs.object_category or None, obs.actor_category or None, int(obs.seed))
 
 
-def to_proto(chunk: Chunk, obs: policy_pb2.PolicyObservation) -> policy_pb2.ActionChunk:
+def to_proto(answer: Answer, obs: policy_pb2.PolicyObservation) -> policy_pb2.ActionChunk:
+    """The wire's chunk: poses flattened row by row, with the observation it answers and the batch it came from."""
+    chunk = answer.chunk
     return policy_pb2.ActionChunk(observation_timestamp=obs.timestamp, step_index=obs.step_index,
-                                  horizon=len(chunk.poses), poses=chunk.poses.ravel().tolist(),
+                                  horizon=len(chunk), poses=chunk.poses.ravel().tolist(),
                                   gripper=chunk.gripper.tolist(), progress=chunk.progress.tolist(),
-                                  batch_size=chunk.batch_size, compute_ms=chunk.compute_ms)
+                                  batch_size=answer.batch_size, compute_ms=answer.compute_ms)
+
+
+def from_proto(message: policy_pb2.ActionChunk) -> ActionChunk:
+    """The library's chunk from the wire's (to_proto's inverse); ValueError where the channels disagree in length."""
+    poses = np.asarray(message.poses, dtype=float)
+    horizon = len(message.progress)
+    if poses.size != horizon * POSE_DIM or len(message.gripper) != horizon:
+        raise ValueError(f"a chunk of {horizon} poses needs {horizon * POSE_DIM} pose values and {horizon} gripper "
+                         f"values, got {poses.size} and {len(message.gripper)}")
+    return ActionChunk(poses.reshape(horizon, POSE_DIM), np.asarray(message.gripper, dtype=float),
+                       np.asarray(message.progress, dtype=float))
 
 
 def to_info(config: PolicyConfig, checkpoint_sha256: str) -> policy_pb2.PolicyInfo:

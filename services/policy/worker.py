@@ -19,9 +19,9 @@ import grpc
 import redis
 import torch
 
+from funcanon.policy.checkpoint import load_policy
 from funcanon.policy.compiled import attach_compiled
 from funcanon.policy.inference import BatchedPolicy, CloudCache
-from funcanon.policy.train import load_policy
 from services.common.cache import ByteStore
 from services.common.logging import configure_logging
 from services.common.meshes import MeshStore

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from funcanon.geometry import matrix, relative_pose
 from funcanon.robot.control import (
     Command,
     ControlLoop,
@@ -19,10 +20,8 @@ from funcanon.robot.control import (
     chunk_targets,
     close_on_arrival,
     interpolate,
-    relative_pose,
 )
 from funcanon.robot.safety import SafetyLayer
-from funcanon.transfer import matrix
 
 DOWN = np.array([1.0, 0.0, 0.0, 0.0])
 

@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 
+from funcanon.geometry import matrix
 from funcanon.objects import make_object
 from funcanon.robot.control import Command, ControlLoop
 from funcanon.robot.safety import SafetyLayer
@@ -17,7 +18,6 @@ from funcanon.sim.camera import Camera, WorldCamera
 from funcanon.sim.session import SessionPool
 from funcanon.sim.tracking import pose_error, true_pose
 from funcanon.sim.world import World
-from funcanon.transfer import matrix
 from services.gateway.drivers import FrankaTaskDriver, SceneItem, SimDriver
 from services.gen.funcanon.v1 import sim_pb2
 from services.sim.grpc_server import serve

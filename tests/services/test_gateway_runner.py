@@ -22,16 +22,19 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from funcanon.geometry import free_yaw, matrix
 from funcanon.objects import make_object
 from funcanon.robot.control import ControlLoop
 from funcanon.robot.safety import Limits, SafetyLayer
 from funcanon.robot.scene import RegisteredScene
-from funcanon.transfer import matrix
+from funcanon.rollout.paced import PacedBody, RobotState
+from funcanon.rollout.steps import PlanOutcome, RolloutFailed, StepFrames, StepRecord, run_step
+from funcanon.schemas import AVOStep
 from services.aligner.app import create_app
 from services.aligner.settings import AlignerSettings
 from services.common.cache import ByteStore
-from services.gateway.drivers import Observation, SceneItem
-from services.gateway.runner import Runner, Task, TaskFailed
+from services.gateway.drivers import SceneItem
+from services.gateway.runner import ServicePolicy, Task, TaskFailed, TaskRunner
 from services.gateway.settings import GatewaySettings
 from services.gen.funcanon.v1 import policy_pb2
 from tests.servers import serve
@@ -45,19 +48,15 @@ class TurnedCup:
     def __init__(self, yaw: float) -> None:
         self.cup = matrix(np.array([0.05, -0.1, 0.0]), Rotation.from_euler("z", yaw).as_quat())
 
-    def observe(self) -> Observation:
-        return Observation(TCP, {"cup": self.cup}, None)
+    def observe(self) -> RobotState:
+        return RobotState(TCP, {"cup": self.cup}, None)
 
 
 def _poses(symmetric_yaw: str, yaw: float, symmetric: bool = True) -> np.ndarray:
-    runner = Runner(Task("grasp the cup", "sim", {}), GatewaySettings(), threading.Event())
-    try:
-        runner.info = policy_pb2.PolicyInfo(obs_horizon=3, horizon=16, n_action_steps=8, symmetric_yaw=symmetric_yaw)
-        o_frame = matrix(np.array([0.0, 0.0, 0.05]), np.array([0.0, 0.0, 0.0, 1.0]))
-        return runner._observer(TurnedCup(yaw), "cup", o_frame, symmetric, None, None).poses()  # type: ignore[arg-type]
-    finally:
-        runner.policy_channel.close()
-        runner.http.close()
+    o_frame = matrix(np.array([0.0, 0.0, 0.05]), np.array([0.0, 0.0, 0.0, 1.0]))
+    body = PacedBody(TurnedCup(yaw), None, None)  # type: ignore[arg-type]
+    return body.observer("cup", None, StepFrames(o_frame, symmetric, None), 3,
+                         free_yaw(symmetric_yaw, symmetric)).poses()
 
 
 def test_a_world_checkpoint_sees_the_same_poses_however_the_cup_is_turned() -> None:
@@ -71,8 +70,8 @@ def test_a_body_checkpoint_and_an_asymmetric_frame_read_the_bodys_yaw() -> None:
 
 
 @contextmanager
-def runner(task: Task, **settings: Any) -> Iterator[Runner]:
-    r = Runner(task, GatewaySettings(**settings), threading.Event())
+def runner(task: Task, **settings: Any) -> Iterator[TaskRunner]:
+    r = TaskRunner(task, GatewaySettings(**settings), threading.Event())
     try:
         yield r
     finally:
@@ -159,10 +158,10 @@ class SlowSim:
     def gripper(self, closed: bool) -> None:
         pass
 
-    def observe(self) -> Observation:
-        return Observation(matrix(self.p, self.q), {"cup": POSES["kettle"]}, None)
+    def observe(self) -> RobotState:
+        return RobotState(matrix(self.p, self.q), {"cup": POSES["kettle"]}, None)
 
-    def observe_grasp(self, name: str) -> Observation:
+    def observe_grasp(self, name: str) -> RobotState:
         return self.observe()
 
 
@@ -211,17 +210,28 @@ class Unending(StandIn):
                                          progress=[0.0] * 16)
 
 
-GRASP_CUP = {"step": 1, "action": "grasp", "actor": "robot gripper", "object": "cup"}
+GRASP_CUP = AVOStep(step=1, action="grasp", actor="robot gripper", object="cup")
 
 
-def wire(r: Runner, policy: StandIn, driver: Any, watchdog_ms: float = 1000.0, limits: Limits | None = None) -> None:
+def wire(r: TaskRunner, policy: StandIn, driver: Any, watchdog_ms: float = 1000.0,
+         limits: Limits | None = None) -> None:
     """What a step needs of the runner without the services: a served checkpoint's Info, the policy's stand-in, a
     functional frame at each body's origin, and a control loop on `driver`, started."""
     r.info = policy_pb2.PolicyInfo(obs_horizon=2, horizon=16, n_action_steps=8, symmetric_yaw="world")
     r.policy = policy  # type: ignore[assignment]
-    r._frame = lambda obj, verb, role: (np.eye(4), False)  # type: ignore[method-assign]
+    r.frame = lambda obj, verb, role: (np.eye(4), False)  # type: ignore[method-assign]
     r.loop = ControlLoop(driver, SafetyLayer(limits), 100.0, watchdog_ms).start()
 
+
+def step(r: TaskRunner, driver: Any) -> StepRecord:
+    """The grasp of the cup run by the step machine as the runner runs it: on the paced body, over the policy's
+    stand-in; the record of how it went (also when it fails)."""
+    assert r.loop is not None
+    record = StepRecord(1, "grasp", "robot gripper", "cup")
+    body = PacedBody(driver, r.loop, r._pacing(), r._check)
+    policy = ServicePolicy(r, {"cup": SceneItem("cup", "cup", KEY)})
+    run_step(GRASP_CUP, body, policy, r._settings(), None, record, PlanOutcome([], None), r._emit)
+    return record
 
 def test_a_step_s_time_limit_runs_on_the_robot_s_clock_not_the_wall_s() -> None:
     """A sim slower than real time gets its whole limit of sim time: the step fails no sooner than 4 times the
@@ -231,9 +241,8 @@ def test_a_step_s_time_limit_runs_on_the_robot_s_clock_not_the_wall_s() -> None:
         wire(r, Unending(), driver)
         t0 = time.monotonic()
         try:
-            with pytest.raises(TaskFailed, match=r"step 1 \(grasp\) ran past its 0.5 s limit"):
-                r._step(GRASP_CUP, driver,
-                        {"cup": SceneItem("cup", "cup", KEY)}, None)  # type: ignore[arg-type]
+            with pytest.raises(RolloutFailed, match=r"step 1 \(grasp\) ran past its 0.5 s limit"):
+                step(r, driver)
         finally:
             r.loop.stop()
         assert time.monotonic() - t0 >= 2.0 and driver.clock() >= 0.5
@@ -267,9 +276,8 @@ def test_a_chunk_later_than_the_lead_and_the_watchdog_is_bridged_by_the_rest_of_
         wire(r, Late(0.5), driver, watchdog_ms=100.0)
         y0 = driver.p[1]
         try:
-            with pytest.raises(TaskFailed, match="the grasp of the cup did not hold"):  # the step ran to its end
-                r._step(GRASP_CUP, driver,
-                        {"cup": SceneItem("cup", "cup", KEY)}, None)  # type: ignore[arg-type]
+            with pytest.raises(RolloutFailed, match="the grasp of the cup did not hold"):  # the step ran to its end
+                step(r, driver)
         finally:
             r.loop.stop()
         assert r.loop.closed_reason is None and not r.policy.stream.cancelled  # the stream ended with the step
@@ -313,9 +321,8 @@ def test_a_step_s_first_chunk_is_timed_from_the_robot_holding_still_not_from_its
         wire(r, SlowFirst(0.4), driver, limits=free)
         y0 = driver.p[1]
         try:
-            with pytest.raises(TaskFailed, match="did not hold"):
-                r._step(GRASP_CUP, driver,
-                        {"cup": SceneItem("cup", "cup", KEY)}, None)  # type: ignore[arg-type]
+            with pytest.raises(RolloutFailed, match="did not hold"):
+                step(r, driver)
         finally:
             r.loop.stop()
     moved = [p[1] - y0 for p in driver.sent if abs(p[1] - y0) > 1e-9]
@@ -344,9 +351,8 @@ def test_a_grasp_that_closed_on_nothing_backs_off_to_where_it_began_and_runs_aga
     with runner(Task("pick up the cup", "sim", {}), settle_s=0.1, grasp_attempts=attempts) as r:
         wire(r, ClosesAtOnce(), driver)
         try:
-            with pytest.raises(TaskFailed, match="the grasp of the cup did not hold"):
-                r._attempt(GRASP_CUP, driver,
-                           {"cup": SceneItem("cup", "cup", KEY)}, None)  # type: ignore[arg-type]
+            with pytest.raises(RolloutFailed, match="the grasp of the cup did not hold"):
+                step(r, driver)
         finally:
             r.loop.stop()
     kinds = [e["event"] for e in r.task.events]
@@ -370,8 +376,8 @@ def test_every_chunk_of_a_task_draws_its_own_noise_and_a_task_s_policy_seed_repe
             policy, driver = Late(0.0), SlowSim()
             wire(r, policy, driver)
             try:
-                with pytest.raises(TaskFailed, match="did not hold"):
-                    r._step(GRASP_CUP, driver, {"cup": SceneItem("cup", "cup", KEY)}, None)  # type: ignore[arg-type]
+                with pytest.raises(RolloutFailed, match="did not hold"):
+                    step(r, driver)
             finally:
                 r.loop.stop()
             asked.append(policy.seeds)

@@ -20,9 +20,9 @@ import redis
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from funcanon.objects import make_object
+from funcanon.policy.checkpoint import save_policy
 from funcanon.policy.config import PolicyConfig
 from funcanon.policy.model import FuncDiffuser
-from funcanon.policy.train import save_policy
 from services.common.cache import ByteStore
 from services.common.meshes import MeshStore
 from services.common.processes import RedisServer, free_port, start_module, wait_for

@@ -1,4 +1,5 @@
-"""The policy in closed loop in the sim, with the project's default checkpoint, and `funcanon eval`'s refusals."""
+"""An episode in process (funcanon.rollout.episode, .world): the policy in closed loop in the sim, with the
+project's default checkpoint, and `funcanon eval`'s refusals."""
 
 from __future__ import annotations
 
@@ -11,13 +12,14 @@ import numpy as np
 import pytest
 import torch
 
+from funcanon.geometry import from_rot6d, matrix
+from funcanon.policy.compiled import frozen_policy
 from funcanon.policy.config import DEFAULT_CKPT, PolicyConfig
-from funcanon.policy.executor import back_off, run_policy_episode
 from funcanon.policy.model import Observation
-from funcanon.policy.train import frozen_policy
-from funcanon.robot.control import EMPTY_GRIP_M, StepObserver, from_rot6d
+from funcanon.robot.control import EMPTY_GRIP_M, StepObserver
+from funcanon.rollout.episode import run_policy_episode
+from funcanon.rollout.world import WorldBody
 from funcanon.sim.tasks import build_world, sample_scene
-from funcanon.transfer import matrix
 
 CLI = str(Path(sys.executable).with_name("funcanon"))
 
@@ -89,16 +91,13 @@ def test_back_off_opens_and_returns_to_where_the_step_began() -> None:
     with build_world(scene, 0, np.random.default_rng(0)) as world:
         begin = matrix(*world.ee_pose())
         can = scene.objects["object"].category
-        observer = StepObserver(lambda: (matrix(*world.pose(can)), matrix(*world.ee_pose())), np.eye(4), None, 2)
+        body = WorldBody(world, None)  # type: ignore[arg-type]
         world.move_to(begin[:3, 3] + [0.05, 0.0, -0.1])
-        world.command_gripper(True)
-        world.step(90)
-        assert world.gripper_opening() < EMPTY_GRIP_M  # closed on nothing: the fingers meet
-        back_off(world, begin, observer)
+        body.grip(True)
+        assert world.gripper_opening() < EMPTY_GRIP_M and body.grasped(can) is None  # closed on nothing
+        body.back_off(begin)
         assert np.linalg.norm(world.ee_pose()[0] - begin[:3, 3]) < 0.01 and not world.gripper_closed
         assert world.gripper_opening() > EMPTY_GRIP_M
-        expected = np.linalg.inv(matrix(*world.pose(can))) @ matrix(*world.ee_pose())
-        assert np.allclose(observer.poses()[:, :3], expected[:3, 3], atol=1e-3)  # no stale poses left
 
 
 def test_rot6d_poses_are_made_orthonormal() -> None:
@@ -155,12 +154,11 @@ def test_eval_refuses_bad_user_meshes(users_kettle: Path, extra: list[str], need
 def test_the_observer_keeps_poses_one_frame_apart_as_the_policy_learnt() -> None:
     """Regression: the history held one pose per chunk (0.8 s apart) where training windows hold consecutive
     frames (0.1 s): the policy saw eight times the speed. Now every carried-out frame is observed."""
+    from funcanon.geometry import matrix
     from funcanon.objects import make_object
-    from funcanon.policy.executor import Trackers, tracked
-    from funcanon.robot.control import StepObserver
+    from funcanon.rollout.world import Trackers, tracked
     from funcanon.sim.replay import follow
     from funcanon.sim.world import World
-    from funcanon.transfer import matrix
 
     with World(seed=0) as w:
         w.add_object("can", make_object("can", 1), (0.1, 0.1))
@@ -180,8 +178,7 @@ def test_the_observer_reads_a_symmetric_frame_as_a_format_6_policy_learnt() -> N
     """A checkpoint trained on data format 6 reads a can's (symmetric) frame at world heading 0: the gripper's
     pose in it is the same however the can was turned; one of an older format reads it at the can's own yaw."""
     from funcanon.objects import make_object
-    from funcanon.policy.executor import Trackers, tracked
-    from funcanon.robot.control import StepObserver
+    from funcanon.rollout.world import Trackers, tracked
     from funcanon.sim.world import World
 
     seen: dict[tuple[float, bool], np.ndarray] = {}
@@ -200,7 +197,7 @@ def test_the_trackers_read_a_noisy_pose_through_the_filter() -> None:
     """5 mm / 3 degrees of tracker noise on a can standing still: the readings the policy gets (the mean of the
     last 10) are off by about a third as much as the raw readings (window 1)."""
     from funcanon.objects import make_object
-    from funcanon.policy.executor import Trackers
+    from funcanon.rollout.world import Trackers
     from funcanon.sim.tracking import true_pose
     from funcanon.sim.world import World
 
