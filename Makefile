@@ -23,13 +23,14 @@ test: setup
 	$(BIN)/mypy
 	$(BIN)/pytest -q
 
+# every benchmark once; each writes under out/bench/ (give a script --record to replace the committed figures)
 bench: setup
 	bash scripts/ensure-redis.sh
-	$(BIN)/python bench/decompose.py
-	$(BIN)/python bench/align_service.py
-	$(BIN)/python bench/align.py
-	$(BIN)/python bench/sim.py
-	$(BIN)/python bench/tracking.py
+	$(BIN)/python -m bench.decompose
+	$(BIN)/python -m bench.align_service
+	$(BIN)/python -m bench.align
+	$(BIN)/python -m bench.sim
+	$(BIN)/python -m bench.tracking
 	$(BIN)/funcanon bench serve
 	$(BIN)/funcanon bench gateway
 

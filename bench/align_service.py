@@ -1,7 +1,7 @@
 """Aligner service latency on loopback: a cached answer (target p99 <= 5 ms), by upload and by mesh key.
 
-Run: .venv/bin/python bench/align_service.py [--calls N]; needs Redis at REDIS_URL. Writes
-bench/results/align_service.json.
+Run: .venv/bin/python -m bench.align_service [--calls N]; needs Redis at REDIS_URL. Writes
+out/bench/align_service/align_service.json (bench/results/align_service/ with --record).
 """
 
 from __future__ import annotations
@@ -11,15 +11,11 @@ import io
 import json
 import os
 import platform
-import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from bench.common import percentiles_ms, service  # noqa: E402
-from funcanon.objects import make_object  # noqa: E402
+from bench.common import percentiles_ms, service
+from bench.stamp import add_output_options, output
+from funcanon.objects import make_object
 
 FIELDS = {"action": "grasp", "role": "passive", "category": "mug"}
 
@@ -27,6 +23,7 @@ FIELDS = {"action": "grasp", "role": "passive", "category": "mug"}
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--calls", type=int, default=1000)
+    add_output_options(ap, "align_service")
     args = ap.parse_args()
     buf = io.BytesIO()
     make_object("mug", 3).mesh.export(buf, file_type="obj")
@@ -63,7 +60,7 @@ def main() -> None:
         "note": "sequential requests from one keep-alive client; uvicorn single worker; the cached path reads "
                 "the upload, hashes it and answers from Redis without parsing the mesh",
     }
-    out = ROOT / "bench" / "results" / "align_service.json"
+    out = output(args, "align_service") / "align_service.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))

@@ -17,7 +17,8 @@ from typing import Any, TypeVar
 import httpx
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+from bench.stamp import ROOT
+
 T = TypeVar("T")
 
 

@@ -5,7 +5,7 @@ taken by other processes (the policy worker and the sim's tracking, on a 2-core 
 priority and at nice 10, and with the loop's thread under the real-time scheduler (SCHED_FIFO 10, the gateway's
 default).
 
-Run: .venv/bin/python bench/control_loop.py [--seconds 6] ; writes bench/results/control_loop.{json,md}
+Run: .venv/bin/python -m bench.control_loop [--seconds 6] [--record]; writes control_loop.{json,md}
 """
 
 from __future__ import annotations
@@ -16,19 +16,16 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from bench.common import service  # noqa: E402
-from funcanon.robot.control import Command, ControlLoop  # noqa: E402
-from funcanon.robot.safety import Limits, SafetyLayer  # noqa: E402
-from services.common.processes import free_port  # noqa: E402
-from services.gateway.drivers import SimDriver  # noqa: E402
+from bench.common import service
+from bench.stamp import add_output_options, output
+from funcanon.robot.control import Command, ControlLoop
+from funcanon.robot.safety import Limits, SafetyLayer
+from services.common.processes import free_port
+from services.gateway.drivers import SimDriver
 
 CONDITIONS = {  # name -> (GIL switch interval s, a busy thread in the loop's process, busy processes beside it,
     # their nice value, the loop thread's SCHED_FIFO priority or 0)
@@ -83,6 +80,7 @@ def run(target: str, seconds: float, switch_s: float, thread: bool, hogs: int, n
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=6.0)
+    add_output_options(parser, "control_loop")
     args = parser.parse_args()
     grpc_port = free_port()
     rows = {}
@@ -90,9 +88,9 @@ def main() -> None:
         for name, condition in CONDITIONS.items():
             rows[name] = run(f"127.0.0.1:{grpc_port}", args.seconds, *condition)
             print(f"{name}: {rows[name]}", file=sys.stderr)
-    out = ROOT / "bench" / "results"
+    out = output(args, "control_loop")
     result = {"bench": "control_loop", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-              "command": f"python bench/control_loop.py --seconds {args.seconds:g}",
+              "command": f"python -m bench.control_loop --seconds {args.seconds:g}",
               "targets": {"command_rate_hz": 100, "jitter_p99_ms": 5}, "conditions": rows}
     (out / "control_loop.json").write_text(json.dumps(result, indent=1) + "\n")
     lines = ["| condition | command rate (Hz) | jitter p50 (ms) | jitter p99 (ms) |", "|---|---|---|---|"]

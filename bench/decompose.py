@@ -1,7 +1,7 @@
 """Decomposition latency: the library's rules backend, and POST /decompose over loopback HTTP.
 
-Targets (issue 2): p99 <= 2 ms for the library call, <= 10 ms over HTTP. Writes bench/results/decompose.json.
-Run: .venv/bin/python bench/decompose.py [--calls N]
+Targets (issue 2): p99 <= 2 ms for the library call, <= 10 ms over HTTP. Writes decompose.json.
+Run: .venv/bin/python -m bench.decompose [--calls N]
 """
 
 from __future__ import annotations
@@ -10,15 +10,11 @@ import argparse
 import json
 import os
 import platform
-import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from bench.common import percentiles_ms, service  # noqa: E402
-from funcanon.decompose import decompose  # noqa: E402
+from bench.common import percentiles_ms, service
+from bench.stamp import add_output_options, output
+from funcanon.decompose import decompose
 
 INSTRUCTIONS = [
     "pour water from the teapot into the cup",
@@ -61,7 +57,7 @@ def bench_http(calls: int) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--calls", type=int, default=3000)
-    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "decompose.json")
+    add_output_options(ap, "decompose")
     args = ap.parse_args()
     lib = bench_library(args.calls)
     http = bench_http(args.calls)
@@ -73,8 +69,7 @@ def main() -> None:
         "http_loopback": {**http, "target_p99_ms": 10.0, "meets_target": http["p99_ms"] <= 10.0,
                           "note": "one keep-alive client, sequential requests, uvicorn single worker, JSON logs on"},
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    (output(args, "decompose") / "decompose.json").write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))
 
 

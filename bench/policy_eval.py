@@ -4,28 +4,24 @@ episode seeds 0 to N-1 (`funcanon eval --episodes N --seeds 1`), two episodes at
 `funcanon bench tables`' (FunCanon's rows only, the checkpoint given); this writes them per cell with the reasons
 the episodes failed.
 
-Run: .venv/bin/python bench/policy_eval.py [--ckpt PATH] [--episodes 16] [--workers 2] [--out FILE]
-     writes bench/results/policy_eval.json (or FILE)
+Run: .venv/bin/python -m bench.policy_eval [--ckpt PATH] [--episodes 16] [--workers 2] [--out FILE]
+     [--name NAME] [--record]; writes NAME.json
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from bench.common import repo_path  # noqa: E402
-from funcanon.bench import commit, machine, machine_speed  # noqa: E402
-from funcanon.bench.tables import LEVELS, Budget, Plan, build  # noqa: E402
-from funcanon.datagen import file_sha256  # noqa: E402
-from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
-from funcanon.progress import LoggedProgress  # noqa: E402
-from funcanon.sim.tasks import TASKS  # noqa: E402
+from bench.common import repo_path
+from bench.stamp import ROOT, add_output_options, commit, machine, machine_speed, output
+from bench.tables import LEVELS, Budget, Plan, build
+from funcanon.datagen import file_sha256
+from funcanon.policy.config import DEFAULT_CKPT
+from funcanon.progress import LoggedProgress
+from funcanon.sim.tasks import TASKS
 
 ROBUSTNESS = ("noise_5mm_3deg", "depth")
 
@@ -35,7 +31,8 @@ def main() -> None:
     ap.add_argument("--ckpt", type=Path, default=DEFAULT_CKPT)
     ap.add_argument("--episodes", type=int, default=16)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "policy_eval.json")
+    ap.add_argument("--name", default="policy_eval", help="the results' file name (NAME.json)")
+    add_output_options(ap, "policy_eval")
     args = ap.parse_args()
     n = args.episodes
     speed = machine_speed()
@@ -53,7 +50,7 @@ def main() -> None:
            "command": f"bench/policy_eval.py --episodes {n} (= funcanon eval --task T --level L --episodes {n} "
                       f"--seeds 1 [--noise-mm 5 --noise-deg 3 | --tracker depth]: episode seeds 0-{n - 1}, test split)",
            "cells": cells, "robustness": robustness, "machine": machine(speed)}
-    path = args.out.resolve()
+    path = (output(args, "policy_eval") / f"{args.name}.json").resolve()
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1) + "\n")
     for c in cells + list(robustness.values()):

@@ -4,16 +4,15 @@ executed part of the chunk and at its first pose, the progress error, the share 
 holding the present pose still. A policy that cannot reproduce its training windows will not succeed closed loop;
 one that can and still fails closed loop generalises poorly.
 
-Run: .venv/bin/python bench/policy_fit.py --data DIR [--ckpt PATH] [--windows 128] [--by verb|pairing]
+Run: .venv/bin/python -m bench.policy_fit --data DIR [--ckpt PATH] [--windows 128] [--by verb|pairing]
                                          [--out FILE]
-     writes FILE (default bench/results/policy_fit.json)
+     [--name NAME] [--record]; writes NAME.json
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -21,14 +20,12 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from funcanon.geometry import from_rot6d  # noqa: E402
-from funcanon.policy.checkpoint import load_policy  # noqa: E402
-from funcanon.policy.config import DEFAULT_CKPT  # noqa: E402
-from funcanon.policy.dataset import PolicyDataset, Step, as_observation, load_steps  # noqa: E402
-from funcanon.policy.model import FuncDiffuser  # noqa: E402
+from bench.stamp import add_output_options, output
+from funcanon.geometry import from_rot6d
+from funcanon.policy.checkpoint import load_policy
+from funcanon.policy.config import DEFAULT_CKPT
+from funcanon.policy.dataset import PolicyDataset, Step, as_observation, load_steps
+from funcanon.policy.model import FuncDiffuser
 
 
 def _turn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -82,13 +79,13 @@ def main() -> None:
     ap.add_argument("--windows", type=int, default=128)
     ap.add_argument("--by", choices=("verb", "pairing"), default="verb", help="rows: per verb, or per verb, actor "
                     "and object")
-    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "policy_fit.json")
+    ap.add_argument("--name", default="policy_fit", help="the results' file name (NAME.json)")
+    add_output_options(ap, "policy_fit")
     args = ap.parse_args()
     result = {"bench": "policy_fit", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "checkpoint": str(args.ckpt), "data": str(args.data),
               "rows": args.by, "verbs": fit(load_policy(args.ckpt), args.data, args.windows, by=args.by)}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    (output(args, "policy_fit") / f"{args.name}.json").write_text(json.dumps(result, indent=1) + "\n")
     print(json.dumps(result, indent=1))
 
 

@@ -5,8 +5,8 @@ p50 at batch 1 (target <= 15 ms on this CPU) of each, and the two head to head a
 with the cache empty (a primitive's first chunk), the throughput curves, and the floor the UNet's own matrix
 products set on this CPU.
 
-Run: .venv/bin/python bench/policy_latency.py [--ckpt PATH] [--out FILE] [--no-compile]
-     writes bench/results/policy_latency.{json,png} (or FILE and the PNG beside it)
+Run: .venv/bin/python -m bench.policy_latency [--ckpt PATH] [--out FILE] [--no-compile]
+     [--name NAME] [--record]; writes NAME.json and NAME.png
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -22,15 +21,12 @@ from typing import Any
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from bench.common import repo_path  # noqa: E402
-from funcanon.bench import commit, machine, machine_speed  # noqa: E402
-from funcanon.policy.checkpoint import load_policy  # noqa: E402
-from funcanon.policy.compiled import attach_compiled, compile_checkpoint, package_paths  # noqa: E402
-from funcanon.policy.config import PolicyConfig  # noqa: E402
-from funcanon.policy.model import FuncDiffuser, Observation  # noqa: E402
+from bench.common import repo_path
+from bench.stamp import ROOT, add_output_options, commit, machine, machine_speed, output
+from funcanon.policy.checkpoint import load_policy
+from funcanon.policy.compiled import attach_compiled, compile_checkpoint, package_paths
+from funcanon.policy.config import PolicyConfig
+from funcanon.policy.model import FuncDiffuser, Observation
 
 BATCHES = (1, 2, 4, 8, 16, 32, 64, 128)
 
@@ -123,7 +119,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--ckpt", type=Path, default=ROOT / "funcanon" / "policy" / "default" / "model.pt")
     ap.add_argument("--repeats", type=int, default=30)
-    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "policy_latency.json")
+    ap.add_argument("--name", default="policy_latency", help="the results' file names (NAME.json, NAME.png)")
+    add_output_options(ap, "policy_latency")
     ap.add_argument("--no-compile", action="store_true", help="measure the compiled loop only if already cached")
     args = ap.parse_args()
     speed = machine_speed()
@@ -143,8 +140,8 @@ def main() -> None:
               "clouds": "features cached (a primitive's later chunks)",
               "batch1_cold_cache": cold, "batch1_eager_uncached": plain, "gemm_floor": floor, "rows": rows,
               "compiled": compiled, "machine": machine(speed)}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
+    path = output(args, "policy_latency") / f"{args.name}.json"
+    path.write_text(json.dumps(result, indent=1) + "\n")
     import matplotlib
 
     matplotlib.use("Agg")
@@ -169,7 +166,7 @@ def main() -> None:
     b.set_ylabel("chunks / s")
     fig.suptitle("FuncDiffuser, 10-step DDIM, CPU")
     fig.tight_layout()
-    fig.savefig(args.out.with_suffix(".png"))
+    fig.savefig(path.with_suffix(".png"))
     print(json.dumps(result, indent=1))
 
 

@@ -4,32 +4,26 @@ global registration's pose alone (`yaw_step_deg=None`, the tracker before 2026-1
 frame's origin (where the policy's grasp goes), the rotation error (for a symmetric object the tilt of its axis)
 and the time a registration takes.
 
-Run: .venv/bin/python bench/registration.py [--headings 8]
-     writes bench/results/registration.json and .md
+Run: .venv/bin/python -m bench.registration [--headings 8]
+     [--record]; writes registration.json and .md
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from functools import cache
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from funcanon.policy.executor import scene_camera  # noqa: E402
-
-from funcanon.bench import commit  # noqa: E402
-from funcanon.objects import make_object  # noqa: E402
-from funcanon.policy.perception import perceive  # noqa: E402
-from funcanon.sim.tracking import DepthTracker, pose_error, true_pose  # noqa: E402
-from funcanon.sim.world import World  # noqa: E402
+from bench.stamp import add_output_options, commit, output
+from funcanon.objects import make_object
+from funcanon.policy.perception import perceive
+from funcanon.rollout.world import scene_camera
+from funcanon.sim.tracking import DepthTracker, pose_error, true_pose
+from funcanon.sim.world import World
 
 OBJECTS = {"mug": False, "watering can": False, "kettle": False, "teapot": False, "can": True}  # -> symmetric
 WAYS = {"upright headings (default)": 30.0, "global registration alone": None}
@@ -92,10 +86,12 @@ def markdown(result: dict[str, Any]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--headings", type=int, default=8)
+    add_output_options(ap, "registration")
     args = ap.parse_args()
     result = measure(args.headings)
-    (ROOT / "bench" / "results" / "registration.json").write_text(json.dumps(result, indent=1) + "\n")
-    (ROOT / "bench" / "results" / "registration.md").write_text(markdown(result))
+    out = output(args, "registration")
+    (out / "registration.json").write_text(json.dumps(result, indent=1) + "\n")
+    (out / "registration.md").write_text(markdown(result))
 
 
 if __name__ == "__main__":

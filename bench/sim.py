@@ -3,26 +3,22 @@ the paper's sub-task rates, wall time per episode (target <= 5 s) and physics st
 wall time with the task's particles (target >= 2,000); and the depth tracker's pose error against ground
 truth, at registration and while the object moves.
 
-Run: .venv/bin/python bench/sim.py [--episodes 20] ; writes bench/results/sim.json
+Run: .venv/bin/python -m bench.sim [--episodes 20] [--record]; writes sim.json
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from multiprocessing import Pool
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from bench.common import mapped  # noqa: E402
-from funcanon.sim.splits import LEVELS  # noqa: E402
-from funcanon.sim.tasks import TASKS, EpisodeResult, run_episode, subtask_rates  # noqa: E402
+from bench.common import mapped
+from bench.stamp import add_output_options, output
+from funcanon.sim.splits import LEVELS
+from funcanon.sim.tasks import TASKS, EpisodeResult, run_episode, subtask_rates
 
 
 def _episode(args: tuple[str, str, int]) -> EpisodeResult:
@@ -96,12 +92,13 @@ def depth_tracker(frames: int = 20) -> dict[str, object]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--episodes", type=int, default=20)
+    add_output_options(ap, "sim")
     args = ap.parse_args()
     out: dict[str, object] = {"bench": "sim", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
                               "targets": {"success_rate": 0.95, "seconds_per_episode": 5.0, "steps_per_s": 2000}}
     out["expert"] = expert(args.episodes)
     out["depth_tracker"] = depth_tracker()
-    path = ROOT / "bench" / "results" / "sim.json"
+    path = output(args, "sim") / "sim.json"
     path.write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps(out, indent=2))
 

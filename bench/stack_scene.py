@@ -7,10 +7,10 @@ kettle -> cup pours (the scenes it was trained on, placed as their replays were)
 fed each episode's own recorded chunks in place of a policy's: by time (the chunk that starts where the executor
 has got to in the recording) and by state (the chunk that starts at the recorded frame nearest the pose observed),
 which tells what a policy that had learnt its training episodes exactly would do. It tells the policy's share of
-the gateway's end-to-end result (bench/results/gateway.json) from the services'.
+the gateway's end-to-end result (bench/results/gateway/gateway.json) from the services'.
 
-Run: .venv/bin/python bench/stack_scene.py [--ckpt PATH ...] [--episodes 10] [--data DIR] [--workers 2]
-     writes bench/results/stack_scene.json and .md
+Run: .venv/bin/python -m bench.stack_scene [--ckpt PATH ...] [--episodes 10] [--data DIR] [--workers 2]
+     [--record]; writes stack_scene.json and .md
 """
 
 from __future__ import annotations
@@ -27,24 +27,21 @@ from typing import Any
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from bench.common import mapped, repo_path  # noqa: E402
-from funcanon.bench import commit, describe, machine, machine_speed  # noqa: E402
-from funcanon.bench.tables import one_torch_thread  # noqa: E402
-from funcanon.datagen import Job, Settings, file_sha256, target_scene  # noqa: E402
-from funcanon.policy.config import DEFAULT_CKPT, STACK_CKPT, PolicyConfig  # noqa: E402
-from funcanon.policy.dataset import (  # noqa: E402
+from bench.common import mapped, repo_path
+from bench.stamp import ROOT, add_output_options, commit, describe, machine, machine_speed, output
+from bench.tables import one_torch_thread
+from funcanon.datagen import Job, Settings, file_sha256, target_scene
+from funcanon.policy.config import DEFAULT_CKPT, STACK_CKPT, PolicyConfig
+from funcanon.policy.dataset import (
     PolicyDataset,
     Step,
     episode_steps,
     read_index,
     symmetric_yaw,
 )
-from funcanon.policy.model import Observation  # noqa: E402
-from funcanon.policy.verbs import verb_embedding  # noqa: E402
-from funcanon.sim.tasks import Scene  # noqa: E402
+from funcanon.policy.model import Observation
+from funcanon.policy.verbs import verb_embedding
+from funcanon.sim.tasks import Scene
 
 CATEGORIES = {"actor": "kettle", "target": "cup"}
 STEP_LIMIT_S = 20.0  # the gateway's (services/gateway/settings.py)
@@ -141,6 +138,7 @@ def main() -> None:
     ap.add_argument("--data", type=Path, help="a `funcanon datagen` directory: run each checkpoint on its kettle -> "
                                               "cup pours' own scenes too (what it was trained on)")
     ap.add_argument("--workers", type=int, default=2)
+    add_output_options(ap, "stack_scene")
     args = ap.parse_args()
     ckpts = [p.resolve() for p in (args.ckpt or [DEFAULT_CKPT, STACK_CKPT])]
     missing = [str(p) for p in ckpts if not p.is_file()]
@@ -178,7 +176,7 @@ def main() -> None:
            "episodes": [{**r, "ckpt": r["ckpt"] if r["ckpt"] in (EXPERT, *RECORDED) else repo_path(Path(r["ckpt"])),
                          "scenes": r["scenes"] if r["scenes"] == "stack" else repo_path(Path(r["scenes"]))}
                         for r in runs], "machine": (stamp := machine(speed))}
-    results = ROOT / "bench" / "results"
+    results = output(args, "stack_scene")
     results.mkdir(parents=True, exist_ok=True)
     (results / "stack_scene.json").write_text(json.dumps(out, indent=1) + "\n")
     lines = [f"# The stack's pour in one process ({out['date']}, code {out['code']})", "",

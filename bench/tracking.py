@@ -3,31 +3,26 @@ kettle and a cup on the sim's table, the sim's renderer standing in for the came
 between frames; the time to track both per frame (the render timed apart), with tracking's window and with the
 whole image back-projected as before it, at 320 x 240 and 640 x 480. The two give the same poses (tested).
 
-Run: .venv/bin/python bench/tracking.py [--frames 10] [--out FILE] ; writes bench/results/tracking.{json,md}
+Run: .venv/bin/python -m bench.tracking [--frames 10] [--record]; writes tracking.{json,md}
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pybullet as pb
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import funcanon.sim.tracking as tracking  # noqa: E402
-from bench.common import repo_path  # noqa: E402
-from funcanon.bench import commit  # noqa: E402
-from funcanon.objects import make_object  # noqa: E402
-from funcanon.robot.scene import TrackedScene  # noqa: E402
-from funcanon.sim.camera import Camera, WorldCamera  # noqa: E402
-from funcanon.sim.world import World  # noqa: E402
+import funcanon.sim.tracking as tracking
+from bench.common import repo_path
+from bench.stamp import ROOT, add_output_options, commit, output
+from funcanon.objects import make_object
+from funcanon.robot.scene import TrackedScene
+from funcanon.sim.camera import Camera, WorldCamera
+from funcanon.sim.world import World
 
 SIZES = ((320, 240), (640, 480))
 
@@ -109,16 +104,16 @@ def markdown(result: dict[str, Any]) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=10)
-    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "tracking.json")
+    add_output_options(ap, "tracking")
     args = ap.parse_args()
+    path = output(args, "tracking") / "tracking.json"
     if args.frames < 1:
         ap.error("--frames must be at least 1")
     result = measure(args.frames)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=1) + "\n")
-    args.out.with_suffix(".md").write_text(markdown(result))
+    path.write_text(json.dumps(result, indent=1) + "\n")
+    path.with_suffix(".md").write_text(markdown(result))
     print(markdown(result))
-    print(f"wrote {repo_path(args.out)}")
+    print(f"wrote {repo_path(path)}")
 
 
 if __name__ == "__main__":

@@ -7,8 +7,8 @@ Targets with functional frames: >= 80 % at instance level, >= 70 % at category l
 validated episodes in <= 10 minutes on this 2-core CPU. The test split's categories, which no data set holds, say
 how much of the policy's category-level miss the frames already have.
 
-Run: .venv/bin/python bench/transfer.py [--base-demos 5] [--per-demo 2] [--split train|test] [--aim 2]
-[--cells functional/frame,raw/frame] [--name transfer] [--no-speed] ; writes bench/results/NAME.{json,md}
+Run: .venv/bin/python -m bench.transfer [--base-demos 5] [--per-demo 2] [--split train|test] [--aim 2]
+[--cells functional/frame,raw/frame] [--name transfer] [--no-speed] [--record]; writes NAME.{json,md}
 """
 
 from __future__ import annotations
@@ -25,20 +25,17 @@ from typing import Any
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from bench.common import mapped  # noqa: E402
-from funcanon.bench import commit  # noqa: E402
-from funcanon.datagen import (  # noqa: E402
+from bench.common import mapped
+from bench.stamp import ROOT, add_output_options, commit, output
+from funcanon.datagen import (
     Settings,
     base_scene,
     source_demo,
     source_task,
     transfer_episode,
 )
-from funcanon.sim.splits import LEVELS  # noqa: E402
-from funcanon.sim.tasks import TASKS, sample_scene  # noqa: E402
+from funcanon.sim.splits import LEVELS
+from funcanon.sim.tasks import TASKS, sample_scene
 
 CELLS = [("functional", "frame"), ("functional", "translation"), ("geom-only", "frame"), ("raw", "frame")]
 
@@ -137,7 +134,8 @@ def main() -> None:
     ap.add_argument("--aim", type=int, default=Settings.aim, help="re-aims per replay, as funcanon datagen --aim")
     ap.add_argument("--cells", default=",".join(f"{v}/{f}" for v, f in CELLS),
                     help="comma-separated variant/form pairs")
-    ap.add_argument("--name", default="transfer", help="the results' file name under bench/results/")
+    ap.add_argument("--name", default="transfer", help="the results' file name (NAME.json, NAME.md)")
+    add_output_options(ap, "transfer")
     args = ap.parse_args()
     named = {f"{v}/{f}": (v, f) for v, f in CELLS}
     unknown = [c for c in args.cells.split(",") if c.strip() not in named]
@@ -154,7 +152,7 @@ def main() -> None:
     if not args.no_speed:
         result["datagen"] = datagen_speed(args.speed_base_demos, args.speed_per_demo)
     result["seconds"] = round(time.perf_counter() - t0, 1)
-    out = ROOT / "bench" / "results"
+    out = output(args, "transfer")
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{args.name}.json").write_text(json.dumps(result, indent=1) + "\n")
     (out / f"{args.name}.md").write_text(markdown(result))

@@ -5,13 +5,12 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Annotated, Any, NoReturn
+from typing import Annotated, Any
 
 import numpy as np
 import typer
 
-from funcanon.bench import commit as bench_commit
-from funcanon.bench import describe, machine, machine_speed
+from funcanon.console import fail, split_names
 from funcanon.policy.config import DEFAULT_CKPT
 
 app = typer.Typer(help="FunCanon: functional object canonicalization for robot manipulation.",
@@ -25,22 +24,12 @@ DEMO_INSTRUCTIONS = (
 )
 
 
-def fail(message: str) -> NoReturn:
-    """Bad input: one line on stderr, exit code 2."""
-    typer.echo(f"error: {message}", err=True)
-    raise typer.Exit(code=2)
-
-
 objects_app = typer.Typer(help="Procedural object families with part labels.", no_args_is_help=True)
 app.add_typer(objects_app, name="objects")
 
 
 sim_app = typer.Typer(help="The PyBullet benchmark: tasks, the scripted expert.", no_args_is_help=True)
 app.add_typer(sim_app, name="sim")
-
-
-def _split_names(text: str | None) -> list[str] | None:
-    return None if text is None else [n.strip() for n in text.split(",") if n.strip()]
 
 
 @app.command()
@@ -54,7 +43,7 @@ def decompose(
     from funcanon.decompose import decompose as run
 
     try:
-        plan = run(instruction, scene_objects=_split_names(scene), backend=backend)
+        plan = run(instruction, scene_objects=split_names(scene), backend=backend)
     except DecomposeError as e:
         fail(str(e))
     for w in plan.warnings:
@@ -254,10 +243,10 @@ def datagen(
     from funcanon.datagen import Settings, generate, summary, validate
     from funcanon.progress import LoggedProgress
 
-    pairs = [p.partition("=") for p in _split_names(base_categories) or []]
+    pairs = [p.partition("=") for p in split_names(base_categories) or []]
     if any(not role or not sep or not category for role, sep, category in pairs):
         fail(f"--base-categories takes ROLE=CATEGORY pairs, not '{base_categories}'")
-    settings = Settings(_split_names(tasks) or [], base_demos, per_demo, split, frames, monolithic, seed, aim=aim,
+    settings = Settings(split_names(tasks) or [], base_demos, per_demo, split, frames, monolithic, seed, aim=aim,
                         centre_m=centre_mm / 1000, push_m=push_mm / 1000, push_deg=push_deg,
                         base_categories={role.strip(): category.strip() for role, _, category in pairs})
     try:
@@ -431,203 +420,6 @@ def evaluate(
         typer.echo(f"  failure: {f}")
 
 
-bench_app = typer.Typer(help="Benchmarks that need the whole pipeline.", no_args_is_help=True)
-app.add_typer(bench_app, name="bench")
-
-
-@bench_app.command("tables")
-def bench_tables(
-    out: Annotated[Path | None, typer.Option(help="where the tables go [default: bench/results, with --quick "
-                                                  "bench/results/quick]")] = None,
-    work: Annotated[Path | None, typer.Option(help="data sets and checkpoints, made where missing [default: "
-                                                   "bench/work, with --quick bench/work/quick]")] = None,
-    quick: Annotated[bool, typer.Option(help="small data sets, short training, 3 episodes per cell")] = False,
-    methods: Annotated[str, typer.Option(help="comma-separated")] = "funcanon,geom-only,no-func-frame,monolithic",
-    levels: Annotated[str, typer.Option(help="comma-separated")] = "pose,instance,category",
-    episodes: Annotated[int | None, typer.Option(min=1, help="episodes per seed and cell (else the budget's)")] = None,
-    seeds: Annotated[int | None, typer.Option(min=1, help="seeds per cell (else the budget's)")] = None,
-    ckpt: Annotated[list[str] | None, typer.Option(help="METHOD=PATH: use this checkpoint for METHOD (repeatable)")
-                    ] = None,
-    robustness: Annotated[bool, typer.Option(help="the tracker-noise and depth-tracker rows")] = True,
-    workers: Annotated[int, typer.Option(min=1, help="processes")] = 2,
-    add: Annotated[bool, typer.Option(help="add this run's methods to the tables already in --out (same budget)")
-                   ] = False,
-    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
-) -> None:
-    """Table I, Table II and the robustness rows, as Markdown, JSON and a bar chart; all of them, or the methods
-    and levels asked for (with --add, into the tables of earlier runs)."""
-    import shlex
-
-    from funcanon.bench.tables import Budget, Plan, build, check_budget, check_work, existing, markdown, write
-    from funcanon.progress import LoggedProgress
-
-    # a quick run keeps its own files: its checkpoints are not the full recipe's, its tables not the committed ones
-    out = out or Path("bench/results/quick" if quick else "bench/results")
-    work = work or Path("bench/work/quick" if quick else "bench/work")
-    given = {}
-    for item in ckpt or []:
-        method, sep, path = item.partition("=")
-        if not sep or not path:
-            fail(f"--ckpt takes METHOD=PATH, got '{item}'")
-        given[method.strip()] = Path(path)
-    try:
-        plan = Plan(Budget.of(quick), tuple(_split_names(methods) or []), tuple(_split_names(levels) or []),
-                    robustness, given).with_episodes(episodes, seeds)
-    except ValueError as e:
-        fail(str(e))
-    earlier = existing(out) if add else None
-    try:
-        check_work(work, plan)
-    except ValueError as e:
-        fail(str(e))
-    try:
-        if earlier is not None:
-            check_budget(earlier, plan.budget.__dict__)  # before hours of work, not after
-    except ValueError as e:
-        fail(f"--add: {e}")
-    speed = machine_speed()
-    with LoggedProgress() as bar:
-        job = bar.add_task("tables", total=None)
-        result = build(work, plan, workers, bar.console.print,
-                       lambda what, done, total: bar.update(job, description=what, completed=done, total=total))
-    result["machine"] = machine(speed)
-    commit = bench_commit()
-    written = write(result, out, shlex.join(["funcanon", *sys.argv[1:]]), commit, earlier)
-    shown = written if earlier is not None else result  # with --add: the whole table, this run's cells among them
-    typer.echo(json.dumps(shown) if as_json else markdown(shown))
-
-
-@bench_app.command("serve")
-def bench_serve(
-    clients: Annotated[str, typer.Option(help="client counts, comma-separated")] = "1,8,32,64",
-    duration: Annotated[float, typer.Option(min=1, help="seconds per client count")] = 20.0,
-    workers: Annotated[int, typer.Option(min=1, help="policy worker processes")] = 2,
-    kill: Annotated[bool, typer.Option(help="also run with one of two workers killed half-way")] = True,
-    ckpt: Annotated[Path | None, typer.Option(help="policy checkpoint; default: the project's")] = None,
-    out: Annotated[Path, typer.Option(help="where serve.json and serve.md go")] = Path("bench/results"),
-    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
-) -> None:
-    """The policy service under load: throughput, latency and batch sizes per client count, batched and with
-    max_batch=1. Starts a private Redis unless FUNCANON_REDIS_URL is set, the front-end and the workers."""
-    import os
-    import tempfile
-
-    try:
-        counts = sorted({int(c) for c in clients.split(",") if c.strip()})
-    except ValueError:
-        fail(f"--clients takes whole numbers separated by commas, not '{clients}'")
-    if not counts or min(counts) < 1:
-        fail("--clients needs at least one count of 1 or more")
-    if ckpt is not None and not ckpt.is_file():
-        fail(f"no checkpoint at {ckpt}")
-    from services.policy.loadtest import markdown, run, summary
-
-    def log(message: str) -> None:
-        typer.echo(message, err=True)
-
-    speed = machine_speed()
-    with tempfile.TemporaryDirectory(prefix="funcanon-serve-") as work:
-        result = run(counts, duration, Path(work), ckpt or DEFAULT_CKPT, workers,
-                     os.environ.get("FUNCANON_REDIS_URL"), kill, log)
-    result["summary"] = summary(result)
-    commit = bench_commit()
-    command = f"funcanon bench serve --clients {clients} --duration {duration:g} --workers {workers}"
-    result.update(command=command, commit=commit, cpu_count=os.cpu_count(), machine=machine(speed))
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "serve.json").write_text(json.dumps(result, indent=1) + "\n")
-    (out / "serve.md").write_text(f"# Policy serving (`{command}`, commit {result['commit']})\n\n"
-                                  f"{markdown(result)}\n\nSummary: {json.dumps(result['summary'])}\n\n"
-                                  f"While it ran, {describe(result['machine'])}.\n")
-    typer.echo(json.dumps(result) if as_json else markdown(result))
-
-
-@bench_app.command("gateway")
-def bench_gateway(
-    runs: Annotated[int, typer.Option(min=1, help="pour tasks end to end")] = 3,
-    scenes: Annotated[str, typer.Option(help="the sim scenes' seeds, cycled through the runs: 5 (the issue's "
-                                             "task), 0-9 or 0,3,7")] = "5",
-    port_offset: Annotated[int, typer.Option(min=0, max=15000, help="added to the compose file's ports")] = 12000,
-    out: Annotated[Path, typer.Option(help="where gateway.json and gateway.md go")] = Path("bench/results"),
-    as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False,
-) -> None:
-    """The gateway on the launched stack: command rate and jitter to the driver, watchdog and e-stop latency, and
-    a pour end to end over the services (wall time, success)."""
-
-    from services.gateway.bench import parse_scenes, run
-    from services.stack import StackError
-
-    try:
-        seeds = parse_scenes(scenes)
-    except ValueError as e:
-        fail(str(e))
-    speed = machine_speed()
-    try:
-        result = run(runs, port_offset, log=lambda m: typer.echo(m, err=True), scenes=seeds)
-    except StackError as e:
-        fail(str(e))
-    commit = bench_commit()
-    command = f"funcanon bench gateway --runs {runs}" + (f" --scenes {scenes}" if scenes != "5" else "")
-    result.update(command=command, commit=commit, machine=machine(speed))
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "gateway.json").write_text(json.dumps(result, indent=1) + "\n")
-    keys = ("command_rate_hz", "jitter_p99_ms", "watchdog_hold_ms", "estop_ms", "e2e_seconds", "e2e_success")
-    table = "\n".join(["| measure | value |", "|---|---|", *[f"| {k} | {result[k]} |" for k in keys]])
-    runs_md = "\n".join(f"- run {i + 1} (scene {r['scene_seed']}, policy seed {r['policy_seed']}): {r['status']} "
-                         f"in {r['seconds']} s ({r['failure'] or 'ok'})"
-                         for i, r in enumerate(result["e2e_runs"]))
-    served = result["policy_checkpoint"]
-    (out / "gateway.md").write_text(f"# Gateway (`{result['command']}`, commit {result['commit']})\n\n{table}\n\n"
-                                    f"{runs_md}\n\nThe policy served: `{served['path']}` (SHA-256 "
-                                    f"{served['sha256'][:12]}…). While it ran, {describe(result['machine'])}.\n")
-    typer.echo(json.dumps(result) if as_json else table)
-
-
-stack_app = typer.Typer(help="The compose file's services as local processes (no Docker needed).",
-                        no_args_is_help=True)
-app.add_typer(stack_app, name="stack")
-
-
-@stack_app.command("up")
-def stack_up(
-    scale: Annotated[list[str] | None, typer.Option(help="SERVICE=N replicas, e.g. policy-worker=2")] = None,
-    port_offset: Annotated[int, typer.Option(min=0, max=10000, help="added to every port of the file")] = 0,
-) -> None:
-    """Start every service of docker-compose.yml in dependency order, each once its dependencies are healthy."""
-    from services.stack import StackError, load, up
-
-    replicas: dict[str, int] = {}
-    for item in scale or []:
-        name, _, n = item.partition("=")
-        if not n.isdigit() or int(n) < 1:
-            fail(f"--scale takes SERVICE=N with N >= 1, not '{item}'")
-        replicas[name] = int(n)
-    try:
-        services = load(port_offset=port_offset, scale=replicas)
-        unknown = set(replicas) - {s.name for s in services}
-        if unknown:
-            fail(f"--scale names no service of the compose file: {', '.join(sorted(unknown))}")
-        up(services, log=lambda m: typer.echo(m, err=True))
-    except StackError as e:
-        fail(str(e))
-    typer.echo(json.dumps({"up": [s.name for s in services]}))
-
-
-@stack_app.command("down")
-def stack_down() -> None:
-    """Stop what `funcanon stack up` started."""
-    from services.stack import down
-
-    typer.echo(json.dumps({"stopped": down(log=lambda m: typer.echo(m, err=True))}))
-
-
-@stack_app.command("status")
-def stack_status() -> None:
-    """Which services of the stack run, with their pids."""
-    from services.stack import status
-
-    typer.echo(json.dumps(status()))
-
-
 @app.command()
 def demo(out: Annotated[Path, typer.Option(help="where the demo writes its pictures")] = Path("out/demo")) -> None:
     """Run the main job end to end in one process: decompose instructions, align the objects of a plan through
@@ -737,6 +529,21 @@ def _demo_serving(console: Any, model: Any, out: Path) -> None:
     console.print(f"one request alone: {one * 1000:.0f} ms; 32 concurrent requests: {many * 1000:.0f} ms in all, "
                   f"in forward passes of {sizes} requests. The policy service does the same across processes "
                   f"over a Redis Stream (`python -m services.policy`, README: Policy serving).")
+
+
+def _plugins() -> None:
+    """The command groups other packages of this distribution add (entry points `funcanon.cli`): `funcanon bench`
+    from the benchmarks, `funcanon stack` from the services. The library itself imports neither."""
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group="funcanon.cli"):
+        try:
+            ep.load()(app)
+        except Exception as e:  # a broken group must not take the library's commands with it
+            print(f"warning: the '{ep.name}' commands are unavailable: {type(e).__name__}: {e}", file=sys.stderr)
+
+
+_plugins()
 
 
 def main() -> None:

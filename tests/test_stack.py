@@ -77,15 +77,15 @@ def policy_miss(failure: str | None) -> bool:
         failure.startswith("the task's success check failed in the sim: ") or failure.startswith("step "))
 
 
-POLICY_SEEDS = 6  # pours tried, policy_seed 0, 1, ...: the stack's policy pours seed 5's scene 12 times in 20
+POLICY_SEEDS = 10  # pours tried, policy_seed 0, 1, ...: the stack's policy pours seed 5's scene 3-5 times in 10
 
 
 def test_a_pour_runs_over_the_services_in_the_sim_and_succeeds(stack: tuple[str, list[Service], Path]) -> None:
     """The whole path works: plan, frames, chunks, commands, the sim's verdict, and the kettle's water ends in the
     cup. Whether one pour succeeds is the policy's doing (its sampling noise, and the control loop's real time),
-    so the task is posted again with the next policy_seed until it does, at most POLICY_SEEDS times (12 of 20 on
-    the issue's scene in bench/results/gateway.json and gateway_1224_seeds: 6 misses in a row about 1 time in 300);
-    every miss must be the policy's, with its reason."""
+    so the task is posted again with the next policy_seed until it does, at most POLICY_SEEDS times (at 4 in 10,
+    bench/results/gateway/, 10 misses in a row come about 1 time in 160); every miss must be the policy's, with its
+    reason."""
     url, _, state = stack
     for policy_seed in range(POLICY_SEEDS):
         task = run_task(url, {**POUR, "policy_seed": policy_seed})

@@ -23,14 +23,11 @@ class GatewaySettings(ServiceSettings):
     settle_mm: float = 5.0  # a grasp closes (a place opens) once the hand is this near the step's last pose, has
     # stopped short of it ...
     settle_s: float = 3.0  # ... or after this long: a real arm trails the commands (franky re-plans each 50 ms)
-    lead_s: float = 0.2  # ask for the next chunk when this much of the current part is left (each part then runs 7
-    # of its 8 poses, as in one process; 0.4 s stalled more pours: 13 of 30 past the step limit against 3,
-    # bench/results/gateway_lead). The rest of the chunk is queued behind each part, so a late chunk (443 ms once,
-    # beside franky-sim) has the lead, the chunk's 0.8 s more and watchdog_ms before the watchdog holds the arm
-    chunk_ahead_s: float = 0.1  # carry each chunk out this far ahead of its timing (the poses due by the robot's
-    # time since the observation, plus this, are skipped): seed 5 x 10 on one slow spell, 0.0 s 1 of 10 into the
-    # cup, 0.1 s 5, 0.2 s 4 (the skip by the wall's time before, which ran 0.1-0.2 s ahead there, 7 and 4);
-    # bench/results/gateway_ahead
+    lead_s: float = 0.2  # ask for the next chunk when this much of the current part is left; the rest of the chunk
+    # is queued behind each part, so a late chunk has the lead, the chunk's remaining poses and watchdog_ms before
+    # the watchdog holds the arm (how it was chosen: docs/experiments.md, "gateway_lead")
+    chunk_ahead_s: float = 0.1  # carry each chunk out this far ahead of its timing: the poses due by the robot's time
+    # since the observation, plus this, are skipped (docs/experiments.md, "gateway_ahead")
     grasp_attempts: PositiveInt = 1  # how often a grasp may run whose gripper closed on nothing (1: never again)
     back_off_speed: PositiveFloat = 0.3  # m/s, the hand's way back to where such a grasp began
     max_tasks: int = 1  # tasks running at once (one robot)

@@ -1,13 +1,17 @@
-"""Benchmarks run from the CLI (`funcanon bench ...`) and bench/ scripts; `commit` and `machine` stamp their
-results with the code and with how fast this (shared) CPU was while they ran."""
+"""What every benchmark's results carry and where they go: `commit` and `machine` stamp them with the code and
+with how fast this (shared) CPU was while they ran; `results_dir` keeps a trial run apart from the recorded one."""
 
 from __future__ import annotations
 
+import argparse
 import os
 import subprocess
 import time
 from pathlib import Path
 from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+RECORDED = ROOT / "bench" / "results"  # the latest recorded run of each benchmark, committed: bench/results/<bench>/
 
 # (rows, inner, columns): the default UNet's convolutions at its three levels at batch 1, as products (16 poses
 # and 64 channels, 8 and 128, 4 and 192; kernel 5). Small products are what a shared CPU's slow spells slow most.
@@ -62,3 +66,23 @@ def describe(stamp: dict[str, Any]) -> str:
     start, end = stamp["gemm_gmacs_per_s"]
     return (f"the CPU's probe products (the UNet's at batch 1, {stamp['torch_threads']} torch threads) ran at "
             f"{start:g} G MAC/s at the start and {end:g} at the end")
+
+
+def add_output_options(ap: argparse.ArgumentParser, bench: str) -> None:
+    """--record and --out, as every benchmark script takes them (`output` reads them)."""
+    ap.add_argument("--record", action="store_true",
+                    help=f"write the recorded results, bench/results/{bench}/ (what the docs quote)")
+    ap.add_argument("--out", type=Path, help=f"where the results go instead [default: out/bench/{bench}]")
+
+
+def output(args: argparse.Namespace, bench: str) -> Path:
+    """The folder a script's run writes to (`add_output_options`), made where missing."""
+    path = results_dir(bench, args.record, args.out)
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def results_dir(bench: str, record: bool = False, out: Path | None = None) -> Path:
+    """Where a run of `bench` writes: `out` where given; with `record`, `bench/results/<bench>/` (the figures the
+    docs quote, replaced by this run); else `out/bench/<bench>/`, a trial that changes no recorded figure."""
+    return out if out is not None else RECORDED / bench if record else Path("out") / "bench" / bench

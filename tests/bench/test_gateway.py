@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-from services.gateway.bench import parse_scenes, summarise
+from bench.gateway import parse_scenes, summarise
 
 
 def _task(status: str, seconds: float, rate: float | None, jitter: float | None) -> dict[str, Any]:

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from funcanon.bench import describe
+from bench.stamp import describe
 from funcanon.datagen import Settings, derive, generate, share_files
 from funcanon.sim.splits import LEVELS
 from funcanon.sim.tasks import TASKS, subtask_rates
