@@ -50,8 +50,9 @@ def depth_tracker(frames: int = 20) -> dict[str, object]:
 
     from funcanon.objects import make_object
     from funcanon.sim.camera import Camera
-    from funcanon.sim.tracking import DepthTracker, pose_error, true_pose
+    from funcanon.sim.tracking import true_pose
     from funcanon.sim.world import World
+    from funcanon.tracking import DepthTracker, pose_error
 
     out: dict[str, object] = {}
     for category, symmetric in (("mug", False), ("kettle", False), ("can", True)):

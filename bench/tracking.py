@@ -16,12 +16,13 @@ from typing import Any
 import numpy as np
 import pybullet as pb
 
-import funcanon.sim.tracking as tracking
+import funcanon.tracking as tracking
 from bench.common import repo_path
 from bench.stamp import ROOT, add_output_options, commit, output
 from funcanon.objects import make_object
 from funcanon.robot.scene import TrackedScene
 from funcanon.sim.camera import Camera, WorldCamera
+from funcanon.sim.tracking import true_pose
 from funcanon.sim.world import World
 
 SIZES = ((320, 240), (640, 480))
@@ -54,7 +55,7 @@ def measure(frames: int) -> dict[str, Any]:
         w.add_object("kettle", objects["kettle"], (0.05, 0.05), yaw=0.7)
         w.add_object("cup", objects["cup"], (0.25, -0.1), yaw=0.1)
         w.step(60)
-        start = {n: tracking.true_pose(w, n) for n in objects}
+        start = {n: true_pose(w, n) for n in objects}
         for width, height in SIZES:
             camera = WorldCamera(w, Camera(eye=(0.45, -0.45, 0.5), target=(0.05, 0.05, 0.05), width=width,
                                            height=height))

@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from funcanon.decompose.segment import TASK_VERBS, segment
-from funcanon.demo import Demonstration
+from funcanon.demonstration import Demonstration
 from funcanon.geometry import matrices, matrix, observed_frame, rot6d, to_pose7
 from funcanon.objects.families import ProceduralObject
 from funcanon.objects.mesh_io import mesh_sha256

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AliasChoices, BaseModel, ConfigDict, Field
 
 Verb = Literal["grasp", "place", "insert", "pour", "water", "stack", "lift", "push"]
 VERBS: tuple[str, ...] = ("grasp", "place", "insert", "pour", "water", "stack", "lift", "push")
@@ -62,8 +62,11 @@ class Region(BaseModel):
 class FunctionalFrame(BaseModel):
     """The functional frame of an object for (action, role): DESIGN.md's v_o, yaw and frame.
 
-    Points and the frame are in the coordinates of the input file.
+    Points and the frame are in the coordinates of the input file. The frame's pose is `pose` in Python and "frame"
+    in JSON (the aligner's and the CLI's contract).
     """
+
+    model_config = ConfigDict(serialize_by_alias=True)
 
     mesh_sha256: str
     action: str
@@ -78,4 +81,4 @@ class FunctionalFrame(BaseModel):
     yaw: float
     symmetric: bool
     heading_from: str | None = None  # "functional_point", or the asymmetric part the heading came from
-    frame: Pose
+    pose: Pose = Field(validation_alias=AliasChoices("pose", "frame"), serialization_alias="frame")

@@ -51,7 +51,7 @@ def object_frame(mesh: trimesh.Trimesh | NormalizedMesh, category: str | None, v
     if variant == "raw":
         return Frame.identity()
     f = align(mesh, verb, role, category, mode="functional" if variant == "functional" else "geom-only")
-    return Frame(matrix(np.asarray(f.frame.position), np.asarray(f.frame.quat_xyzw)), bool(f.symmetric))
+    return Frame(matrix(np.asarray(f.pose.position), np.asarray(f.pose.quat_xyzw)), bool(f.symmetric))
 
 
 def surface_cloud(mesh: trimesh.Trimesh | NormalizedMesh, category: str | None, verb: str, role: str,

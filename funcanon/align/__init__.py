@@ -140,7 +140,7 @@ def align_detailed(mesh: MeshInput, action: str, role: str, category: str | None
         classifier=classifier, part=part, regions=region_list,
         functional_point=_r(nm.points_to_input(fr.point)[0]), yaw=round(yaw_in, 6), symmetric=fr.symmetric,
         heading_from=fr.heading_from,
-        frame=Pose(position=_r(pose_in[:3, 3]),
+        pose=Pose(position=_r(pose_in[:3, 3]),
                    quat_xyzw=[round(float(q), 6) for q in Rotation.from_matrix(pose_in[:3, :3]).as_quat()]),
     )
     return Alignment(frame, nm, surface, regions, accepted, fr.point, fr.yaw, timings)

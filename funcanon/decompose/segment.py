@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from funcanon.demo import Demonstration
+from funcanon.demonstration import Demonstration
 from funcanon.schemas import GRIPPER, AVOStep
 
 TASK_VERBS = {"put_in": "place", "pour": "pour", "water": "water", "insert": "insert", "stack": "stack"}

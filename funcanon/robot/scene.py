@@ -12,7 +12,7 @@ import numpy as np
 import trimesh
 
 from funcanon.robot.camera import DepthCamera
-from funcanon.sim.tracking import DepthTracker
+from funcanon.tracking import DepthTracker
 
 
 class RegisteredScene:

@@ -16,8 +16,9 @@ from funcanon.robot.filtering import DEFAULT_WINDOW, PoseFilter
 from funcanon.rollout.steps import StepFrames
 from funcanon.sim.camera import Camera
 from funcanon.sim.replay import follow, grasp_transform
-from funcanon.sim.tracking import DepthTracker, GroundTruthTracker, PoseTracker
+from funcanon.sim.tracking import GroundTruthTracker
 from funcanon.sim.world import World
+from funcanon.tracking import DepthTracker, PoseTracker
 
 TRACKERS = ("ground_truth", "depth")
 

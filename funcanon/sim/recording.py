@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from funcanon.demo import Demonstration
+from funcanon.demonstration import Demonstration
 from funcanon.objects.mesh_io import mesh_sha256
 from funcanon.sim.world import World
 

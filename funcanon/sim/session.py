@@ -28,7 +28,7 @@ class ObjectState:
     category: str
     role: str
     position: list[float]
-    quaternion: list[float]  # x, y, z, w
+    quat_xyzw: list[float]
     mesh_sha256: str
     mesh_key: str  # SHA-256 of the object's mesh as an OBJ file (Session.mesh_files): what services name it by
 
@@ -39,7 +39,7 @@ class SimObservation:
     step: int
     sim_time: float
     ee_position: list[float]
-    ee_quaternion: list[float]  # x, y, z, w
+    ee_quat_xyzw: list[float]
     gripper_opening: float
     held: str  # empty when nothing is held
     objects: list[ObjectState]
@@ -90,8 +90,8 @@ class Session:
         return SimObservation(self.id, w.steps, w.steps * w.time_step, pos.tolist(), quat.tolist(),
                               w.gripper_opening(), w.held() or "", objects)
 
-    def command_pose(self, position: np.ndarray, quaternion: np.ndarray) -> float:
-        return self.world.command_pose(np.asarray(position, dtype=float), np.asarray(quaternion, dtype=float))
+    def command_pose(self, position: np.ndarray, quat_xyzw: np.ndarray) -> float:
+        return self.world.command_pose(np.asarray(position, dtype=float), np.asarray(quat_xyzw, dtype=float))
 
     def command_gripper(self, closed: bool) -> None:
         self.world.command_gripper(closed)

@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial import Delaunay
 from scipy.spatial.transform import Rotation
 
-from funcanon.demo import Demonstration
+from funcanon.demonstration import Demonstration
 from funcanon.objects import CATEGORIES, make_object
 from funcanon.objects.families import ProceduralObject
 from funcanon.sim import splits

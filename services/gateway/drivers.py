@@ -32,7 +32,7 @@ class SceneItem:
 
 
 def _pose(p: sim_pb2.Pose) -> np.ndarray:
-    return matrix(np.array(p.position), np.array(p.quaternion))
+    return matrix(np.array(p.position), np.array(p.quat_xyzw))
 
 
 class SimDriver:
@@ -67,11 +67,11 @@ class SimDriver:
 
     def pose(self) -> tuple[np.ndarray, np.ndarray]:
         ee = self.stub.Observe(sim_pb2.SessionRequest(session_id=self.session), timeout=self.timeout).ee
-        return np.array(ee.position), np.array(ee.quaternion)
+        return np.array(ee.position), np.array(ee.quat_xyzw)
 
     def command(self, position: np.ndarray, quat: np.ndarray) -> None:
         """Kept for the next tick, which sends it with the physics steps in one call."""
-        self._target = sim_pb2.Pose(position=[float(v) for v in position], quaternion=[float(v) for v in quat])
+        self._target = sim_pb2.Pose(position=[float(v) for v in position], quat_xyzw=[float(v) for v in quat])
 
     def hold(self) -> tuple[np.ndarray, np.ndarray]:
         """Stop at the pose the sim measures: the target of the next tick."""

@@ -28,7 +28,7 @@ class ResetRequest(BaseModel):
 
 class PoseRequest(BaseModel):
     position: list[float] = Field(min_length=3, max_length=3, examples=[[0.1, 0.0, 0.3]])
-    quaternion: list[float] = Field(default=[1.0, 0.0, 0.0, 0.0], min_length=4, max_length=4)
+    quat_xyzw: list[float] = Field(default=[1.0, 0.0, 0.0, 0.0], min_length=4, max_length=4)
 
 
 class GripperRequest(BaseModel):
@@ -80,7 +80,7 @@ def create_app(settings: SimSettings | None = None, pool: SessionPool | None = N
         """Set an end-effector pose target (IK); `ik_residual` is large when it is out of reach."""
         s = session(session_id)
         with s.lock:
-            return {"ik_residual": s.command_pose(np.array(req.position), np.array(req.quaternion))}
+            return {"ik_residual": s.command_pose(np.array(req.position), np.array(req.quat_xyzw))}
 
     @app.post("/sessions/{session_id}/gripper", responses={404: {}})
     def command_gripper(session_id: str, req: GripperRequest) -> SimObservation:

@@ -22,16 +22,16 @@ def observation(session: Session) -> sim_pb2.Observation:
     o = session.observe()
     return sim_pb2.Observation(
         session_id=o.session_id, step=o.step, sim_time=o.sim_time,
-        ee=sim_pb2.Pose(position=o.ee_position, quaternion=o.ee_quaternion), gripper_opening=o.gripper_opening,
+        ee=sim_pb2.Pose(position=o.ee_position, quat_xyzw=o.ee_quat_xyzw), gripper_opening=o.gripper_opening,
         held=o.held, objects=[sim_pb2.ObjectState(name=x.name, category=x.category, role=x.role,
-                                                  pose=sim_pb2.Pose(position=x.position, quaternion=x.quaternion),
+                                                  pose=sim_pb2.Pose(position=x.position, quat_xyzw=x.quat_xyzw),
                                                   mesh_sha256=x.mesh_sha256, mesh_key=x.mesh_key)
                                  for x in o.objects])
 
 
 def command_target(session: Session, target: sim_pb2.Pose) -> float:
     """Command the TCP to a pose; ValueError (INVALID_ARGUMENT) unless it has 3 + 4 values."""
-    p, q = list(target.position), list(target.quaternion)
+    p, q = list(target.position), list(target.quat_xyzw)
     if len(p) != 3 or len(q) != 4:
         raise ValueError(f"a pose needs 3 position and 4 quaternion values, got {len(p)} and {len(q)}")
     return session.command_pose(np.array(p), np.array(q))

@@ -99,7 +99,7 @@ def test_the_functional_point_moves_with_the_part(yaw_deg: float) -> None:
     expect = trimesh.transform_points(np.array([ref.functional_point]), t)[0]
     assert np.linalg.norm(np.array(f.functional_point) - expect) < 0.005
     assert abs(np.degrees(wrap(f.yaw - ref.yaw - np.radians(yaw_deg)))) < 5
-    assert np.allclose(f.frame.position, f.functional_point)
+    assert np.allclose(f.pose.position, f.functional_point)
 
 
 def test_align_pair_is_the_difference_of_headings() -> None:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from funcanon.decompose.segment import segment
-from funcanon.demo import Demonstration
+from funcanon.demonstration import Demonstration
 
 
 def _demo(task: str, held: list[str]) -> Demonstration:

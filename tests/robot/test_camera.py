@@ -14,7 +14,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from funcanon.robot.camera import RealSenseCamera, intrinsics_matrix, load_camera_pose, metric_depth
-from funcanon.sim.tracking import backproject
+from funcanon.tracking import backproject
 
 
 def test_raw_depth_becomes_metres_and_its_holes_no_points() -> None:

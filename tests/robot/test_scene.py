@@ -11,8 +11,9 @@ from funcanon.geometry import matrix
 from funcanon.objects.families import ProceduralObject, make_object
 from funcanon.robot.scene import RegisteredScene, TrackedScene
 from funcanon.sim.camera import Camera, WorldCamera
-from funcanon.sim.tracking import pose_error, true_pose
+from funcanon.sim.tracking import true_pose
 from funcanon.sim.world import World
+from funcanon.tracking import pose_error
 
 
 def test_a_grasped_object_moves_with_the_hand_and_stays_where_it_is_released() -> None:

@@ -42,7 +42,7 @@ def test_grpc_episode_reset_command_step_success_render(stub: tuple[sim_pb2_grpc
     assert obs.session_id and {o.role for o in obs.objects} == {"object", "receptacle"}
     sid = obs.session_id
     res = sim.CommandPose(sim_pb2.CommandPoseRequest(session_id=sid, target=sim_pb2.Pose(
-        position=[0.05, 0.0, 0.3], quaternion=DOWN)), timeout=10)
+        position=[0.05, 0.0, 0.3], quat_xyzw=DOWN)), timeout=10)
     assert res.ik_residual < 0.01
     after = sim.Step(sim_pb2.StepRequest(session_id=sid, steps=240), timeout=30)
     assert after.step == obs.step + 240 and abs(after.ee.position[2] - 0.3) < 0.02
@@ -75,9 +75,9 @@ def test_grpc_bad_requests_get_codes_not_crashes(stub: tuple[sim_pb2_grpc.SimSer
         sim.Observe(sim_pb2.SessionRequest(session_id="nope"), timeout=10)
     assert e.value.code() == grpc.StatusCode.NOT_FOUND
     sid = sim.Reset(sim_pb2.ResetRequest(task="pour"), timeout=30).session_id
-    for pose in (sim_pb2.Pose(position=[float("nan"), 0, 0.3], quaternion=DOWN),
-                 sim_pb2.Pose(position=[0, 0], quaternion=DOWN),
-                 sim_pb2.Pose(position=[0, 0, 0.3], quaternion=[0] * 4)):
+    for pose in (sim_pb2.Pose(position=[float("nan"), 0, 0.3], quat_xyzw=DOWN),
+                 sim_pb2.Pose(position=[0, 0], quat_xyzw=DOWN),
+                 sim_pb2.Pose(position=[0, 0, 0.3], quat_xyzw=[0] * 4)):
         with pytest.raises(grpc.RpcError) as e:
             sim.CommandPose(sim_pb2.CommandPoseRequest(session_id=sid, target=pose), timeout=10)
         assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT

@@ -81,7 +81,7 @@ def test_an_episode_can_be_watched(tmp_path: Path) -> None:
 
 def test_demonstration_is_recorded_and_segmented(tmp_path: Path) -> None:
     from funcanon.decompose.segment import segment
-    from funcanon.demo import Demonstration
+    from funcanon.demonstration import Demonstration
 
     r = run_episode("put_in", "pose", 4, demo=True)
     demo = r.demonstration

@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\"services/gen/funcanon/v1/sim.proto\x12\x0b\x66uncanon.v1\",\n\x04Pose\x12\x10\n\x08position\x18\x01 \x03(\x01\x12\x12\n\nquaternion\x18\x02 \x03(\x01\"\xba\x01\n\x0cResetRequest\x12\x0c\n\x04task\x18\x01 \x01(\t\x12\r\n\x05level\x18\x02 \x01(\t\x12\x0c\n\x04seed\x18\x03 \x01(\x05\x12\r\n\x05split\x18\x04 \x01(\t\x12=\n\ncategories\x18\x05 \x03(\x0b\x32).funcanon.v1.ResetRequest.CategoriesEntry\x1a\x31\n\x0f\x43\x61tegoriesEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\t:\x02\x38\x01\"\x83\x01\n\x0bObjectState\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x10\n\x08\x63\x61tegory\x18\x02 \x01(\t\x12\x0c\n\x04role\x18\x03 \x01(\t\x12\x1f\n\x04pose\x18\x04 \x01(\x0b\x32\x11.funcanon.v1.Pose\x12\x13\n\x0bmesh_sha256\x18\x05 \x01(\t\x12\x10\n\x08mesh_key\x18\x06 \x01(\t\"\xb2\x01\n\x0bObservation\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0c\n\x04step\x18\x02 \x01(\x03\x12\x10\n\x08sim_time\x18\x03 \x01(\x01\x12\x1d\n\x02\x65\x65\x18\x04 \x01(\x0b\x32\x11.funcanon.v1.Pose\x12\x17\n\x0fgripper_opening\x18\x05 \x01(\x01\x12\x0c\n\x04held\x18\x06 \x01(\t\x12)\n\x07objects\x18\x07 \x03(\x0b\x32\x18.funcanon.v1.ObjectState\"$\n\x0eSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"K\n\x12\x43ommandPoseRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12!\n\x06target\x18\x02 \x01(\x0b\x32\x11.funcanon.v1.Pose\"*\n\x13\x43ommandPoseResponse\x12\x13\n\x0bik_residual\x18\x01 \x01(\x01\";\n\x15\x43ommandGripperRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0e\n\x06\x63losed\x18\x02 \x01(\x08\"S\n\x0bStepRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\r\n\x05steps\x18\x02 \x01(\x05\x12!\n\x06target\x18\x03 \x01(\x0b\x32\x11.funcanon.v1.Pose\"N\n\x0fSuccessResponse\x12\x0f\n\x07success\x18\x01 \x01(\x08\x12\x17\n\x0fsubtask_success\x18\x02 \x03(\x08\x12\x11\n\tshortfall\x18\x03 \x01(\t\"B\n\rRenderRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\r\n\x05width\x18\x02 \x01(\x05\x12\x0e\n\x06height\x18\x03 \x01(\x05\"\x1d\n\x0eRenderResponse\x12\x0b\n\x03png\x18\x01 \x01(\x0c\"\x0f\n\rCloseResponse2\xb5\x04\n\nSimService\x12<\n\x05Reset\x12\x19.funcanon.v1.ResetRequest\x1a\x18.funcanon.v1.Observation\x12@\n\x07Observe\x12\x1b.funcanon.v1.SessionRequest\x1a\x18.funcanon.v1.Observation\x12P\n\x0b\x43ommandPose\x12\x1f.funcanon.v1.CommandPoseRequest\x1a .funcanon.v1.CommandPoseResponse\x12N\n\x0e\x43ommandGripper\x12\".funcanon.v1.CommandGripperRequest\x1a\x18.funcanon.v1.Observation\x12:\n\x04Step\x12\x18.funcanon.v1.StepRequest\x1a\x18.funcanon.v1.Observation\x12\x44\n\x07Success\x12\x1b.funcanon.v1.SessionRequest\x1a\x1c.funcanon.v1.SuccessResponse\x12\x41\n\x06Render\x12\x1a.funcanon.v1.RenderRequest\x1a\x1b.funcanon.v1.RenderResponse\x12@\n\x05\x43lose\x12\x1b.funcanon.v1.SessionRequest\x1a\x1a.funcanon.v1.CloseResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\"services/gen/funcanon/v1/sim.proto\x12\x0b\x66uncanon.v1\"+\n\x04Pose\x12\x10\n\x08position\x18\x01 \x03(\x01\x12\x11\n\tquat_xyzw\x18\x02 \x03(\x01\"\xba\x01\n\x0cResetRequest\x12\x0c\n\x04task\x18\x01 \x01(\t\x12\r\n\x05level\x18\x02 \x01(\t\x12\x0c\n\x04seed\x18\x03 \x01(\x05\x12\r\n\x05split\x18\x04 \x01(\t\x12=\n\ncategories\x18\x05 \x03(\x0b\x32).funcanon.v1.ResetRequest.CategoriesEntry\x1a\x31\n\x0f\x43\x61tegoriesEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\t:\x02\x38\x01\"\x83\x01\n\x0bObjectState\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x10\n\x08\x63\x61tegory\x18\x02 \x01(\t\x12\x0c\n\x04role\x18\x03 \x01(\t\x12\x1f\n\x04pose\x18\x04 \x01(\x0b\x32\x11.funcanon.v1.Pose\x12\x13\n\x0bmesh_sha256\x18\x05 \x01(\t\x12\x10\n\x08mesh_key\x18\x06 \x01(\t\"\xb2\x01\n\x0bObservation\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0c\n\x04step\x18\x02 \x01(\x03\x12\x10\n\x08sim_time\x18\x03 \x01(\x01\x12\x1d\n\x02\x65\x65\x18\x04 \x01(\x0b\x32\x11.funcanon.v1.Pose\x12\x17\n\x0fgripper_opening\x18\x05 \x01(\x01\x12\x0c\n\x04held\x18\x06 \x01(\t\x12)\n\x07objects\x18\x07 \x03(\x0b\x32\x18.funcanon.v1.ObjectState\"$\n\x0eSessionRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\"K\n\x12\x43ommandPoseRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12!\n\x06target\x18\x02 \x01(\x0b\x32\x11.funcanon.v1.Pose\"*\n\x13\x43ommandPoseResponse\x12\x13\n\x0bik_residual\x18\x01 \x01(\x01\";\n\x15\x43ommandGripperRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\x0e\n\x06\x63losed\x18\x02 \x01(\x08\"S\n\x0bStepRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\r\n\x05steps\x18\x02 \x01(\x05\x12!\n\x06target\x18\x03 \x01(\x0b\x32\x11.funcanon.v1.Pose\"N\n\x0fSuccessResponse\x12\x0f\n\x07success\x18\x01 \x01(\x08\x12\x17\n\x0fsubtask_success\x18\x02 \x03(\x08\x12\x11\n\tshortfall\x18\x03 \x01(\t\"B\n\rRenderRequest\x12\x12\n\nsession_id\x18\x01 \x01(\t\x12\r\n\x05width\x18\x02 \x01(\x05\x12\x0e\n\x06height\x18\x03 \x01(\x05\"\x1d\n\x0eRenderResponse\x12\x0b\n\x03png\x18\x01 \x01(\x0c\"\x0f\n\rCloseResponse2\xb5\x04\n\nSimService\x12<\n\x05Reset\x12\x19.funcanon.v1.ResetRequest\x1a\x18.funcanon.v1.Observation\x12@\n\x07Observe\x12\x1b.funcanon.v1.SessionRequest\x1a\x18.funcanon.v1.Observation\x12P\n\x0b\x43ommandPose\x12\x1f.funcanon.v1.CommandPoseRequest\x1a .funcanon.v1.CommandPoseResponse\x12N\n\x0e\x43ommandGripper\x12\".funcanon.v1.CommandGripperRequest\x1a\x18.funcanon.v1.Observation\x12:\n\x04Step\x12\x18.funcanon.v1.StepRequest\x1a\x18.funcanon.v1.Observation\x12\x44\n\x07Success\x12\x1b.funcanon.v1.SessionRequest\x1a\x1c.funcanon.v1.SuccessResponse\x12\x41\n\x06Render\x12\x1a.funcanon.v1.RenderRequest\x1a\x1b.funcanon.v1.RenderResponse\x12@\n\x05\x43lose\x12\x1b.funcanon.v1.SessionRequest\x1a\x1a.funcanon.v1.CloseResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -34,33 +34,33 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_RESETREQUEST_CATEGORIESENTRY']._loaded_options = None
   _globals['_RESETREQUEST_CATEGORIESENTRY']._serialized_options = b'8\001'
   _globals['_POSE']._serialized_start=51
-  _globals['_POSE']._serialized_end=95
-  _globals['_RESETREQUEST']._serialized_start=98
-  _globals['_RESETREQUEST']._serialized_end=284
-  _globals['_RESETREQUEST_CATEGORIESENTRY']._serialized_start=235
-  _globals['_RESETREQUEST_CATEGORIESENTRY']._serialized_end=284
-  _globals['_OBJECTSTATE']._serialized_start=287
-  _globals['_OBJECTSTATE']._serialized_end=418
-  _globals['_OBSERVATION']._serialized_start=421
-  _globals['_OBSERVATION']._serialized_end=599
-  _globals['_SESSIONREQUEST']._serialized_start=601
-  _globals['_SESSIONREQUEST']._serialized_end=637
-  _globals['_COMMANDPOSEREQUEST']._serialized_start=639
-  _globals['_COMMANDPOSEREQUEST']._serialized_end=714
-  _globals['_COMMANDPOSERESPONSE']._serialized_start=716
-  _globals['_COMMANDPOSERESPONSE']._serialized_end=758
-  _globals['_COMMANDGRIPPERREQUEST']._serialized_start=760
-  _globals['_COMMANDGRIPPERREQUEST']._serialized_end=819
-  _globals['_STEPREQUEST']._serialized_start=821
-  _globals['_STEPREQUEST']._serialized_end=904
-  _globals['_SUCCESSRESPONSE']._serialized_start=906
-  _globals['_SUCCESSRESPONSE']._serialized_end=984
-  _globals['_RENDERREQUEST']._serialized_start=986
-  _globals['_RENDERREQUEST']._serialized_end=1052
-  _globals['_RENDERRESPONSE']._serialized_start=1054
-  _globals['_RENDERRESPONSE']._serialized_end=1083
-  _globals['_CLOSERESPONSE']._serialized_start=1085
-  _globals['_CLOSERESPONSE']._serialized_end=1100
-  _globals['_SIMSERVICE']._serialized_start=1103
-  _globals['_SIMSERVICE']._serialized_end=1668
+  _globals['_POSE']._serialized_end=94
+  _globals['_RESETREQUEST']._serialized_start=97
+  _globals['_RESETREQUEST']._serialized_end=283
+  _globals['_RESETREQUEST_CATEGORIESENTRY']._serialized_start=234
+  _globals['_RESETREQUEST_CATEGORIESENTRY']._serialized_end=283
+  _globals['_OBJECTSTATE']._serialized_start=286
+  _globals['_OBJECTSTATE']._serialized_end=417
+  _globals['_OBSERVATION']._serialized_start=420
+  _globals['_OBSERVATION']._serialized_end=598
+  _globals['_SESSIONREQUEST']._serialized_start=600
+  _globals['_SESSIONREQUEST']._serialized_end=636
+  _globals['_COMMANDPOSEREQUEST']._serialized_start=638
+  _globals['_COMMANDPOSEREQUEST']._serialized_end=713
+  _globals['_COMMANDPOSERESPONSE']._serialized_start=715
+  _globals['_COMMANDPOSERESPONSE']._serialized_end=757
+  _globals['_COMMANDGRIPPERREQUEST']._serialized_start=759
+  _globals['_COMMANDGRIPPERREQUEST']._serialized_end=818
+  _globals['_STEPREQUEST']._serialized_start=820
+  _globals['_STEPREQUEST']._serialized_end=903
+  _globals['_SUCCESSRESPONSE']._serialized_start=905
+  _globals['_SUCCESSRESPONSE']._serialized_end=983
+  _globals['_RENDERREQUEST']._serialized_start=985
+  _globals['_RENDERREQUEST']._serialized_end=1051
+  _globals['_RENDERRESPONSE']._serialized_start=1053
+  _globals['_RENDERRESPONSE']._serialized_end=1082
+  _globals['_CLOSERESPONSE']._serialized_start=1084
+  _globals['_CLOSERESPONSE']._serialized_end=1099
+  _globals['_SIMSERVICE']._serialized_start=1102
+  _globals['_SIMSERVICE']._serialized_end=1667
 # @@protoc_insertion_point(module_scope)

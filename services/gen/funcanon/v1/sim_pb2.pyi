@@ -7,12 +7,12 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class Pose(_message.Message):
-    __slots__ = ("position", "quaternion")
+    __slots__ = ("position", "quat_xyzw")
     POSITION_FIELD_NUMBER: _ClassVar[int]
-    QUATERNION_FIELD_NUMBER: _ClassVar[int]
+    QUAT_XYZW_FIELD_NUMBER: _ClassVar[int]
     position: _containers.RepeatedScalarFieldContainer[float]
-    quaternion: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, position: _Optional[_Iterable[float]] = ..., quaternion: _Optional[_Iterable[float]] = ...) -> None: ...
+    quat_xyzw: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, position: _Optional[_Iterable[float]] = ..., quat_xyzw: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class ResetRequest(_message.Message):
     __slots__ = ("task", "level", "seed", "split", "categories")
