@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 import yaml
 
+from bench import gateway as bench
 from funcanon.policy.config import STACK_CKPT
 from services.common.processes import ROOT
-from services.gateway import bench
 from services.stack import COMPOSE, Service, down, load, status, up
 from tests.servers import franky_sim, franky_sim_address
 

@@ -11,7 +11,7 @@ from pathlib import PurePath
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import FastAPI, File, Form, HTTPException, UploadFile
+from fastapi import APIRouter, Depends, FastAPI, File, Form, HTTPException, Request, UploadFile
 from fastapi.responses import Response
 from prometheus_client import Counter
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
@@ -22,7 +22,7 @@ from funcanon.align.preview import preview_png
 from funcanon.chat import ChatUnavailable
 from funcanon.geometry import to_pose7
 from funcanon.objects import FORMATS, MeshError, load_mesh
-from funcanon.objects.mesh_io import MESH_KEY, mesh_key
+from funcanon.objects.mesh_io import MESH_KEY, NormalizedMesh, mesh_key
 from funcanon.schemas import GRIPPER, VERBS, Pose
 from funcanon.transfer import FORMS, VARIANTS, Frame, object_frame, transfer_step
 from services.aligner.settings import AlignerSettings
@@ -82,41 +82,38 @@ def result_key(mesh_sha: str, params: dict[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
 
-def create_app(settings: AlignerSettings | None = None, store: ByteStore | None = None) -> FastAPI:
-    settings = settings or AlignerSettings()
-    store = store or ByteStore(settings.redis_url)
-    meshes = MeshStore(store, settings.cache_ttl_s, settings.max_faces)
-    app = create_service_app("aligner", settings, readiness={"redis": store.ping}, optional=frozenset({"redis"}))
-    app.add_middleware(BodySizeLimit, max_bytes=int(settings.max_upload_mb * 1e6))
-    cache_events = Counter("funcanon_align_cache_total", "alignment cache lookups", ["result"],
-                           registry=app.state.metrics.registry)
+class Aligner:
+    """What the routes share: the store of results and meshes, the settings, the cache's counter."""
 
-    def mesh_bytes(upload: UploadFile | None, data: bytes | None, key: str | None) -> tuple[bytes, str, str]:
+    def __init__(self, settings: AlignerSettings, store: ByteStore, cache_events: Counter) -> None:
+        self.settings, self.store, self.cache_events = settings, store, cache_events
+        self.meshes = MeshStore(store, settings.cache_ttl_s, settings.max_faces)
+
+    def mesh_bytes(self, upload: UploadFile | None, data: bytes | None, key: str | None) -> tuple[bytes, str, str]:
         """(bytes, format, sha256) of the mesh given by upload or by key."""
         if data is not None and upload is not None:
             fmt = PurePath(upload.filename or "").suffix.lstrip(".").lower()
             if fmt not in FORMATS:
                 raise HTTPException(422, f"unsupported mesh format '{fmt or '?'}' (from the file name): use one of "
                                          f"{', '.join(FORMATS)}")
-            sha = mesh_key(data)
-            return data, fmt, sha
+            return data, fmt, mesh_key(data)
         if key:
-            stored = meshes.raw(key)
+            stored = self.meshes.raw(key)
             if stored is None:
                 raise HTTPException(404, f"no mesh stored under key {key}: upload it as `file` first")
             return stored[0], stored[1], key
         raise HTTPException(422, "give the mesh as a `file` upload or a `mesh_key`")
 
-    def compute(data: bytes, fmt: str, sha: str, params: dict[str, Any]) -> bytes:
+    def compute(self, data: bytes, fmt: str, sha: str, params: dict[str, Any]) -> bytes:
+        """The frame's JSON, from the cache or aligned now (and cached, the mesh kept under its key)."""
         key = result_key(sha, params)
-        cached = store.get(f"align:{key}")
+        cached = self.store.get(f"align:{key}")
         if cached is not None:
-            cache_events.labels("hit").inc()
+            self.cache_events.labels("hit").inc()
             return cached
-        cache_events.labels("miss").inc()
+        self.cache_events.labels("miss").inc()
         try:
-            nm = load_mesh(data, fmt, max_faces=settings.max_faces)
-            a = align_detailed(nm, **params)
+            a = align_detailed(self.load(data, fmt), **params)
         except (MeshError, AlignError) as e:
             raise HTTPException(422, str(e)) from None
         except ChatUnavailable as e:
@@ -124,99 +121,136 @@ def create_app(settings: AlignerSettings | None = None, store: ByteStore | None 
         body = a.frame.model_dump()
         body.update(key=key, preview_url=f"/align/{key}/preview.png")
         out = json.dumps(body).encode()
-        meshes.put(sha, data, fmt)
-        store.set(f"align:{key}", out, settings.cache_ttl_s)
+        self.meshes.put(sha, data, fmt)
+        self.store.set(f"align:{key}", out, self.settings.cache_ttl_s)
         return out
 
-    def params(action: str, role: str, category: str | None, features: str, classifier: str, mode: str
-               ) -> dict[str, Any]:
-        return {"action": action, "role": role, "category": category or None, "features": features,
-                "classifier": classifier, "mode": mode}
+    def load(self, data: bytes, fmt: str) -> NormalizedMesh:
+        try:
+            return load_mesh(data, fmt, max_faces=self.settings.max_faces)
+        except MeshError as e:
+            raise HTTPException(422, str(e)) from None
 
-    @app.post("/align", responses={200: {"content": {JSON: {}}}, 404: {}, 413: {}, 422: {}, 503: {}})
-    def align_route(
-        action: Action, role: Role,
-        file: MeshFile = None,
-        mesh_key: Text = None, category: Text = None,
-        features: Choice = "geometric", classifier: Choice = "rules", mode: Choice = "functional",
-    ) -> Response:
-        """The functional frame of the mesh for (action, role), in the file's coordinates (cached)."""
-        data = file.file.read() if file is not None else None
-        mesh = mesh_bytes(file, data, mesh_key)
-        return Response(compute(*mesh, params(action, role, category, features, classifier, mode)), media_type=JSON)
+    def preview(self, key: str) -> bytes:
+        """The PNG of the alignment under `key`, rendered once."""
+        png = self.store.get(f"preview:{key}")
+        if png is not None:
+            return png
+        cached = self.store.get(f"align:{key}")
+        if cached is None:
+            raise HTTPException(404, f"no alignment under key {key}")
+        frame = json.loads(cached)
+        data, fmt, _ = self.mesh_bytes(None, None, frame["mesh_sha256"])
+        p = {k: frame[k] for k in ("action", "role", "category", "features", "classifier", "mode")}
+        try:
+            png = preview_png(align_detailed(self.load(data, fmt), **p))
+        except (MeshError, AlignError, ChatUnavailable) as e:
+            raise HTTPException(422, str(e)) from None
+        self.store.set(f"preview:{key}", png, self.settings.cache_ttl_s)
+        return png
 
-    @app.post("/align/pair", responses={200: {"content": {JSON: {}}}, 404: {}, 413: {}, 422: {}, 503: {}})
-    def align_pair_route(
-        action: Action, role: Role,
-        source: MeshFile = None, target: MeshFile = None,
-        source_key: Text = None, target_key: Text = None, category: Text = None,
-        features: Choice = "geometric", classifier: Choice = "rules", mode: Choice = "functional",
-    ) -> dict[str, Any]:
-        """Both frames and `alignment_yaw`, the rotation about z carrying the source's functional vector onto the
-        target's."""
-        p = params(action, role, category, features, classifier, mode)
-        src = json.loads(compute(*mesh_bytes(source, source.file.read() if source else None, source_key), p))
-        tgt = json.loads(compute(*mesh_bytes(target, target.file.read() if target else None, target_key), p))
-        return {"source": src, "target": tgt, "alignment_yaw": round(alignment_yaw(src["yaw"], tgt["yaw"]), 6)}
-
-    @app.get("/meshes/{key}", response_class=Response,
-             responses={200: {"content": {"application/octet-stream": {}}}, 404: {}, 422: {}})
-    def mesh_route(key: str) -> Response:
-        """The mesh file stored under `key` (its SHA-256), its format in `X-Mesh-Format`: for a client that tracks
-        the object by its shape (the gateway's depth camera)."""
-        if not MESH_KEY.match(key):
-            raise HTTPException(422, f"'{key[:80]}' is not a mesh key (64 hex digits of SHA-256)")
-        data, fmt, _ = mesh_bytes(None, None, key)
-        return Response(data, media_type="application/octet-stream", headers={"X-Mesh-Format": fmt})
-
-    @app.get("/align/{key}/preview.png", response_class=Response,
-             responses={200: {"content": {"image/png": {}}}, 404: {}})
-    def preview_route(key: str) -> Response:
-        """A PNG of the regions (accepted ones marked) and the frame's axes."""
-        png = store.get(f"preview:{key}")
-        if png is None:
-            cached = store.get(f"align:{key}")
-            if cached is None:
-                raise HTTPException(404, f"no alignment under key {key}")
-            frame = json.loads(cached)
-            data, fmt, _ = mesh_bytes(None, None, frame["mesh_sha256"])
-            p = {k: frame[k] for k in ("action", "role", "category", "features", "classifier", "mode")}
-            try:
-                png = preview_png(align_detailed(load_mesh(data, fmt, max_faces=settings.max_faces), **p))
-            except (MeshError, AlignError, ChatUnavailable) as e:
-                raise HTTPException(422, str(e)) from None
-            store.set(f"preview:{key}", png, settings.cache_ttl_s)
-        return Response(png, media_type="image/png")
-
-    def frame_for(key: str | None, category: str | None, verb: str, role: str, variant: str) -> Frame:
+    def frame_for(self, key: str | None, category: str | None, verb: str, role: str, variant: str) -> Frame:
         if key is None:
             return Frame.identity()
-        data, fmt, _ = mesh_bytes(None, None, key)
+        data, fmt, _ = self.mesh_bytes(None, None, key)
         try:
-            return object_frame(load_mesh(data, fmt, max_faces=settings.max_faces), category, verb, role, variant)
+            return object_frame(self.load(data, fmt), category, verb, role, variant)
         except (MeshError, AlignError) as e:
             raise HTTPException(422, str(e)) from None
 
-    @app.post("/transfer", responses={200: {"content": {JSON: {}}}, 404: {}, 422: {}})
-    def transfer_route(req: TransferRequest) -> dict[str, Any]:
-        """A demonstration step carried from a source actor and object to a target pair through their frames
-        (`frames`: functional, raw or geom-only; `form`: frame, or the paper's translation)."""
-        if (req.source_actor_key is None) != (req.target_actor_key is None):
-            raise HTTPException(422, "give both actor keys, or neither (the actor is then the robot gripper)")
-        actor = GRIPPER if req.source_actor_key is None else "actor"
-        frames = (frame_for(req.source_actor_key, req.source_actor_category, req.verb, "active", req.frames),
-                  frame_for(req.source_object_key, req.source_object_category, req.verb, "passive", req.frames),
-                  frame_for(req.target_actor_key, req.target_actor_category, req.verb, "active", req.frames),
-                  frame_for(req.target_object_key, req.target_object_category, req.verb, "passive", req.frames))
-        poses = np.array([_pose_array(p) for p in req.actor_poses])
-        body, relative = transfer_step(req.verb, actor, poses, _pose_array(req.object_pose),
-                                       _pose_array(req.target_object_pose), frames, req.form)
-        out = to_pose7(body)
-        rel = to_pose7(relative)
-        return {"verb": req.verb, "frames": req.frames, "form": req.form,
-                "actor_poses": [{"position": _round(p[:3]), "quat_xyzw": _round(p[3:])} for p in out],
-                "relative_poses": [{"position": _round(p[:3]), "quat_xyzw": _round(p[3:])} for p in rel]}
 
+def _aligner(request: Request) -> Aligner:
+    return request.app.state.aligner
+
+
+Service = Annotated[Aligner, Depends(_aligner)]
+router = APIRouter()
+
+
+def _params(action: str, role: str, category: str | None, features: str, classifier: str, mode: str
+            ) -> dict[str, Any]:
+    return {"action": action, "role": role, "category": category or None, "features": features,
+            "classifier": classifier, "mode": mode}
+
+
+@router.post("/align", responses={200: {"content": {JSON: {}}}, 404: {}, 413: {}, 422: {}, 503: {}})
+def align_route(
+    aligner: Service, action: Action, role: Role,
+    file: MeshFile = None,
+    mesh_key: Text = None, category: Text = None,
+    features: Choice = "geometric", classifier: Choice = "rules", mode: Choice = "functional",
+) -> Response:
+    """The functional frame of the mesh for (action, role), in the file's coordinates (cached)."""
+    data = file.file.read() if file is not None else None
+    mesh = aligner.mesh_bytes(file, data, mesh_key)
+    return Response(aligner.compute(*mesh, _params(action, role, category, features, classifier, mode)),
+                    media_type=JSON)
+
+
+@router.post("/align/pair", responses={200: {"content": {JSON: {}}}, 404: {}, 413: {}, 422: {}, 503: {}})
+def align_pair_route(
+    aligner: Service, action: Action, role: Role,
+    source: MeshFile = None, target: MeshFile = None,
+    source_key: Text = None, target_key: Text = None, category: Text = None,
+    features: Choice = "geometric", classifier: Choice = "rules", mode: Choice = "functional",
+) -> dict[str, Any]:
+    """Both frames and `alignment_yaw`, the rotation about z carrying the source's functional vector onto the
+    target's."""
+    p = _params(action, role, category, features, classifier, mode)
+    src = json.loads(aligner.compute(*aligner.mesh_bytes(source, source.file.read() if source else None, source_key),
+                                     p))
+    tgt = json.loads(aligner.compute(*aligner.mesh_bytes(target, target.file.read() if target else None, target_key),
+                                     p))
+    return {"source": src, "target": tgt, "alignment_yaw": round(alignment_yaw(src["yaw"], tgt["yaw"]), 6)}
+
+
+@router.get("/meshes/{key}", response_class=Response,
+            responses={200: {"content": {"application/octet-stream": {}}}, 404: {}, 422: {}})
+def mesh_route(aligner: Service, key: str) -> Response:
+    """The mesh file stored under `key` (its SHA-256), its format in `X-Mesh-Format`: for a client that tracks
+    the object by its shape (the gateway's depth camera)."""
+    if not MESH_KEY.match(key):
+        raise HTTPException(422, f"'{key[:80]}' is not a mesh key (64 hex digits of SHA-256)")
+    data, fmt, _ = aligner.mesh_bytes(None, None, key)
+    return Response(data, media_type="application/octet-stream", headers={"X-Mesh-Format": fmt})
+
+
+@router.get("/align/{key}/preview.png", response_class=Response,
+            responses={200: {"content": {"image/png": {}}}, 404: {}})
+def preview_route(aligner: Service, key: str) -> Response:
+    """A PNG of the regions (accepted ones marked) and the frame's axes."""
+    return Response(aligner.preview(key), media_type="image/png")
+
+
+@router.post("/transfer", responses={200: {"content": {JSON: {}}}, 404: {}, 422: {}})
+def transfer_route(aligner: Service, req: TransferRequest) -> dict[str, Any]:
+    """A demonstration step carried from a source actor and object to a target pair through their frames
+    (`frames`: functional, raw or geom-only; `form`: frame, or the paper's translation)."""
+    if (req.source_actor_key is None) != (req.target_actor_key is None):
+        raise HTTPException(422, "give both actor keys, or neither (the actor is then the robot gripper)")
+    actor = GRIPPER if req.source_actor_key is None else "actor"
+    frame = aligner.frame_for
+    frames = (frame(req.source_actor_key, req.source_actor_category, req.verb, "active", req.frames),
+              frame(req.source_object_key, req.source_object_category, req.verb, "passive", req.frames),
+              frame(req.target_actor_key, req.target_actor_category, req.verb, "active", req.frames),
+              frame(req.target_object_key, req.target_object_category, req.verb, "passive", req.frames))
+    poses = np.array([_pose_array(p) for p in req.actor_poses])
+    body, relative = transfer_step(req.verb, actor, poses, _pose_array(req.object_pose),
+                                   _pose_array(req.target_object_pose), frames, req.form)
+    return {"verb": req.verb, "frames": req.frames, "form": req.form,
+            "actor_poses": [{"position": _round(p[:3]), "quat_xyzw": _round(p[3:])} for p in to_pose7(body)],
+            "relative_poses": [{"position": _round(p[:3]), "quat_xyzw": _round(p[3:])} for p in to_pose7(relative)]}
+
+
+def create_app(settings: AlignerSettings | None = None, store: ByteStore | None = None) -> FastAPI:
+    settings = settings or AlignerSettings()
+    store = store or ByteStore(settings.redis_url)
+    app = create_service_app("aligner", settings, readiness={"redis": store.ping}, optional=frozenset({"redis"}))
+    app.add_middleware(BodySizeLimit, max_bytes=int(settings.max_upload_mb * 1e6))
+    cache_events = Counter("funcanon_align_cache_total", "alignment cache lookups", ["result"],
+                           registry=app.state.metrics.registry)
+    app.state.aligner = Aligner(settings, store, cache_events)
+    app.include_router(router)
     return app
 
 

@@ -13,9 +13,9 @@ import math
 import secrets
 import threading
 from collections.abc import AsyncIterator
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from fastapi import FastAPI, HTTPException
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request
 from fastapi.responses import StreamingResponse
 from prometheus_client import Gauge
 from pydantic import BaseModel, Field, field_validator, model_validator
@@ -110,39 +110,29 @@ class TaskRequest(BaseModel):
                                     "one each task, given back in the task's record so that a run can be repeated")
 
 
-def create_app(settings: GatewaySettings | None = None) -> FastAPI:
-    settings = settings or GatewaySettings()
-    app = create_service_app("gateway", settings)
-    tasks: dict[str, Task] = {}
-    runners: dict[str, TaskRunner] = {}
-    estopped = threading.Event()
-    registry = app.state.metrics.registry
-    Gauge("funcanon_gateway_estop_engaged", "1 while the e-stop is latched", registry=registry).set_function(
-        lambda: float(estopped.is_set()))
-    refusals = Gauge("funcanon_gateway_refused_commands", "commands the safety layer refused or slowed, by reason",
-                     ["reason"], registry=registry)
+class Tasks:
+    """The gateway's tasks and their runners, and the e-stop's latch: what every route works on."""
 
-    def running() -> list[Task]:
-        return [t for t in tasks.values() if t.status not in TERMINAL]
+    def __init__(self, settings: GatewaySettings, refusals: Gauge) -> None:
+        self.settings, self.refusals = settings, refusals
+        self.tasks: dict[str, Task] = {}
+        self.runners: dict[str, TaskRunner] = {}
+        self.estopped = threading.Event()
 
-    def get(task_id: str) -> Task:
-        if task_id not in tasks:
+    def running(self) -> list[Task]:
+        return [t for t in self.tasks.values() if t.status not in TERMINAL]
+
+    def get(self, task_id: str) -> Task:
+        if task_id not in self.tasks:
             raise HTTPException(404, f"no task {task_id}")
-        return tasks[task_id]
+        return self.tasks[task_id]
 
-    @app.post("/tasks", status_code=202, responses={409: {}, 422: {}})
-    def create(req: TaskRequest) -> dict[str, Any]:
-        """Start a task; answers its id at once (follow it with GET /tasks/{id})."""
-        if req.driver == "franka":
-            if not req.scene or any(o.pose is None for o in req.scene):
-                raise HTTPException(422, "the franka driver needs the scene: every object with its name, category, "
-                                         "mesh_key and pose in the robot's base frame (nothing tracks them)")
-            if len({o.name for o in req.scene}) != len(req.scene):
-                raise HTTPException(422, "the scene's object names must differ")
-        if estopped.is_set():
+    def start(self, req: TaskRequest) -> Task:
+        """A new task from the request, running on its own thread; 409 while the robot is busy or stopped."""
+        if self.estopped.is_set():
             raise HTTPException(409, "the e-stop is engaged: POST /estop/reset first")
-        if len(running()) >= settings.max_tasks:
-            raise HTTPException(409, f"a task is already running on the robot ({running()[0].id})")
+        if len(self.running()) >= self.settings.max_tasks:
+            raise HTTPException(409, f"a task is already running on the robot ({self.running()[0].id})")
         scene: list[dict[str, Any]] = []
         meshes: dict[str, tuple[bytes, str]] = {}
         for o in (req.scene or []) if req.driver == "franka" else []:  # the sim brings its own scene
@@ -153,58 +143,101 @@ def create_app(settings: GatewaySettings | None = None) -> FastAPI:
             scene.append({**o.model_dump(exclude={"mesh", "mesh_format"}), "mesh_key": key})
         task = Task(req.instruction, req.driver, req.sim.model_dump(), scene, meshes,
                     policy_seed=secrets.randbits(63) if req.policy_seed is None else req.policy_seed)
-        tasks[task.id] = task
-        runner = runners[task.id] = TaskRunner(task, settings, estopped)
+        self.tasks[task.id] = task
+        runner = self.runners[task.id] = TaskRunner(task, self.settings, self.estopped)
         runner.start()
-        return {"id": task.id, "status": task.status, "url": f"/tasks/{task.id}"}
+        return task
 
-    @app.get("/tasks/{task_id}", responses={404: {}})
-    def status(task_id: str) -> dict[str, Any]:
-        """Status, current step, plan, events and failure reason."""
-        task = get(task_id)
-        loop = runners[task_id].loop
+    def public(self, task_id: str) -> dict[str, Any]:
+        task = self.get(task_id)
+        loop = self.runners[task_id].loop
         if loop is not None:
             for reason, n in loop.safety.counts.items():
-                refusals.labels(reason).set(n)
+                self.refusals.labels(reason).set(n)
         return task.public()
 
-    @app.get("/tasks/{task_id}/events", responses={404: {}})
-    async def events(task_id: str) -> StreamingResponse:
-        """The task's events as server-sent events, until it ends."""
-        task = get(task_id)
-
-        async def stream() -> AsyncIterator[str]:
-            sent = 0
-            while True:
-                for e in task.events[sent:]:
-                    yield f"event: {e['event']}\ndata: {json.dumps(e)}\n\n"
-                sent = len(task.events)
-                if task.status in TERMINAL and sent == len(task.events):
-                    return
-                await asyncio.sleep(0.05)
-
-        return StreamingResponse(stream(), media_type="text/event-stream")
-
-    @app.post("/tasks/{task_id}/cancel", responses={404: {}})
-    def cancel(task_id: str) -> dict[str, Any]:
-        task = get(task_id)
-        task.cancel.set()
-        return {"id": task.id, "status": task.status}
-
-    @app.post("/estop")
-    def estop() -> dict[str, Any]:
-        """Stop all motion within one control cycle; latched until POST /estop/reset."""
-        for r in runners.values():  # the loops hold first; then the runners see the latch and end their tasks
+    def estop(self) -> None:
+        for r in self.runners.values():  # the loops hold first; then the runners see the latch and end their tasks
             if r.loop is not None and r.task.status not in TERMINAL:
                 r.loop.estop()
-        estopped.set()
-        return {"estop": True}
+        self.estopped.set()
 
-    @app.post("/estop/reset")
-    def estop_reset() -> dict[str, Any]:
-        estopped.clear()
-        return {"estop": False}
 
+def _tasks(request: Request) -> Tasks:
+    return request.app.state.tasks
+
+
+Registry = Annotated[Tasks, Depends(_tasks)]
+router = APIRouter()
+
+
+@router.post("/tasks", status_code=202, responses={409: {}, 422: {}})
+def create(tasks: Registry, req: TaskRequest) -> dict[str, Any]:
+    """Start a task; answers its id at once (follow it with GET /tasks/{id})."""
+    if req.driver == "franka":
+        if not req.scene or any(o.pose is None for o in req.scene):
+            raise HTTPException(422, "the franka driver needs the scene: every object with its name, category, "
+                                     "mesh_key and pose in the robot's base frame (nothing tracks them)")
+        if len({o.name for o in req.scene}) != len(req.scene):
+            raise HTTPException(422, "the scene's object names must differ")
+    task = tasks.start(req)
+    return {"id": task.id, "status": task.status, "url": f"/tasks/{task.id}"}
+
+
+@router.get("/tasks/{task_id}", responses={404: {}})
+def status(tasks: Registry, task_id: str) -> dict[str, Any]:
+    """Status, current step, plan, events and failure reason."""
+    return tasks.public(task_id)
+
+
+@router.get("/tasks/{task_id}/events", responses={404: {}})
+async def events(tasks: Registry, task_id: str) -> StreamingResponse:
+    """The task's events as server-sent events, until it ends."""
+    task = tasks.get(task_id)
+
+    async def stream() -> AsyncIterator[str]:
+        sent = 0
+        while True:
+            for e in task.events[sent:]:
+                yield f"event: {e['event']}\ndata: {json.dumps(e)}\n\n"
+            sent = len(task.events)
+            if task.status in TERMINAL and sent == len(task.events):
+                return
+            await asyncio.sleep(0.05)
+
+    return StreamingResponse(stream(), media_type="text/event-stream")
+
+
+@router.post("/tasks/{task_id}/cancel", responses={404: {}})
+def cancel(tasks: Registry, task_id: str) -> dict[str, Any]:
+    task = tasks.get(task_id)
+    task.cancel.set()
+    return {"id": task.id, "status": task.status}
+
+
+@router.post("/estop")
+def estop(tasks: Registry) -> dict[str, Any]:
+    """Stop all motion within one control cycle; latched until POST /estop/reset."""
+    tasks.estop()
+    return {"estop": True}
+
+
+@router.post("/estop/reset")
+def estop_reset(tasks: Registry) -> dict[str, Any]:
+    tasks.estopped.clear()
+    return {"estop": False}
+
+
+def create_app(settings: GatewaySettings | None = None) -> FastAPI:
+    settings = settings or GatewaySettings()
+    app = create_service_app("gateway", settings)
+    registry = app.state.metrics.registry
+    refusals = Gauge("funcanon_gateway_refused_commands", "commands the safety layer refused or slowed, by reason",
+                     ["reason"], registry=registry)
+    tasks = app.state.tasks = Tasks(settings, refusals)
+    Gauge("funcanon_gateway_estop_engaged", "1 while the e-stop is latched", registry=registry).set_function(
+        lambda: float(tasks.estopped.is_set()))
+    app.include_router(router)
     return app
 
 
