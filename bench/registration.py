@@ -20,11 +20,10 @@ import numpy as np
 
 from bench.stamp import add_output_options, commit, output
 from funcanon.objects import make_object
+from funcanon.perception.depth import DepthTracker, pose_error
 from funcanon.policy.perception import perceive
 from funcanon.rollout.world import scene_camera
-from funcanon.sim.tracking import true_pose
-from funcanon.sim.world import World
-from funcanon.tracking import DepthTracker, pose_error
+from funcanon.sim.world import World, true_pose
 
 OBJECTS = {"mug": False, "watering can": False, "kettle": False, "teapot": False, "can": True}  # -> symmetric
 WAYS = {"upright headings (default)": 30.0, "global registration alone": None}

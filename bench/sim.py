@@ -49,10 +49,9 @@ def depth_tracker(frames: int = 20) -> dict[str, object]:
     from scipy.spatial.transform import Rotation
 
     from funcanon.objects import make_object
+    from funcanon.perception.depth import DepthTracker, pose_error
     from funcanon.sim.camera import Camera
-    from funcanon.sim.tracking import true_pose
-    from funcanon.sim.world import World
-    from funcanon.tracking import DepthTracker, pose_error
+    from funcanon.sim.world import World, true_pose
 
     out: dict[str, object] = {}
     for category, symmetric in (("mug", False), ("kettle", False), ("can", True)):

@@ -16,14 +16,13 @@ from typing import Any
 import numpy as np
 import pybullet as pb
 
-import funcanon.tracking as tracking
+import funcanon.perception.depth as tracking
 from bench.common import repo_path
 from bench.stamp import ROOT, add_output_options, commit, output
 from funcanon.objects import make_object
 from funcanon.robot.scene import TrackedScene
 from funcanon.sim.camera import Camera, WorldCamera
-from funcanon.sim.tracking import true_pose
-from funcanon.sim.world import World
+from funcanon.sim.world import World, true_pose
 
 SIZES = ((320, 240), (640, 480))
 

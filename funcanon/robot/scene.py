@@ -11,8 +11,8 @@ from collections import Counter
 import numpy as np
 import trimesh
 
+from funcanon.perception.depth import DepthTracker
 from funcanon.robot.camera import DepthCamera
-from funcanon.tracking import DepthTracker
 
 
 class RegisteredScene:

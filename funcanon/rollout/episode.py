@@ -14,8 +14,8 @@ import numpy as np
 from funcanon.decompose import decompose
 from funcanon.decompose.segment import TASK_VERBS
 from funcanon.objects.families import ProceduralObject
+from funcanon.perception.filtering import DEFAULT_WINDOW
 from funcanon.policy.model import FuncDiffuser
-from funcanon.robot.filtering import DEFAULT_WINDOW
 from funcanon.rollout.local import LocalPolicy
 from funcanon.rollout.steps import LoopSettings, run_plan
 from funcanon.rollout.world import Trackers, WorldBody

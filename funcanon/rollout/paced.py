@@ -14,6 +14,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from funcanon.geometry import matrix
+from funcanon.perception.filtering import PoseFilter
 from funcanon.policy.chunking import ActionChunk
 from funcanon.robot.control import (
     ControlLoop,
@@ -25,7 +26,6 @@ from funcanon.robot.control import (
     close_on_arrival,
     interpolate,
 )
-from funcanon.robot.filtering import PoseFilter
 from funcanon.rollout.steps import StepFrames
 from funcanon.schemas import RELEASE_AFTER
 

@@ -4,21 +4,22 @@ chunk is asked for when the last is done), its objects seen by one tracker each,
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from funcanon.geometry import matrix
+from funcanon.perception.depth import DepthTracker, PoseTracker
+from funcanon.perception.filtering import DEFAULT_WINDOW, PoseFilter
+from funcanon.perception.ground_truth import GroundTruthTracker
 from funcanon.policy.chunking import ActionChunk
 from funcanon.robot.control import StepObserver, back_off_path, chunk_targets, close_on_arrival
-from funcanon.robot.filtering import DEFAULT_WINDOW, PoseFilter
 from funcanon.rollout.steps import StepFrames
 from funcanon.sim.camera import Camera
 from funcanon.sim.replay import follow, grasp_transform
-from funcanon.sim.tracking import GroundTruthTracker
-from funcanon.sim.world import World
-from funcanon.tracking import DepthTracker, PoseTracker
+from funcanon.sim.world import World, true_pose
 
 TRACKERS = ("ground_truth", "depth")
 
@@ -42,8 +43,10 @@ class Trackers:
         self.trackers: dict[str, PoseTracker] = {}
         self.filters = {name: PoseFilter(window) for name in names}
         for k, name in enumerate(names):
+            if name not in world.bodies:
+                raise KeyError(f"no object named '{name}' in the world")
             if kind == "ground_truth":
-                t: PoseTracker = GroundTruthTracker(world, name, noise_m, noise_deg, seed=seed + k)
+                t: PoseTracker = GroundTruthTracker(partial(true_pose, world, name), noise_m, noise_deg, seed=seed + k)
                 t.register(None, None, None, None)  # type: ignore[arg-type]
             else:
                 # the table top is the world's z = 0

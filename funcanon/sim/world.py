@@ -406,3 +406,12 @@ class World:
             return pts
         pos, quat = self.pose(frame)
         return Rotation.from_quat(quat).inv().apply(pts - pos)
+
+
+def true_pose(world: World, name: str) -> np.ndarray:
+    """An object's ground-truth 4x4 pose."""
+    pos, quat = world.pose(name)
+    m = np.eye(4)
+    m[:3, :3] = Rotation.from_quat(quat).as_matrix()
+    m[:3, 3] = pos
+    return m

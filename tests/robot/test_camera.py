@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from funcanon.perception.depth import backproject
 from funcanon.robot.camera import RealSenseCamera, intrinsics_matrix, load_camera_pose, metric_depth
-from funcanon.tracking import backproject
 
 
 def test_raw_depth_becomes_metres_and_its_holes_no_points() -> None:

@@ -9,11 +9,10 @@ from scipy.spatial.transform import Rotation
 
 from funcanon.geometry import matrix
 from funcanon.objects.families import ProceduralObject, make_object
+from funcanon.perception.depth import pose_error
 from funcanon.robot.scene import RegisteredScene, TrackedScene
 from funcanon.sim.camera import Camera, WorldCamera
-from funcanon.sim.tracking import true_pose
-from funcanon.sim.world import World
-from funcanon.tracking import pose_error
+from funcanon.sim.world import World, true_pose
 
 
 def test_a_grasped_object_moves_with_the_hand_and_stays_where_it_is_released() -> None:

@@ -198,8 +198,7 @@ def test_the_trackers_read_a_noisy_pose_through_the_filter() -> None:
     last 10) are off by about a third as much as the raw readings (window 1)."""
     from funcanon.objects import make_object
     from funcanon.rollout.world import Trackers
-    from funcanon.sim.tracking import true_pose
-    from funcanon.sim.world import World
+    from funcanon.sim.world import World, true_pose
 
     with World(seed=0) as w:
         w.add_object("can", make_object("can", 1), (0.1, 0.1))

@@ -11,14 +11,13 @@ import numpy as np
 
 from funcanon.geometry import matrix
 from funcanon.objects import make_object
+from funcanon.perception.depth import pose_error
 from funcanon.robot.control import Command, ControlLoop
 from funcanon.robot.safety import SafetyLayer
 from funcanon.robot.scene import RegisteredScene, TrackedScene
 from funcanon.sim.camera import Camera, WorldCamera
 from funcanon.sim.session import SessionPool
-from funcanon.sim.tracking import true_pose
-from funcanon.sim.world import World
-from funcanon.tracking import pose_error
+from funcanon.sim.world import World, true_pose
 from services.gateway.drivers import FrankaTaskDriver, SceneItem, SimDriver
 from services.gen.funcanon.v1 import sim_pb2
 from services.sim.grpc_server import serve

@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from funcanon.cli import evaluate
-from funcanon.robot.filtering import DEFAULT_WINDOW, PoseFilter, mean_pose
+from funcanon.perception.filtering import DEFAULT_WINDOW, PoseFilter, mean_pose
 
 
 def pose(position: np.ndarray, rotvec: np.ndarray) -> np.ndarray:

@@ -1,15 +1,18 @@
-"""The sim's ground-truth tracker (funcanon.sim.tracking): exact without noise, noise of the configured size,
-dropped frames, clear errors."""
+"""The ground-truth tracker (funcanon.perception.ground_truth) on a sim's true pose: exact without noise, noise of
+the configured size, dropped frames, clear errors."""
 
 from __future__ import annotations
+
+from functools import partial
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from funcanon.objects import make_object
-from funcanon.sim.tracking import GroundTruthTracker
-from funcanon.sim.world import World
+from funcanon.perception.ground_truth import GroundTruthTracker
+from funcanon.rollout.world import Trackers
+from funcanon.sim.world import World, true_pose
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +24,7 @@ def world() -> World:
 
 
 def test_exact_without_noise(world: World) -> None:
-    t = GroundTruthTracker(world, "can")
+    t = GroundTruthTracker(partial(true_pose, world, "can"))
     pose = t.register()
     pos, quat = world.pose("can")
     assert np.allclose(pose[:3, 3], pos)
@@ -29,7 +32,7 @@ def test_exact_without_noise(world: World) -> None:
 
 
 def test_noise_has_the_configured_size(world: World) -> None:
-    t = GroundTruthTracker(world, "can", position_sigma=0.002, rotation_sigma_deg=2.0, seed=1)
+    t = GroundTruthTracker(partial(true_pose, world, "can"), position_sigma=0.002, rotation_sigma_deg=2.0, seed=1)
     t.register()
     true_pos, true_quat = world.pose("can")
     poses = [t.track() for _ in range(2000)]
@@ -41,7 +44,7 @@ def test_noise_has_the_configured_size(world: World) -> None:
 
 
 def test_dropped_frames_repeat_the_last_pose(world: World) -> None:
-    t = GroundTruthTracker(world, "can", position_sigma=0.001, drop_rate=0.3, seed=2)
+    t = GroundTruthTracker(partial(true_pose, world, "can"), position_sigma=0.001, drop_rate=0.3, seed=2)
     last = t.register()
     drops = 0
     for _ in range(1000):
@@ -55,6 +58,8 @@ def test_dropped_frames_repeat_the_last_pose(world: World) -> None:
 
 def test_errors(world: World) -> None:
     with pytest.raises(KeyError, match="no object named"):
-        GroundTruthTracker(world, "ghost")
+        Trackers(world, ["ghost"], "ground_truth", 0.0, 0.0, 0, {})
+    with pytest.raises(ValueError, match="drop_rate"):
+        GroundTruthTracker(partial(true_pose, world, "can"), drop_rate=1.0)
     with pytest.raises(RuntimeError, match="register"):
-        GroundTruthTracker(world, "can").track()
+        GroundTruthTracker(partial(true_pose, world, "can")).track()

@@ -1,5 +1,5 @@
-"""The depth tracker (funcanon.tracking) on the sim's depth images: it registers and follows objects, upright where
-a symmetric shape fits either way, a handle on the side it is; its pose error and image window."""
+"""The depth tracker (funcanon.perception.depth) on the sim's depth images: it registers and follows objects,
+upright where a symmetric shape fits either way, a handle on the side it is; its pose error and image window."""
 
 from __future__ import annotations
 
@@ -12,10 +12,9 @@ from scipy.spatial.transform import Rotation
 
 from bench.tracking import whole_image
 from funcanon.objects import make_object
+from funcanon.perception.depth import DepthTracker, pose_error, sphere_window
 from funcanon.sim.camera import Camera
-from funcanon.sim.tracking import true_pose
-from funcanon.sim.world import World
-from funcanon.tracking import DepthTracker, pose_error, sphere_window
+from funcanon.sim.world import World, true_pose
 
 
 @contextmanager
@@ -143,7 +142,7 @@ def test_the_depth_tracker_starts_from_a_given_pose_only_if_it_is_one() -> None:
 
 def test_tracking_within_the_window_finds_the_pose_tracking_the_whole_image_finds(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    import funcanon.tracking as tracking
+    import funcanon.perception.depth as tracking
 
     with _registered("mug", 0) as (w, cam, _, first):
         _move(w, "mug", (0.02, -0.01, 0.0))

@@ -1,5 +1,5 @@
-"""Object pose tracking with FoundationPose's interface: `register(K, rgb, depth, mask) -> 4x4`, then
-`track(rgb, depth) -> 4x4`, so that a real FoundationPose server can be plugged in later. Works on depth images
+"""Object pose tracking on depth images with FoundationPose's interface: `register(K, rgb, depth, mask) -> 4x4`,
+then `track(rgb, depth) -> 4x4`, so that a real FoundationPose server can be plugged in later. Works on the images
 of a calibrated camera, the sim's or a real one (funcanon.robot.scene); knows nothing of either.
 
 `DepthTracker` registers the object's mesh to the points of a depth image: FPFH features and RANSAC for the
