@@ -21,7 +21,7 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from funcanon.align import align, align_detailed
+from funcanon.align import Alignment, align, align_detailed
 from funcanon.geometry import heading, matrices, matrix, with_yaw
 from funcanon.objects.mesh_io import NormalizedMesh
 from funcanon.schemas import GRIPPER
@@ -59,10 +59,15 @@ def surface_cloud(mesh: trimesh.Trimesh | NormalizedMesh, category: str | None, 
     """`n` points of the aligner's surface sample (the input's coordinates; the same points for every (verb,
     role): the analysis is seeded and kept per mesh) and which of them serve (verb, role). Geom-only frames have
     no recognition, so no functional points; raw frames keep the recognised ones."""
-    al = align_detailed(mesh, verb, role, category)
+    points, accepted = surface_sample(align_detailed(mesh, verb, role, category), n)
+    return points, accepted if variant != "geom-only" else np.zeros(len(points), bool)
+
+
+def surface_sample(al: Alignment, n: int = 1024) -> tuple[np.ndarray, np.ndarray]:
+    """`n` points of an alignment's surface sample, seeded (the input's coordinates), and whether each serves:
+    what the policy's cloud is drawn from (the aligner keeps it beside the frame, so the policy need not align)."""
     pick = np.random.default_rng(0).choice(len(al.surface.points), min(n, len(al.surface.points)), replace=False)
-    mask = al.accepted[pick] if variant != "geom-only" else np.zeros(len(pick), bool)
-    return al.mesh.points_to_input(al.surface.points[pick]), mask
+    return al.mesh.points_to_input(al.surface.points[pick]), al.accepted[pick]
 
 
 @dataclass

@@ -17,7 +17,7 @@ from funcanon.objects.mesh_io import MESH_KEY, NormalizedMesh
 from funcanon.policy.chunking import ActionChunk
 from funcanon.policy.config import ACTION_DIM, POSE_DIM
 from funcanon.policy.model import FuncDiffuser, Observation
-from funcanon.policy.perception import gripper_cloud, perceive
+from funcanon.policy.perception import cloud_in_frame, gripper_cloud, perceive
 from funcanon.policy.verbs import verb_embedding
 from funcanon.schemas import VERBS
 
@@ -61,6 +61,14 @@ class ByteCache(Protocol):
     def set(self, key: str, value: bytes, ttl_s: int | None = None) -> None: ...
 
 
+class AlignedSource(Protocol):
+    """Alignments made elsewhere (the aligner's cache): for (mesh key, category, verb, role), the functional frame
+    (4 x 4, the mesh's coordinates) and its surface sample with the functional mask, or None where there is none."""
+
+    def surface(self, key: str, category: str | None, verb: str, role: str
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None: ...
+
+
 class MeshRegistry:
     """Meshes held in this process by key: the embedded default's MeshSource."""
 
@@ -84,13 +92,16 @@ def _npy(a: np.ndarray) -> bytes:
 
 
 class CloudCache:
-    """Clouds in functional frames per (mesh key, category, verb, role): aligned once, kept in memory (LRU) and,
-    with a `store`, shared by every process that uses the same store (the aligner's Redis)."""
+    """Clouds in functional frames per (mesh key, category, verb, role): taken from an alignment made already
+    (`aligned`, for functional frames: the aligner's, so the mesh is not aligned twice) or aligned here, kept in
+    memory (LRU) and, with a `store`, shared by every process that uses the same store (the aligner's Redis)."""
 
     def __init__(self, meshes: MeshSource, variant: str, n_points: int, store: ByteCache | None = None,
-                 items: int = 256) -> None:
+                 items: int = 256, aligned: AlignedSource | None = None) -> None:
         self.meshes, self.variant, self.n_points, self.store, self.items = meshes, variant, n_points, store, items
+        self.aligned = aligned if variant == "functional" else None  # the aligner aligns in functional frames
         self.local: OrderedDict[str, np.ndarray] = OrderedDict()
+        self.aligned_here = 0  # clouds this cache had to align for itself
 
     def cloud(self, key: str, category: str | None, verb: str, role: str) -> np.ndarray:
         if not key:
@@ -105,16 +116,25 @@ class CloudCache:
         if stored is not None:
             cloud = np.load(io.BytesIO(stored), allow_pickle=False)
         else:
-            mesh = self.meshes.mesh(key)
-            if mesh is None:
-                raise RequestError(f"no mesh stored under key {key}: upload it to the aligner first", "not_found")
-            cloud = perceive(mesh, category, verb, role, self.variant, self.n_points).cloud.astype(np.float32)
+            cloud = self._made(key, category, verb, role)
             if self.store is not None:
                 self.store.set(name, _npy(cloud))
         self.local[name] = cloud
         while len(self.local) > self.items:
             self.local.popitem(last=False)
         return cloud
+
+
+    def _made(self, key: str, category: str | None, verb: str, role: str) -> np.ndarray:
+        surface = None if self.aligned is None else self.aligned.surface(key, category, verb, role)
+        if surface is not None:
+            frame, points, mask = surface
+            return cloud_in_frame(points, frame, mask, self.n_points)
+        mesh = self.meshes.mesh(key)
+        if mesh is None:
+            raise RequestError(f"no mesh stored under key {key}: upload it to the aligner first", "not_found")
+        self.aligned_here += 1
+        return perceive(mesh, category, verb, role, self.variant, self.n_points).cloud.astype(np.float32)
 
 
 def check(request: ChunkRequest, obs_horizon: int) -> None:

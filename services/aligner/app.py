@@ -5,7 +5,6 @@ requests can name them by key."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import PurePath
 from typing import Annotated, Any
@@ -16,7 +15,7 @@ from fastapi.responses import Response
 from prometheus_client import Counter
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
-from funcanon.align import ALGORITHM_VERSION, AlignError, align_detailed
+from funcanon.align import AlignError, align_detailed
 from funcanon.align.frame import alignment_yaw
 from funcanon.align.preview import preview_png
 from funcanon.chat import ChatUnavailable
@@ -24,8 +23,9 @@ from funcanon.geometry import to_pose7
 from funcanon.objects import FORMATS, MeshError, load_mesh
 from funcanon.objects.mesh_io import MESH_KEY, NormalizedMesh, mesh_key
 from funcanon.schemas import GRIPPER, VERBS, Pose
-from funcanon.transfer import FORMS, VARIANTS, Frame, object_frame, transfer_step
+from funcanon.transfer import FORMS, VARIANTS, Frame, object_frame, surface_sample, transfer_step
 from services.aligner.settings import AlignerSettings
+from services.common.aligned import pack_surface, result_key
 from services.common.app import create_service_app
 from services.common.cache import ByteStore
 from services.common.limits import BodySizeLimit
@@ -76,12 +76,6 @@ def _pose_array(p: Pose) -> np.ndarray:
     return a
 
 
-def result_key(mesh_sha: str, params: dict[str, Any]) -> str:
-    """The cache key of one alignment: mesh, parameters, algorithm version."""
-    text = "|".join([ALGORITHM_VERSION, mesh_sha, *(f"{k}={params[k]}" for k in sorted(params))])
-    return hashlib.sha256(text.encode()).hexdigest()[:32]
-
-
 class Aligner:
     """What the routes share: the store of results and meshes, the settings, the cache's counter."""
 
@@ -122,7 +116,8 @@ class Aligner:
         body.update(key=key, preview_url=f"/align/{key}/preview.png")
         out = json.dumps(body).encode()
         self.meshes.put(sha, data, fmt)
-        self.store.set(f"align:{key}", out, self.settings.cache_ttl_s)
+        self.store.set(f"align:{key}:cloud", pack_surface(*surface_sample(a)), self.settings.cache_ttl_s)
+        self.store.set(f"align:{key}", out, self.settings.cache_ttl_s)  # last: a reader finds both or neither
         return out
 
     def load(self, data: bytes, fmt: str) -> NormalizedMesh:

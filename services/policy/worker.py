@@ -22,6 +22,7 @@ import torch
 from funcanon.policy.checkpoint import load_policy
 from funcanon.policy.compiled import attach_compiled
 from funcanon.policy.inference import BatchedPolicy, CloudCache
+from services.common.aligned import AlignedFrames
 from services.common.cache import ByteStore
 from services.common.logging import configure_logging
 from services.common.meshes import MeshStore
@@ -174,7 +175,8 @@ def build_policy(s: PolicySettings, store: ByteStore) -> BatchedPolicy:
     if s.freeze and not model.compiled_for(range(1, s.max_batch + 1)):  # the frozen UNet serves what they leave
         model.freeze_for_inference()
     meshes = MeshStore(store, s.cache_ttl_s)
-    return BatchedPolicy(model, CloudCache(meshes, s.frames, model.config.n_points, store))
+    return BatchedPolicy(model, CloudCache(meshes, s.frames, model.config.n_points, store,
+                                           aligned=AlignedFrames(store)))
 
 
 def main() -> None:
