@@ -1,6 +1,6 @@
 """The depth tracker's first pose over an object's headings: each object alone on the table at 8 headings, seen by
 the executor's camera, registered by `DepthTracker.register` with the upright headings (the default) and with
-global registration's pose alone (`yaw_step_deg=None`, the tracker before 2026-12-23); the error of the grasp
+global registration's pose alone (`yaw_step_deg=None`, without the upright headings); the error of the grasp
 frame's origin (where the policy's grasp goes), the rotation error (for a symmetric object the tilt of its axis)
 and the time a registration takes.
 

@@ -150,8 +150,8 @@ def checkpoints(methods: list[str], work: Path, budget: Budget, workers: int = 2
 
 def train_all(runs: dict[str, tuple[Path, Path]], steps: int, seed: int, workers: int = 2,
               progress: Progress = _quiet) -> None:
-    """Train each named (data set, output folder), `workers` at a time with one torch thread each (12-23, two cores:
-    2.5 steps/s each side by side, against 4.2 for one training on both), their progress shown as one:
+    """Train each named (data set, output folder), `workers` at a time with one torch thread each (side by side
+    they make more steps a second in all than one training on every core), their progress shown as one:
     "trainings", the steps of all of them."""
     done: dict[str, int] = {}
 
@@ -186,8 +186,7 @@ def _train_one(name: str, data: Path, out: Path, steps: int, seed: int,
 
 def one_torch_thread() -> None:
     """A pool worker's start (episodes, trainings): one torch thread, so that the pool's workers, one per core, do
-    not each start a thread per core and fight over them (12-18, `bench/policy_eval.py --episodes 30`, 450
-    episodes: 1,209 s with one thread each; with two, the same run was stopped unfinished after 2,460 s)."""
+    not each start a thread per core and fight over them (which makes a run several times slower)."""
     import torch
 
     torch.set_num_threads(1)

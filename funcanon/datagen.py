@@ -454,8 +454,8 @@ def _save_demo(demo: Demonstration, path: Path) -> None:
 def source_task(task: str, scene: Scene, categories: dict[str, str] | None = None) -> str:
     """Whose base demonstration a transfer onto `scene` starts from: the task's own, except that a pour by a
     vessel with a low spout (a kettle) starts from the water task's (the watering can's spout frame onto the
-    kettle's: from the mug's rim frame 4 of 48 kettle -> bowl replays validated, from the watering can's 21 of 48)
-    where the base demonstrations' vessel (`base_scene(task, categories)`) has none."""
+    kettle's validates far more of its replays than the mug's rim frame: docs/experiments.md) where the base
+    demonstrations' vessel (`base_scene(task, categories)`) has none."""
     if task == "pour" and low_spout(scene.objects["actor"]) and \
             not low_spout(base_scene(task, categories).objects["actor"]):
         return "water"

@@ -30,14 +30,12 @@ MAX_BATCH = 256  # the largest batch a package takes; larger ones sample on the 
 KINDS = {"single": (1, 1), "batched": (2, MAX_BATCH)}  # the packages a checkpoint gets, and the batches each takes
 _EXAMPLE_BATCH = 3  # torch.export fixes a dimension traced at size 1: trace at 3 to keep the batch free
 # the batch sizes the batched package runs at, about 1.25x apart; a batch between two is padded up to the next. A
-# package keeps about 12 MB for every batch size it has met (+720 MB over the sizes 2-64, measured; a third of it
-# oneDNN's cache of products), so a few sizes bound a worker's memory, at 6 % more rows on average and 20 % at most
-# (docs/experiments.md, "2026-12-24")
+# package keeps memory for every batch size it has met (oneDNN's cache of products among it), so a few sizes bound
+# a worker's memory, at about 6 % more rows on average and 20 % at most (docs/experiments.md: "batch ladder")
 BATCH_LADDER = (2, 3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 28, 32, 40, 48, 56, 64, 80, 96, 112, 128, 160, 192, 224,
                 MAX_BATCH)
 # the folded weights (about 110 MB a package) in a file of their own beside the native library, not inside it: a
 # process copies them into memory on loading either way, and inside the library their pages stay resident too
-# (about 100 MB more a package, measured: docs/experiments.md)
 WEIGHTS_BESIDE_LIBRARY = {"aot_inductor.package_constants_in_so": False,
                           "aot_inductor.package_constants_on_disk_format": "binary_blob"}
 

@@ -74,7 +74,7 @@ def chunk_targets(object_world: np.ndarray, poses: np.ndarray, actor_frame: np.n
 def close_on_arrival(closed: np.ndarray, gripper_closed: bool) -> np.ndarray:
     """A chunk part's gripper commands (T,) with a grasp's close put off to the part's last pose. The
     demonstrations close once the hand has arrived; the policy's gripper channel turns a few poses early, and
-    fingers closed on the way catch the handle on the approach (docs/experiments.md, 2026-12-21 evening). A part
+    fingers closed on the way catch the handle on the approach (docs/experiments.md: "close on arrival"). A part
     that ends open, or a gripper already closed, is left as it is."""
     closed = np.asarray(closed, dtype=bool)
     if gripper_closed or not closed.size or not closed[-1]:
@@ -368,9 +368,8 @@ class ControlLoop:
                 self._wake.clear()
                 if deadline < next_t and time.monotonic() >= deadline:  # woken for the watchdog: hold now, and
                     next_t = deadline  # the schedule goes on from here
-            else:  # behind: start the schedule again rather than burst (catching up cost 9 ms of p99 jitter
-                # and gained no rate, measured with bench gateway); a late cycle, not the watchdog's deadline,
-                # is what the rate loses
+            else:  # behind: start the schedule again rather than burst, which adds jitter and gains no rate;
+                # a late cycle, not the watchdog's deadline, is what the rate loses
                 if now >= next_t:
                     self.stats.behind += 1
                     self.stats.lost_s += now - next_t
