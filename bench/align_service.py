@@ -14,7 +14,7 @@ import platform
 import time
 
 from bench.common import percentiles_ms, service
-from bench.stamp import add_output_options, output
+from bench.stamp import add_output_options, commit, output
 from funcanon.objects import make_object
 
 FIELDS = {"action": "grasp", "role": "passive", "category": "mug"}
@@ -51,7 +51,7 @@ def main() -> None:
             assert r.status_code == 200
     up, bk = percentiles_ms(upload), percentiles_ms(by_key)
     result = {
-        "bench": "align_service", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "bench": "align_service", "commit": commit(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores", "redis": ready,
         "mesh": {"category": "mug", "faces": 2720, "obj_bytes": len(mesh)},
         "cold_first_request_s": round(cold_s, 3),

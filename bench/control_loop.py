@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from bench.common import service
-from bench.stamp import add_output_options, output
+from bench.stamp import add_output_options, commit, output
 from funcanon.robot.control import Command, ControlLoop
 from funcanon.robot.safety import Limits, SafetyLayer
 from services.common.processes import free_port
@@ -89,7 +89,7 @@ def main() -> None:
             rows[name] = run(f"127.0.0.1:{grpc_port}", args.seconds, *condition)
             print(f"{name}: {rows[name]}", file=sys.stderr)
     out = output(args, "control_loop")
-    result = {"bench": "control_loop", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+    result = {"bench": "control_loop", "commit": commit(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "command": f"python -m bench.control_loop --seconds {args.seconds:g}",
               "targets": {"command_rate_hz": 100, "jitter_p99_ms": 5}, "conditions": rows}
     (out / "control_loop.json").write_text(json.dumps(result, indent=1) + "\n")

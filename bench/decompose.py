@@ -13,7 +13,7 @@ import platform
 import time
 
 from bench.common import percentiles_ms, service
-from bench.stamp import add_output_options, output
+from bench.stamp import add_output_options, commit, output
 from funcanon.decompose import decompose
 
 INSTRUCTIONS = [
@@ -62,7 +62,7 @@ def main() -> None:
     lib = bench_library(args.calls)
     http = bench_http(args.calls)
     result = {
-        "bench": "decompose",
+        "bench": "decompose", "commit": commit(),
         "date": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}",
         "library_rules": {**lib, "target_p99_ms": 2.0, "meets_target": lib["p99_ms"] <= 2.0},

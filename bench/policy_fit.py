@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from bench.stamp import add_output_options, output
+from bench.stamp import add_output_options, commit, output
 from funcanon.geometry import from_rot6d
 from funcanon.policy.checkpoint import load_policy
 from funcanon.policy.config import DEFAULT_CKPT
@@ -82,7 +82,7 @@ def main() -> None:
     ap.add_argument("--name", default="policy_fit", help="the results' file name (NAME.json)")
     add_output_options(ap, "policy_fit")
     args = ap.parse_args()
-    result = {"bench": "policy_fit", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+    result = {"bench": "policy_fit", "commit": commit(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
               "checkpoint": str(args.ckpt), "data": str(args.data),
               "rows": args.by, "verbs": fit(load_policy(args.ckpt), args.data, args.windows, by=args.by)}
     (output(args, "policy_fit") / f"{args.name}.json").write_text(json.dumps(result, indent=1) + "\n")

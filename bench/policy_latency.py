@@ -5,7 +5,7 @@ p50 at batch 1 (target <= 15 ms on this CPU) of each, and the two head to head a
 with the cache empty (a primitive's first chunk), the throughput curves, and the floor the UNet's own matrix
 products set on this CPU.
 
-Run: .venv/bin/python -m bench.policy_latency [--ckpt PATH] [--out FILE] [--no-compile]
+Run: .venv/bin/python -m bench.policy_latency [--ckpt PATH] [--out DIR] [--no-compile]
      [--name NAME] [--record]; writes NAME.json and NAME.png
 """
 

@@ -16,7 +16,7 @@ from multiprocessing import Pool
 import numpy as np
 
 from bench.common import mapped
-from bench.stamp import add_output_options, output
+from bench.stamp import add_output_options, commit, output
 from funcanon.sim.splits import LEVELS
 from funcanon.sim.tasks import TASKS, EpisodeResult, run_episode, subtask_rates
 
@@ -94,7 +94,8 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=20)
     add_output_options(ap, "sim")
     args = ap.parse_args()
-    out: dict[str, object] = {"bench": "sim", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+    out: dict[str, object] = {"bench": "sim", "commit": commit(),
+                              "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
                               "targets": {"success_rate": 0.95, "seconds_per_episode": 5.0, "steps_per_s": 2000}}
     out["expert"] = expert(args.episodes)
     out["depth_tracker"] = depth_tracker()

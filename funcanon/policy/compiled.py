@@ -39,7 +39,7 @@ BATCH_LADDER = (2, 3, 4, 5, 6, 8, 10, 12, 16, 20, 24, 28, 32, 40, 48, 56, 64, 80
 WEIGHTS_BESIDE_LIBRARY = {"aot_inductor.package_constants_in_so": False,
                           "aot_inductor.package_constants_on_disk_format": "binary_blob"}
 
-Runner = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+Sampler = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]  # a package: (noise, cond) -> chunks
 
 
 class CompileError(RuntimeError):
@@ -107,16 +107,16 @@ def compile_policy(model: FuncDiffuser, out: Path, kind: str) -> Path:
     return out
 
 
-def load_compiled(path: Path) -> Runner:
+def load_compiled(path: Path) -> Sampler:
     """The compiled sampling loop in `path`, ready to call as (noise, condition) -> actions."""
     try:
-        runner: Runner = torch._inductor.aoti_load_package(str(path))
+        runner: Sampler = torch._inductor.aoti_load_package(str(path))
     except Exception as e:  # a truncated or foreign file fails inside the loader in many ways
         raise CompileError(f"{path} is not a compiled sampler: {type(e).__name__}") from None
     return runner
 
 
-def padded(runner: Runner, sizes: tuple[int, ...] = BATCH_LADDER) -> Runner:
+def padded(runner: Sampler, sizes: tuple[int, ...] = BATCH_LADDER) -> Sampler:
     """`runner` called only at the batch sizes `sizes` (ascending): a batch is padded with rows of zeros up to the
     next size and its answer cut back to its own rows (every row is sampled on its own, so they are the same)."""
     def run(noise: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
