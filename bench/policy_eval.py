@@ -47,7 +47,7 @@ def main() -> None:
     out = {"bench": "policy_eval", "date": result["date"],
            "checkpoint": repo_path(args.ckpt), "sha256": file_sha256(args.ckpt),
            "code": commit(ROOT), "seconds": result["seconds"],
-           "command": f"bench/policy_eval.py --episodes {n} (= funcanon eval --task T --level L --episodes {n} "
+           "command": f"python -m bench.policy_eval --episodes {n} (= funcanon eval --task T --level L --episodes {n} "
                       f"--seeds 1 [--noise-mm 5 --noise-deg 3 | --tracker depth]: episode seeds 0-{n - 1}, test split)",
            "cells": cells, "robustness": robustness, "machine": machine(speed)}
     path = (output(args, "policy_eval") / f"{args.name}.json").resolve()

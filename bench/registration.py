@@ -67,7 +67,7 @@ def measure(headings: int = 8, objects: tuple[str, ...] = tuple(OBJECTS)) -> dic
                          "seconds_p50": round(float(np.median([r["seconds"] for r in runs])), 2)})
             print(rows[-1], flush=True)
     return {"bench": "registration", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit(),
-            "command": f"bench/registration.py --headings {headings}", "rows": rows}
+            "command": f"python -m bench.registration --headings {headings}", "rows": rows}
 
 
 def markdown(result: dict[str, Any]) -> str:

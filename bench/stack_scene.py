@@ -7,7 +7,7 @@ kettle -> cup pours (the scenes it was trained on, placed as their replays were)
 fed each episode's own recorded chunks in place of a policy's: by time (the chunk that starts where the executor
 has got to in the recording) and by state (the chunk that starts at the recorded frame nearest the pose observed),
 which tells what a policy that had learnt its training episodes exactly would do. It tells the policy's share of
-the gateway's end-to-end result (bench/results/gateway/gateway.json) from the services'.
+the gateway's end-to-end result (bench.gateway) from the services'.
 
 Run: .venv/bin/python -m bench.stack_scene [--ckpt PATH ...] [--episodes 10] [--data DIR] [--workers 2]
      [--record]; writes stack_scene.json and .md
@@ -166,7 +166,8 @@ def main() -> None:
                      "episodes": len(mine), "successes": sum(r["success"] for r in mine),
                      "grasped": sum(r["subtask_success"][0] for r in mine),
                      "failures": sorted({r["failure"] for r in mine if r["failure"]})})
-    command = f"bench/stack_scene.py --episodes {args.episodes} " + " ".join(f"--ckpt {repo_path(c)}" for c in ckpts)
+    command = f"python -m bench.stack_scene --episodes {args.episodes} " + " ".join(f"--ckpt {repo_path(c)}"
+                                                                                  for c in ckpts)
     if args.data is not None:
         command += f" --data {repo_path(args.data.resolve())}"
     out = {"bench": "stack_scene", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),

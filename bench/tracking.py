@@ -91,7 +91,7 @@ def measure(frames: int) -> dict[str, Any]:
 
 
 def markdown(result: dict[str, Any]) -> str:
-    lines = [f"# Tracking a kettle and a cup in depth frames (`bench/tracking.py --frames {result['frames']}`, "
+    lines = [f"# Tracking a kettle and a cup in depth frames (`python -m bench.tracking --frames {result['frames']}`, "
              f"{result['date']}, commit {result['commit']})", "",
              "| frame | back-projected | both objects tracked, p50 | the render, p50 (not counted) | lost |",
              "|---|---|---|---|---|"]

@@ -145,7 +145,7 @@ def main() -> None:
     t0 = time.perf_counter()
     result: dict[str, Any] = {
         "bench": "transfer", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "code": commit(),
-        "command": " ".join(["bench/transfer.py", *sys.argv[1:]]), "split": args.split, "aim": args.aim,
+        "command": " ".join(["python -m bench.transfer", *sys.argv[1:]]), "split": args.split, "aim": args.aim,
         "cells": [f"{v}/{f}" for v, f in cells],
         "targets": {"functional_instance": 0.8, "functional_category": 0.7, "seconds_per_100_validated": 600},
         "transfer": transfer_table(args.base_demos, args.per_demo, args.split, args.aim, cells)}
