@@ -145,7 +145,7 @@ def _user_objects(task: str, level: str, given: dict[str, tuple[Path | None, str
     one line on a mesh that cannot be loaded, a missing or unknown category, or two objects of one category."""
     from funcanon.objects import MeshError
     from funcanon.sim import splits
-    from funcanon.sim.tasks import ROLES
+    from funcanon.sim.tasks import ROLES, check_role
     from funcanon.sim.user_objects import user_object
 
     objects = {}
@@ -158,6 +158,7 @@ def _user_objects(task: str, level: str, given: dict[str, tuple[Path | None, str
             fail(f"--{which}-mesh needs --{which}-category (what the object is, e.g. kettle)")
         try:
             objects[role] = user_object(mesh, category)
+            check_role(task, role, objects[role])
         except (MeshError, ValueError) as e:
             fail(f"--{which}-mesh {mesh}: {e}")
     if len({o.category for o in objects.values()}) < len(objects):

@@ -140,6 +140,20 @@ def put_in_success(world: World, name: str, receptacle_name: str, receptacle: Pr
     return bool(inside_xy and interior[:, 2].min() - 0.01 <= local[2] < receptacle.mesh.bounds[1, 2])
 
 
+CONTAINERS = {"put_in": ("receptacle",), "pour": ("actor", "target"), "water": ("actor", "target")}  # need a cavity
+
+
+def check_role(task: str, role: str, obj: ProceduralObject) -> None:
+    """ValueError, saying why, where `obj` cannot take `role` in `task`: what is poured from, poured into or put in
+    must be an open container."""
+    if role in CONTAINERS[task]:
+        try:
+            Cavity.of(obj)
+        except ValueError:
+            raise ValueError(f"the {task} task's {role} holds liquid or objects, and this {obj.category} has no open "
+                             f"cavity") from None
+
+
 def build_world(scene: Scene, seed: int, rng: np.random.Generator) -> World:
     """The scene's objects at random positions and yaws on the table, liquid in a pouring actor, and the
     gripper at a random start pose."""

@@ -209,3 +209,15 @@ def test_the_trackers_read_a_noisy_pose_through_the_filter() -> None:
             trackers = Trackers(w, ["can"], "ground_truth", 0.005, 3.0, 0, {}, window=window)
             off[window] = np.median([np.linalg.norm(trackers.pose("can")[:3, 3] - true[:3, 3]) for _ in range(60)][10:])
     assert off[10] < 0.5 * off[1], off
+
+
+def test_eval_refuses_a_closed_vessel_to_pour_from_in_one_line(tmp_path: Path) -> None:
+    """Regression: a closed can as the pour's actor reached the world's liquid and ended in a traceback."""
+    import trimesh
+
+    can = tmp_path / "closed_can.obj"
+    trimesh.creation.cylinder(radius=0.035, height=0.11).export(can)  # a closed cylinder: nothing to pour from
+    p = subprocess.run([CLI, "eval", "--task", "pour", "--actor-mesh", str(can), "--actor-category", "can",
+                        "--episodes", "1", "--seeds", "1"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and "no open cavity" in p.stderr and "Traceback" not in p.stderr, p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
