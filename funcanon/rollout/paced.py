@@ -98,7 +98,7 @@ class PacedBody:
             return read(obj), state.ee if actor is None else read(actor)
 
         observer = StepObserver(bodies, frames.object_frame, frames.actor_frame, horizon, free_yaw)
-        self._hand_from = self.driver.observe().ee[:3, 3]
+        self._hand_from = self.hand()[:3, 3]  # the hand alone: a camera's tracking of the objects takes 0.1 s
         self._object_world, self.latencies = observer.object_world, []
         return observer
 

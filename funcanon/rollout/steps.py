@@ -148,7 +148,11 @@ class StepRecord:
 class PlanOutcome:
     steps: list[StepRecord]
     failure: str | None
-    regrasps: int = 0  # grasps run again after closing on nothing
+
+    @property
+    def regrasps(self) -> int:
+        """Grasps run again after one that did not hold."""
+        return sum(r.attempts - 1 for r in self.steps)
 
 
 def run_plan(plan: Iterable[AVOStep], body: Body, policy: StepPolicy, settings: LoopSettings,
@@ -163,7 +167,7 @@ def run_plan(plan: Iterable[AVOStep], body: Body, policy: StepPolicy, settings: 
             emit("step", **step.model_dump())
             record = StepRecord(step.step, step.action, step.actor, step.object)
             records.append(record)
-            grasp = run_step(step, body, policy, settings, grasp, record, outcome, emit)
+            grasp = run_step(step, body, policy, settings, grasp, record, emit)
             record.ok = True
         body.rest()
     except (RolloutFailed, StreamClosed) as e:
@@ -172,7 +176,7 @@ def run_plan(plan: Iterable[AVOStep], body: Body, policy: StepPolicy, settings: 
 
 
 def run_step(step: AVOStep, body: Body, policy: StepPolicy, settings: LoopSettings, grasp: np.ndarray | None,
-             record: StepRecord, outcome: PlanOutcome, emit: Emit = _ignore) -> np.ndarray | None:
+             record: StepRecord, emit: Emit = _ignore) -> np.ndarray | None:
     """One step closed loop; returns the grasp transform (measured when a grasp closes, else the one held)."""
     actor = None if step.actor == GRIPPER else step.actor
     session = policy.open(step)
@@ -200,7 +204,6 @@ def run_step(step: AVOStep, body: Body, policy: StepPolicy, settings: LoopSettin
                         raise GraspMissed(reason)
                     emit("regrasp", step=step.step, attempt=record.attempts, reason=reason)
                     body.back_off(begin)
-                    outcome.regrasps += 1
                     observer = body.observer(step.object, actor, frames, settings.obs_horizon, yaw_free)
                     continue
             elif step.action in RELEASE_AFTER:

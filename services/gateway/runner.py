@@ -104,12 +104,12 @@ class ServiceSession:
             raise TaskFailed(f"step {step.step}: the plan names an object the scene does not have")
         self.obj = scene[step.object]
         self.actor = None if step.actor == GRIPPER else scene[step.actor]
-        o_frame, o_symmetric = owner.frame(self.obj, step.action, "passive")
-        a_frame = None if self.actor is None else owner.frame(self.actor, step.action, "active")[0]
+        o_frame, o_symmetric = owner.runner.frame(self.obj, step.action, "passive")
+        a_frame = None if self.actor is None else owner.runner.frame(self.actor, step.action, "active")[0]
         self.frames = StepFrames(o_frame, o_symmetric, a_frame)
-        self.stream: Any = None
-        self.requests: queue.Queue[policy_pb2.PolicyObservation | None] = queue.Queue()
-        self.chunks: queue.Queue[policy_pb2.ActionChunk | Exception] = queue.Queue()
+        self.stream: Any = None  # the attempt's StreamActions call, its requests and chunks (`_open_stream`)
+        self.requests: queue.Queue[policy_pb2.PolicyObservation | None]
+        self.chunks: queue.Queue[policy_pb2.ActionChunk | Exception]
 
     def _open_stream(self) -> None:
         """A StreamActions call for one attempt at the step, read on a thread of its own."""
@@ -176,10 +176,6 @@ class ServicePolicy:
 
     def open(self, step: AVOStep) -> ServiceSession:
         return ServiceSession(self, step)
-
-    def frame(self, obj: SceneItem, verb: str, role: str) -> tuple[np.ndarray, bool]:
-        """The object's functional frame in its body frame, and whether the frame is symmetric (its yaw free)."""
-        return self.runner.frame(obj, verb, role)
 
 
 class TaskRunner:

@@ -28,7 +28,7 @@ from funcanon.robot.control import ControlLoop
 from funcanon.robot.safety import Limits, SafetyLayer
 from funcanon.robot.scene import RegisteredScene
 from funcanon.rollout.paced import PacedBody, RobotState
-from funcanon.rollout.steps import PlanOutcome, RolloutFailed, StepFrames, StepRecord, run_step
+from funcanon.rollout.steps import RolloutFailed, StepFrames, StepRecord, run_step
 from funcanon.schemas import AVOStep
 from services.aligner.app import create_app
 from services.aligner.settings import AlignerSettings
@@ -50,6 +50,9 @@ class TurnedCup:
 
     def observe(self) -> RobotState:
         return RobotState(TCP, {"cup": self.cup}, None)
+
+    def pose(self) -> tuple[np.ndarray, np.ndarray]:
+        return TCP[:3, 3], Rotation.from_matrix(TCP[:3, :3]).as_quat()
 
 
 def _poses(symmetric_yaw: str, yaw: float, symmetric: bool = True) -> np.ndarray:
@@ -230,7 +233,7 @@ def step(r: TaskRunner, driver: Any) -> StepRecord:
     record = StepRecord(1, "grasp", "robot gripper", "cup")
     body = PacedBody(driver, r.loop, r._pacing(), r._check)
     policy = ServicePolicy(r, {"cup": SceneItem("cup", "cup", KEY)})
-    run_step(GRASP_CUP, body, policy, r._settings(), None, record, PlanOutcome([], None), r._emit)
+    run_step(GRASP_CUP, body, policy, r._settings(), None, record, r._emit)
     return record
 
 def test_a_step_s_time_limit_runs_on_the_robot_s_clock_not_the_wall_s() -> None:
