@@ -54,7 +54,7 @@ def _gt_frame(s: Surface, labels: np.ndarray, gt: list[str], verb_role: str, axi
     of an overhang) applied to the labelled points instead of the recognised ones."""
     mask = np.isin(labels, gt)
     asym = {p: s.points[labels == p] for p in ASYMMETRIC_PARTS if p not in gt}
-    fr = frame_for(verb_role, s.points, s.normals, s.covered, mask, axis, radius, asym)
+    fr = frame_for(verb_role, s.points, s.normals, s.covered, mask, axis, radius, asym, gt[0] if len(gt) == 1 else None)
     return fr.point, None if fr.symmetric else fr.yaw
 
 

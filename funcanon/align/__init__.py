@@ -22,7 +22,7 @@ from funcanon.geometry import pose_matrix
 from funcanon.objects.mesh_io import MeshError, NormalizedMesh, load_mesh, mesh_sha256, normalize
 from funcanon.schemas import FunctionalFrame, Pose, Region
 
-ALGORITHM_VERSION = "align-4"
+ALGORITHM_VERSION = "align-5"
 MODES = ("functional", "geom-only")
 
 __all__ = ["ALGORITHM_VERSION", "CLASSIFIERS", "EXTRACTORS", "MODES", "AlignError", "Alignment", "align",
@@ -118,8 +118,9 @@ def align_detailed(mesh: MeshInput, action: str, role: str, category: str | None
             if not accepted.any():
                 raise AlignError(f"no region of this object serves ({action}, {role})")
             asym = {p: surface.points[masks[p]] for p in ASYMMETRIC_PARTS if p != part}
+            served = part if part is not None else _mostly(masks, accepted)
             fr = frame_for(f"{action}/{role}", surface.points, surface.normals, surface.covered, accepted,
-                           surface.axis_xy, body_r, asym)
+                           surface.axis_xy, body_r, asym, served)
     except RoleError as e:
         raise AlignError(str(e)) from None
     timings["recognition_s"] = time.perf_counter() - t0
@@ -144,6 +145,13 @@ def align_detailed(mesh: MeshInput, action: str, role: str, category: str | None
                    quat_xyzw=[round(float(q), 6) for q in Rotation.from_matrix(pose_in[:3, :3]).as_quat()]),
     )
     return Alignment(frame, nm, surface, regions, accepted, fr.point, fr.yaw, timings)
+
+
+def _mostly(masks: dict[str, np.ndarray], accepted: np.ndarray) -> str | None:
+    """The part that most of the accepted points show (the VLM names no part), if one does."""
+    shares = {p: float(m[accepted].mean()) for p, m in masks.items()}
+    best = max(shares, key=lambda p: shares[p], default=None)
+    return best if best is not None and shares[best] >= 0.5 else None
 
 
 def _r(v: Any) -> list[float]:

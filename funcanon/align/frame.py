@@ -1,4 +1,5 @@
-"""The functional frame (DESIGN.md): origin v_o, z up, x the heading from the central axis to v_o.
+"""The functional frame (DESIGN.md): origin v_o, z up, x the heading from the central axis to v_o; for a pour
+through a spout, v_o is the spout's outlet.
 
 Also where a place's v_o moves when a part overhangs it, the Geom-only ablation's frame (principal axes of the
 footprint, no recognition) and the closed-form alignment yaw between two objects.
@@ -17,6 +18,10 @@ HAND_CLEARANCE = 0.03  # m: an overhang this near v_o (horizontally) is in the w
 OVERHUNG = 0.1  # the fraction of the floor near v_o that must be covered: an arch, not a noisy wall's stray ray
 FLOOR_BAND = 0.01  # m: upward-facing points this near the lowest accepted point are the floor
 WALL_RISE = 0.02  # m: accepted points this far above the floor are walls that bound a placed object
+OUTLET_ROLES = ("pour/active", "water/active")  # where the frame of a spout is its outlet, where the liquid leaves
+TIP_BAND = 0.08  # the far end of a spout, as a fraction of its length (at least TIP_MIN m): its opening
+TIP_MIN = 0.003
+ROOT_BAND = 0.2  # the near fifth of a spout, horizontally from the body's axis, is its root
 
 
 @dataclass
@@ -36,6 +41,20 @@ def functional_frame(accepted: np.ndarray, axis_xy: np.ndarray, body_radius: flo
                      asymmetric: dict[str, np.ndarray]) -> FrameResult:
     """v_o = mean of the accepted points; its heading about the axis, or the next asymmetric part's."""
     return oriented(accepted.mean(axis=0), axis_xy, body_radius, asymmetric)
+
+
+def outlet(points: np.ndarray, axis_xy: np.ndarray) -> np.ndarray:
+    """The centre of a spout's opening at its tip: the mean of its points at the far end along its run (from its
+    root, the points nearest the body's axis, through its middle), where poured liquid leaves."""
+    c = points.mean(axis=0)
+    r = np.linalg.norm(points[:, :2] - axis_xy, axis=1)
+    root = points[r <= r.min() + ROOT_BAND * (r.max() - r.min())].mean(axis=0)
+    d = c - root
+    if np.linalg.norm(d) < 1e-9:
+        return c
+    t = (points - c) @ (d / np.linalg.norm(d))
+    far = t >= t.max() - max(TIP_BAND * (t.max() - t.min()), TIP_MIN)
+    return points[far].mean(axis=0)
 
 
 def oriented(v: np.ndarray, axis_xy: np.ndarray, body_radius: float, asymmetric: dict[str, np.ndarray]
@@ -71,9 +90,12 @@ def clear_of_overhang(frame: FrameResult, points: np.ndarray, normals: np.ndarra
 
 
 def frame_for(verb_role: str, points: np.ndarray, normals: np.ndarray, covered: np.ndarray, accepted: np.ndarray,
-              axis_xy: np.ndarray, body_radius: float, asymmetric: dict[str, np.ndarray]) -> FrameResult:
+              axis_xy: np.ndarray, body_radius: float, asymmetric: dict[str, np.ndarray], part: str | None = None
+              ) -> FrameResult:
     """The functional frame of the `accepted` surface points (a mask over `points`) for "verb/role": DESIGN.md's
-    mean and heading, and for a place `clear_of_overhang`."""
+    mean and heading; a spout's outlet where the verb pours through it; for a place `clear_of_overhang`."""
+    if part == "spout" and verb_role in OUTLET_ROLES:
+        return oriented(outlet(points[accepted], axis_xy), axis_xy, body_radius, asymmetric)
     frame = functional_frame(points[accepted], axis_xy, body_radius, asymmetric)
     if verb_role == "place/passive":
         frame = clear_of_overhang(frame, points, normals, covered, accepted, axis_xy, body_radius, asymmetric)

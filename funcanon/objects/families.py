@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from funcanon.objects.shapes import Part, box, combine, pierce, revolve, tube, vessel
+from funcanon.objects.shapes import Part, box, combine, revolve, tube, vessel
 
 
 @dataclass
@@ -43,6 +43,25 @@ class ProceduralObject:
     @property
     def labels(self) -> np.ndarray:
         return self.part.labels
+
+    @property
+    def outlet(self) -> np.ndarray | None:
+        """The centre of the spout's opening at its tip (normalised frame), where poured liquid leaves; None for
+        a vessel without a spout."""
+        return self._on_spout("outlet")
+
+    @property
+    def inlet(self) -> np.ndarray | None:
+        """The centre of the spout's bore where it leaves the body's wall (normalised frame); None without a
+        spout."""
+        return self._on_spout("inlet")
+
+    def _on_spout(self, name: str) -> np.ndarray | None:
+        if f"{name}_x" not in self.params:
+            return None
+        x, z = float(self.params[f"{name}_x"]), float(self.params[f"{name}_z"])  # built on the -x side, y = 0
+        c, s = np.cos(self.yaw_convention), np.sin(self.yaw_convention)
+        return np.array([self.axis_xy[0] + c * x, self.axis_xy[1] + s * x, z])
 
     def sidecar(self) -> dict[str, Any]:
         """The JSON written beside the mesh: parameters, yaw convention and a part label per face."""
@@ -102,23 +121,31 @@ def _c_handle(rng: np.random.Generator, attach_r: float, z_lo: float, z_hi: floa
 def _spout(rng: np.random.Generator, body: dict[str, float | str], attach_r: float, z0: float, length: float,
            elev: float, r0: float, r1: float, wall: float) -> tuple[Part, dict[str, float | str]]:
     """A hollow tapered spout leaving the body (made from its `params`) at height z0 on the -x side, rising at
-    `elev` rad; the body's wall is pierced where the spout's bore passes through it, and only there, so liquid
+    `elev` rad; the body's wall is open where the spout's bore passes through it, and only there, so liquid
     can run out through the spout and nowhere else."""
     s = np.linspace(0, 1, 12)
     start = np.array([-(attach_r - 0.4 * r0), 0.0, z0])  # from just inside the wall
     direction = np.array([-np.cos(elev), 0.0, np.sin(elev)])
     path = start + (length + 0.4 * r0) * s[:, None] * direction
     radii = r0 + (r1 - r0) * s
-    part = tube(path, radii, "spout", inner=np.maximum(radii - wall, 0.3 * radii))
-    # the bore where it crosses the wall: its axis and a ring just inside the tube's outer radius around it
-    axis = start + np.linspace(0.0, 1.4 * r0, 6)[:, None] * direction
+    part = tube(path, radii, "spout", inner=radii - wall)
+    part.convex = [np.column_stack([c[:, :2], np.maximum(c[:, 2], 0.0)]) for c in part.convex]  # none below the base
+    # the bore where it crosses the wall, filled with points out to the middle of the spout's wall: the body's
+    # wall opens there and only there
+    ring = np.linspace(0, 2 * np.pi, 48, endpoint=False)
     side, up = np.array([0.0, 1.0, 0.0]), np.cross(direction, [0.0, 1.0, 0.0])
-    ring = [0.9 * r0 * (np.cos(a) * side + np.sin(a) * up) for a in np.linspace(0, 2 * np.pi, 12, endpoint=False)]
-    through = np.concatenate([axis, *[axis + v for v in ring]])
-    rise = 1.4 * r0 * np.sin(elev)
-    walls = _vessel_body(body, pierced=(z0 - 1.1 * r0, z0 + rise + 1.1 * r0))
-    part = combine([pierce(walls, through), part])
-    return part, {"spout_length": length, "spout_angle": elev, "spout_height": z0, "spout_r0": r0, "spout_r1": r1}
+    along = start + np.linspace(-0.5 * r0, 2.0 * r0, 40)[:, None] * direction
+    disc = [rho * (np.cos(a) * side + np.sin(a) * up) for rho in (r0 - wall / 2, 0.5 * r0, 0.0) for a in ring]
+    bore = (along[:, None, :] + np.array(disc)[None, :, :]).reshape(-1, 3)
+    bore = bore[bore[:, 2] > float(body["wall"]) + 1e-4]  # the floor stays whole where the bore meets it
+    part = combine([_vessel_body(body, bore), part])
+    tip = path[-1]  # the outlet: the centre of the opening at the spout's tip, where the liquid leaves
+    return part, {"spout_length": length, "spout_angle": elev, "spout_height": z0, "spout_r0": r0, "spout_r1": r1,
+                  "spout_bore": float(r1 - wall), "outlet_x": float(tip[0]), "outlet_z": float(tip[2]),
+                  "inlet_x": -float(attach_r), "inlet_z": float(z0)}
+
+
+SPOUT_WALL = 0.002  # m: a spout's wall, at most
 
 
 def _cylinder_profile(r_bottom: float, r_top: float, h: float, bulge: float = 0.0, n: int = 8
@@ -137,11 +164,11 @@ SOLID = {"grasp/passive": ["body"], "place/active": ["base"], "stack/active": ["
          "push/passive": ["body"]}
 
 
-def _vessel_body(params: dict[str, float | str], pierced: tuple[float, float] | None = None) -> Part:
-    """The open vessel of `_vessel_with`'s parameters, its wall ready to be pierced between `pierced` heights."""
+def _vessel_body(params: dict[str, float | str], bore: np.ndarray | None = None) -> Part:
+    """The open vessel of `_vessel_with`'s parameters, its wall open where the points of a spout's `bore` are."""
     p = {k: float(v) for k, v in params.items() if k in ("radius_bottom", "radius_top", "height", "wall", "bulge")}
     profile = _cylinder_profile(p["radius_bottom"], p["radius_top"], p["height"], p["bulge"])
-    return vessel(profile, p["wall"], rim_band=0.1 * p["height"], pierced=pierced)
+    return vessel(profile, p["wall"], rim_band=0.1 * p["height"], bore=bore)
 
 
 def _vessel_params(rng: np.random.Generator, r_bottom: float, r_top: float, h: float, bulge: float = 0.0
@@ -185,7 +212,7 @@ def teacup(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
 @family("pitcher", SPOUTED)
 def pitcher(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
     r, h = _u(rng, 0.045, 0.065), _u(rng, 0.16, 0.24)
-    params = _vessel_params(rng, r, r * _u(rng, 0.9, 1.05), h)  # the spout makes the body, pierced
+    params = _vessel_params(rng, r, r * _u(rng, 0.9, 1.05), h)  # the spout makes the body, open at its bore
     wall = float(params["wall"])
     handle, hp = _c_handle(rng, r, h * _u(rng, 0.3, 0.45), h * _u(rng, 0.8, 0.9), r, reach=(0.35, 0.5))
     r_lip = r * _u(rng, 0.25, 0.35)
@@ -195,15 +222,20 @@ def pitcher(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
 
 
 def _spouted_vessel(rng: np.random.Generator, r_bottom: float, r_top: float, h: float, bulge: float,
-                    spout_len: tuple[float, float], spout_h: tuple[float, float], spout_angle: tuple[float, float],
-                    spout_r: tuple[float, float], handle_z: tuple[float, float]) -> tuple[Part, dict[str, float | str]]:
-    params = _vessel_params(rng, r_bottom, r_top, h, bulge)  # the spout makes the body, pierced
-    wall = float(params["wall"])
-    z_s = h * _u(rng, *spout_h)
+                    spout_len: tuple[float, float], spout_angle: tuple[float, float], bore: tuple[float, float],
+                    handle_z: tuple[float, float]) -> tuple[Part, dict[str, float | str]]:
+    """A vessel with a spout rooted just above its floor, as real kettles', teapots' and watering cans' are (they
+    pour to the last drop), rising at `spout_angle` (rad) for `spout_len` (fractions of the height) to an opening
+    whose bore has a radius in `bore` (m; real ones are 8-15 mm across): the liquid runs out through it before
+    the rim comes down to it."""
+    params = _vessel_params(rng, r_bottom, r_top, h, bulge)  # the spout makes the body, open at its bore
+    wall = min(float(params["wall"]), SPOUT_WALL)
+    drop = _u(rng, 0.001, 0.002)  # m: the bottom of the bore below the floor's top (no step to climb into it)
+    r1 = _u(rng, *bore) + wall
+    length, elev, r0 = h * _u(rng, *spout_len), _u(rng, *spout_angle), r1 / _u(rng, 0.5, 0.8)
+    z_s = float(params["wall"]) + (r0 - wall) - drop  # the bore at the floor: nothing is left behind
     r_at = float(np.interp(z_s, [0, h], [r_bottom, r_top])) + bulge * float(np.sin(np.pi * z_s / h))
-    r0 = _u(rng, *spout_r)
-    spouted, sp = _spout(rng, params, r_at, z_s, h * _u(rng, *spout_len), _u(rng, *spout_angle), r0,
-                         r0 * _u(rng, 0.45, 0.7), min(wall, 0.3 * r0))
+    spouted, sp = _spout(rng, params, r_at, z_s, length, elev, r0, r1, wall)
     z_lo, z_hi = h * handle_z[0], h * handle_z[1]
     r_h = float(np.interp((z_lo + z_hi) / 2, [0, h], [r_bottom, r_top])) + bulge * 0.9
     handle, hp = _c_handle(rng, r_h, z_lo, z_hi, max(r_bottom, r_top))
@@ -213,22 +245,22 @@ def _spouted_vessel(rng: np.random.Generator, r_bottom: float, r_top: float, h: 
 @family("kettle", SPOUTED)
 def kettle(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
     r = _u(rng, 0.065, 0.085)
-    return _spouted_vessel(rng, r, r * _u(rng, 0.65, 0.85), _u(rng, 0.15, 0.2), 0.0, (0.35, 0.55), (0.4, 0.6),
-                           (0.6, 0.9), (0.012, 0.018), (0.35, 0.92))
+    return _spouted_vessel(rng, r, r * _u(rng, 0.65, 0.85), _u(rng, 0.15, 0.2), 0.0, (0.5, 0.7), (0.75, 0.95),
+                           (0.005, 0.0075), (0.35, 0.92))
 
 
 @family("teapot", SPOUTED)
 def teapot(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
     r = _u(rng, 0.05, 0.065)
     return _spouted_vessel(rng, r, r * _u(rng, 0.55, 0.75), _u(rng, 0.09, 0.13), r * _u(rng, 0.25, 0.4),
-                           (0.6, 0.9), (0.2, 0.35), (0.6, 0.9), (0.009, 0.014), (0.3, 0.85))
+                           (0.6, 0.9), (0.6, 0.9), (0.004, 0.006), (0.3, 0.85))
 
 
 @family("watering can", SPOUTED)
 def watering_can(rng: np.random.Generator) -> tuple[Part, dict[str, float | str]]:
     r = _u(rng, 0.06, 0.085)
-    return _spouted_vessel(rng, r, r * _u(rng, 0.85, 1.0), _u(rng, 0.16, 0.22), 0.0, (0.7, 1.1), (0.12, 0.25),
-                           (0.6, 0.85), (0.009, 0.013), (0.45, 0.95))
+    return _spouted_vessel(rng, r, r * _u(rng, 0.85, 1.0), _u(rng, 0.16, 0.22), 0.0, (0.7, 1.1), (0.6, 0.85),
+                           (0.0045, 0.0065), (0.45, 0.95))
 
 
 @family("bowl", OPEN_CONTAINER)

@@ -15,7 +15,7 @@ from typing import cast
 import numpy as np
 import trimesh
 
-PIERCED_SECTORS = 72  # a wall band that a hole goes through: 5 degree pieces (6 mm at a 7 cm radius)
+HOLED_SECTORS = 144  # a wall band that a bore goes through: 2.5 degree columns (3 mm at a 7 cm radius)
 
 PART_LABELS: tuple[str, ...] = ("body", "handle", "spout", "rim", "interior", "base", "top", "shelf", "stem")
 
@@ -46,24 +46,6 @@ def combine(parts: Sequence[Part]) -> Part:
     mesh = cast(trimesh.Trimesh, trimesh.util.concatenate([p.mesh for p in parts]))
     labels = np.concatenate([p.labels for p in parts])
     return Part(mesh, labels, [c for p in parts for c in p.convex])
-
-
-def pierce(part: Part, points: np.ndarray) -> Part:
-    """The part without the convex pieces that contain any of `points`: a hole in a wall for the physics (where
-    a spout's bore passes through it); the visual mesh is unchanged."""
-    from scipy.spatial import ConvexHull, QhullError
-
-    keep = []
-    for piece in part.convex:
-        try:  # inside a convex piece: on the inner side of every face of its hull (a Delaunay point location
-            # gives the same answer 250 times slower: up to 4.7 s a kettle)
-            faces = ConvexHull(piece).equations
-            inside = bool(((points @ faces[:, :3].T + faces[:, 3]) <= 1e-9).all(axis=1).any())
-        except (QhullError, ValueError):  # a flat piece holds nothing
-            inside = False
-        if not inside:
-            keep.append(piece)
-    return Part(part.mesh, part.labels, keep)
 
 
 def _hull(points: np.ndarray) -> trimesh.Trimesh | None:
@@ -154,19 +136,19 @@ def _off_line(r: np.ndarray, z: np.ndarray, a: int, b: int) -> float:
 
 
 def vessel(outer: Sequence[tuple[float, float]], thickness: float, rim_band: float, sections: int = 48,
-           pierced: tuple[float, float] | None = None) -> Part:
+           bore: np.ndarray | None = None) -> Part:
     """A hollow open vessel from its outer wall profile [(r, z)] (bottom to top, first point at z = 0).
 
     Faces are labelled base (outer bottom), body (outer wall), rim (the top of the wall and a band of
     `rim_band` below it, inside and out) and interior (inner wall and floor). Convex pieces: the floor
-    and the wall, band by band and sector by sector. `pierced` (z from, to) is where a hole will be cut (a
-    spout's bore, `pierce`): the wall is cut at those heights and revolved in narrow sectors between them, so
-    the hole takes out little more than the bore, not a sector of the wall from floor to rim.
+    and the wall, band by band and sector by sector. `bore` (points filling a spout's bore where it crosses the
+    wall) opens a hole for the physics: the bands it crosses are built in narrow columns, each cut where the
+    bore passes, so the hole is the bore's own shape and no wider (the visual mesh stays whole).
     """
     out = np.asarray(outer, dtype=float)
     h = out[-1, 1]
     z_band = h - rim_band
-    hole = [] if pierced is None else [float(np.clip(z, thickness, h)) for z in pierced]
+    hole = [] if bore is None else [float(np.clip(z, thickness, h)) for z in (bore[:, 2].min(), bore[:, 2].max())]
     zs = np.unique(np.concatenate([out[:, 1], [z_band, thickness], hole]))
     zs = zs[(zs >= 0) & (zs <= h)]
     r_out = np.interp(zs, out[:, 1], out[:, 0])
@@ -188,11 +170,42 @@ def vessel(outer: Sequence[tuple[float, float]], thickness: float, rim_band: flo
     first = int(np.searchsorted(zs, thickness, side="right")) - 1  # the band the floor's top lies in
     forced = {int(np.searchsorted(zs, z)) for z in hole}
     cuts = _straight_runs(r_out, r_in, zs, max(first, 0), tolerance=5e-4, forced=forced)
-    sectors = [16]  # the floor's
+    holed: list[np.ndarray] = []
     for k, m in itertools.pairwise(cuts):
-        solids.append(np.array([(r_out[k], zs[k]), (r_out[m], zs[m]), (r_in[m], zs[m]), (r_in[k], zs[k])]))
-        sectors.append(PIERCED_SECTORS if hole and hole[0] - 1e-9 <= zs[k] < hole[1] - 1e-9 else 16)
-    return revolve(prof, labels, sections, solids, sectors)
+        section = np.array([(r_out[k], zs[k]), (r_out[m], zs[m]), (r_in[m], zs[m]), (r_in[k], zs[k])])
+        if bore is not None and hole[0] - 1e-9 <= zs[k] < hole[1] - 1e-9:
+            holed.extend(_holed_band(section, bore))
+        else:
+            solids.append(section)
+    part = revolve(prof, labels, sections, solids, 16)
+    part.convex.extend(holed)
+    return part
+
+
+def _holed_band(section: np.ndarray, bore: np.ndarray, sectors: int = HOLED_SECTORS) -> list[np.ndarray]:
+    """A wall band (its (r, z) section: outer bottom, outer top, inner top, inner bottom) in `sectors` columns,
+    each without the heights that the points of `bore` within the wall's thickness span in that column (over
+    their whole height, not the band's alone: a thin band is cut as the rest)."""
+    (ro0, z0), (ro1, z1), (ri1, _), (ri0, _) = section
+    rb = np.hypot(bore[:, 0], bore[:, 1])
+    tb = np.arctan2(bore[:, 1], bore[:, 0]) % (2 * np.pi)
+    near = (rb >= min(ri0, ri1) - 1e-3) & (rb <= max(ro0, ro1) + 1e-3)
+    pieces = []
+    for j in range(sectors):
+        t0, t1 = 2 * np.pi * j / sectors, 2 * np.pi * (j + 1.05) / sectors
+        inside = near & (tb >= t0) & (tb <= t1)
+        spans = [(z0, z1)] if not inside.any() else [(z0, min(z1, bore[inside, 2].min())),
+                                                     (max(z0, bore[inside, 2].max()), z1)]
+        for za, zb in spans:
+            if zb - za < 3e-4:
+                continue
+            pts = []
+            for z in (za, zb):
+                u = (z - z0) / (z1 - z0)
+                for r in (ro0 + u * (ro1 - ro0), ri0 + u * (ri1 - ri0)):
+                    pts += [(r * np.cos(t), r * np.sin(t), z) for t in (t0, (t0 + t1) / 2, t1)]
+            pieces.append(np.array(pts))
+    return pieces
 
 
 def _frames(path: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -59,9 +59,13 @@ class Cavity:
         return (z >= self.floor - 0.005) & (z <= self.top) & (r <= wall - margin)
 
 
-def pour_liquid(world: World, name: str, obj: ProceduralObject, n: int, radius: float = 0.006) -> Cavity:
+LIQUID_RADIUS = 0.0025  # m: a particle of the liquid, narrower than the bore at a spout's tip (8-15 mm across)
+
+
+def pour_liquid(world: World, name: str, obj: ProceduralObject, n: int, radius: float | None = None) -> Cavity:
     """Fill container `name` (the world's instance of `obj`) with `n` particles; returns its cavity."""
     cav = Cavity.of(obj)
+    radius = LIQUID_RADIUS if radius is None else radius
     world.fill(name, n, radius, cav.center, float(cav.radius[0]) - 0.002, cav.floor)
     return cav
 

@@ -153,23 +153,19 @@ def handle_grasp(obj: ProceduralObject, clearance: float = 0.012) -> HandleGrasp
 
 
 def pour_lips(obj: ProceduralObject, direction: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Where a pour can leave the rim (object frame) and the tilt axis in the hand's frame for each: the two rim
-    points to either side of the handle's direction (a sideways roll about the handle's direction, the hand's x)
-    and, where no spout low on the body stands in front of it, the rim point opposite the handle or the tip of a
-    pouring lip there (a pitch about the finger axis, the hand's y)."""
+    """Where a pour leaves the vessel (object frame) and the tilt axis in the hand's frame for each. A spouted
+    vessel pours through its spout's outlet, pitched about the finger axis (the hand's y: the spout faces away
+    from the handle). A vessel without one pours over its rim: the two rim points to either side of the
+    handle's direction (a sideways roll about it, the hand's x) and the rim point opposite the handle (a pitch)."""
+    roll, pitch = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    if obj.outlet is not None:
+        return [(obj.outlet, pitch)]
     c, lab = obj.mesh.triangles_center, obj.labels
     rim = c[lab == "rim"]
     rel = rim[:, :2] - np.asarray(obj.axis_xy)
     side = rel @ np.array([-direction[1], direction[0]])
     front = rel @ direction
-    roll, pitch = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
-    lips = [(rim[int(np.argmax(side))], roll), (rim[int(np.argmin(side))], roll)]
-    spout = c[lab == "spout"]
-    if len(spout) == 0:
-        return [*lips, (rim[int(np.argmin(front))], pitch)]
-    if not low_spout(obj):  # a pouring lip at the rim
-        return [*lips, (spout[int(np.argmin((spout[:, :2] - np.asarray(obj.axis_xy)) @ direction))], pitch)]
-    return lips  # a spout low on the body stands in front of the rim
+    return [(rim[int(np.argmax(side))], roll), (rim[int(np.argmin(side))], roll), (rim[int(np.argmin(front))], pitch)]
 
 
 def low_spout(obj: ProceduralObject) -> bool:
@@ -207,6 +203,7 @@ class PourPlan:
     rim_z: float  # world height of the target's rim
     cavity_hand: np.ndarray  # the vessel's inner wall and floor
     tilt: float = 0.0  # rad: how far to tilt, set by `empty_at`
+    limit: float = np.pi  # rad: the deepest tilt the pour may go to
 
     def rotation(self, theta: float) -> Rotation:
         """The hand's orientation at tilt `theta` (rad)."""
@@ -225,6 +222,22 @@ class PourPlan:
         """TCP pose at tilt `theta` (rad) that puts the lip at `lip_world`."""
         r = self.rotation(theta)
         return self.lip_world(theta, clearance) - r.apply(self.lip_hand), r.as_quat()
+
+    def above(self, clearance: float, hand_z: float) -> np.ndarray:
+        """Where the hand is carried to before the pour: over its start, high enough that the vessel and the hand
+        clear the target's rim (and no lower than the hand is, `hand_z`)."""
+        start, _ = self.hand(0.0, clearance)
+        low = float(self.carry.apply(self.points_hand)[:, 2].min())
+        return np.array([start[0], start[1], max(start[2] + 0.03, hand_z, self.rim_z + 0.03 - low)])
+
+    def over_rim_at(self, rim_hand: np.ndarray, inlet_hand: np.ndarray, limit: float) -> float:
+        """The tilt (rad, at most `limit`) at which the rim's lowest point comes down to the spout's inlet: tipped
+        further, a vessel open at the top pours over its rim as well as through its spout."""
+        for theta in np.radians(np.arange(30.0, 181.0, 1.0)):
+            r = self.rotation(theta)
+            if float(r.apply(rim_hand)[:, 2].min()) < float(r.apply(inlet_hand)[2]):
+                return float(min(theta, limit))
+        return limit
 
     def empty_at(self, slope_deg: float, limit: float) -> float:
         """The least tilt (rad, at most `limit`) at which every point of the cavity lies above the lip at a slope of
@@ -257,6 +270,7 @@ def plan_pour(world: World, a: str, actor: ProceduralObject, b: str, target: Pro
     points = np.vstack([offset + in_hand.apply(surface), HAND_POINTS])  # dense: big faces have few vertices
     cavity = offset + in_hand.apply(actor.mesh.vertices[np.unique(actor.mesh.faces[actor.labels == "interior"])])
     middle = offset + in_hand.apply(np.array([*actor.axis_xy, 0.5 * actor.mesh.bounds[1, 2]]))
+    rim = offset + in_hand.apply(actor.mesh.vertices[np.unique(actor.mesh.faces[actor.labels == "rim"])])
     cav = Cavity.of(target)
     centre = world_points(world, b, np.array([*cav.center, 0.0]))
     rim_z = float(world.pose(b)[0][2] + target.mesh.bounds[1, 2])
@@ -264,7 +278,7 @@ def plan_pour(world: World, a: str, actor: ProceduralObject, b: str, target: Pro
     candidates = []
     for lip, tilt_axis in pour_lips(actor, grasp.direction):
         lip_hand = offset + in_hand.apply(lip)
-        tilt = None  # the same for every heading: turning about the vertical changes nothing under gravity
+        tilt, limit = None, max_tilt  # the same for every heading: turning about the vertical changes nothing
         outward = (hand * in_hand).apply(np.array([*(lip[:2] - np.asarray(actor.axis_xy)), 0.0]))
         now = float(np.arctan2(outward[1], outward[0]))
         for heading in np.radians(np.arange(-180, 180, 15)):
@@ -278,21 +292,30 @@ def plan_pour(world: World, a: str, actor: ProceduralObject, b: str, target: Pro
             for shift in (0.0, -0.4, 0.4):  # the lip off-centre across the stream: room for the hand
                 lip_xy = centre[:2] + float(cav.radius[-1]) * (shift * across - lead * forward)
                 plan = PourPlan(carry, axis, sign, lip_hand, points, lip_xy, centre[:2], radius, rim_z, cavity)
-                tilt = plan.empty_at(slope_deg, max_tilt) if tilt is None else tilt
-                plan.tilt = tilt
+                if tilt is None:
+                    if actor.inlet is not None:
+                        limit = plan.over_rim_at(rim, offset + in_hand.apply(actor.inlet), max_tilt)
+                    tilt = plan.empty_at(slope_deg, limit)
+                plan.tilt, plan.limit = tilt, limit
                 # lowest pour first (the hand and the body kept off the target), then the least turn
                 height = max(plan.lip_world(th, clearance)[2] for th in np.linspace(0.6, 1, 3) * plan.tilt)
                 candidates.append((round(height, 2), abs(turn) + abs(shift), plan))
     candidates.sort(key=lambda c: (c[0], c[1]))
     for _, _, plan in candidates:
-        if _reachable(world, plan, clearance, 3) and _reachable(world, plan, clearance, 10):
+        if _reachable(world, plan, clearance, 3) and _reachable(world, plan, clearance, 24):
             return plan
     return None
 
 
 def _reachable(world: World, plan: PourPlan, clearance: float, samples: int, tolerance: float = 0.004) -> bool:
-    """Whether the kinematic twin follows the pour, tilt sampled `samples` times, within `tolerance` (m)."""
+    """Whether the kinematic twin follows the pour as the arm will, from where it is over the start to the tilt
+    sampled `samples` times, within `tolerance` (m): the solver's answer depends on the path to it."""
+    start, start_quat = plan.hand(0.0, clearance)
     q = world.arm_targets()
+    for position in (plan.above(clearance, float(world.ee_pose()[0][2])), start + _up(0.03)):
+        q, err = world.kinematics.solve(q, position, start_quat)
+        if err > tolerance:
+            return False
     for theta in np.linspace(0.0, plan.tilt, samples):
         q, err = world.kinematics.solve(q, *plan.hand(float(theta), clearance))
         if err > tolerance:
@@ -358,9 +381,7 @@ def pour_expert(world: World, a: str, actor: ProceduralObject, b: str, target: P
     tilt = plan.tilt
     start, start_quat = plan.hand(0.0, clearance)
     # carried over the target high enough that the vessel and the hand clear its rim, then lowered to the start
-    low = float(plan.carry.apply(plan.points_hand)[:, 2].min())
-    above = np.array([start[0], start[1], max(start[2] + 0.03, world.ee_pose()[0][2], plan.rim_z + 0.03 - low)])
-    world.move_to(above, start_quat, max_steps=960)
+    world.move_to(plan.above(clearance, float(world.ee_pose()[0][2])), start_quat, max_steps=960)
     world.move_to(start + _up(0.03), start_quat)
     world.move_to(start, start_quat)
     # quickly to where the liquid reaches the rim, then slowly: a stream that leaves as soon as the wall passes
@@ -390,7 +411,7 @@ def pour_expert(world: World, a: str, actor: ProceduralObject, b: str, target: P
         inside = int(stream.in_vessel.sum())
         still, left = (still + 1 if inside >= left else 0), min(left, inside)
         if still >= 10:
-            theta, still = min(theta + np.radians(8.0), max_tilt), 0
+            theta, still = min(theta + np.radians(8.0), plan.limit), 0
     tilt = theta
     for theta in np.linspace(tilt, 0.0, tilt_steps // 2):
         world.command_pose(*plan.hand(float(theta), clearance + 0.03))

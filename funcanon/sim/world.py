@@ -379,6 +379,7 @@ class World:
         gx, gy = np.meshgrid(g, g)
         keep = np.hypot(gx, gy) <= inner_radius - radius
         layer = np.stack([gx[keep], gy[keep]], axis=1)
+        layer = layer[np.argsort(np.hypot(layer[:, 0], layer[:, 1]), kind="stable")]  # from the middle out
         if len(layer) == 0:
             raise ValueError("the cavity is too narrow for particles of this radius")
         for k in range(n):

@@ -38,6 +38,19 @@ def test_asymmetric_parts_are_found_with_their_heading(category: str, verb: str,
         assert not a.frame.symmetric
 
 
+@pytest.mark.parametrize(("category", "verb"), [("kettle", "pour"), ("teapot", "pour"), ("watering can", "water")])
+def test_a_pour_through_a_spout_has_its_frame_at_the_outlet(category: str, verb: str) -> None:
+    """Where the liquid leaves (the centre of the tip's opening), not the mean of the whole spout."""
+    for seed in (0, 3):
+        obj = make_object(category, seed)
+        a = align_detailed(normalize(obj.mesh.copy(), f"{category}{seed}"), verb, "active", category)
+        spout_mean = a.surface.points[obj.labels[a.surface.faces] == "spout"].mean(axis=0)
+        assert np.linalg.norm(a.point_norm - obj.outlet) < 0.008
+        assert np.linalg.norm(spout_mean - obj.outlet) > 0.02  # the mean would have been far from it
+        heading = np.arctan2(obj.outlet[1] - obj.axis_xy[1], obj.outlet[0] - obj.axis_xy[0])
+        assert abs(np.degrees(wrap(a.yaw_norm - heading))) < 5
+
+
 def test_opening_of_a_mug_takes_its_heading_from_the_handle() -> None:
     obj = make_object("mug", 5)
     f = align(normalize(obj.mesh.copy(), "mug5"), "pour", "passive", "mug")

@@ -65,22 +65,26 @@ def test_unknown_category() -> None:
 
 @pytest.mark.parametrize("category", ["kettle", "teapot", "watering can", "pitcher"])
 def test_a_spouted_vessel_is_open_at_its_spout_and_walled_everywhere_else(category: str) -> None:
-    """The bore through the wall is open; the wall below it, on the spout's side, holds the liquid."""
+    """The bore through the wall is open; the wall above it and beside it holds the liquid."""
     from scipy.spatial import Delaunay
 
     o = make_object(category, 0)
     p = {k: float(v) for k, v in o.params.items() if not isinstance(v, str)}
     hulls = [Delaunay(h.vertices) for h in o.part.convex_meshes()]
-    spout = o.mesh.vertices[np.unique(o.mesh.faces[o.labels == "spout"].reshape(-1))]
-    d = spout[:, :2].mean(0) - np.asarray(o.axis_xy)
+    d = (o.inlet - np.array([*o.axis_xy, 0.0]))[:2]
     d /= np.linalg.norm(d)
 
-    def in_wall(z: float) -> bool:
+    def in_wall(z: float, turn: float = 0.0) -> bool:
         h = p["height"]
         r = p["radius_bottom"] + (p["radius_top"] - p["radius_bottom"]) * z / h + p["bulge"] * np.sin(np.pi * z / h)
-        q = np.array([*(np.asarray(o.axis_xy) + (r - p["wall"] / 2) * d), z])
+        c, s = np.cos(turn), np.sin(turn)
+        q = np.array([*(np.asarray(o.axis_xy) + (r - p["wall"] / 2) * np.array([c * d[0] - s * d[1],
+                                                                             s * d[0] + c * d[1]])), z])
         return any(hull.find_simplex(q[None])[0] >= 0 for hull in hulls)
 
-    below = np.linspace(p["wall"] + 0.004, p["spout_height"] - 1.3 * p["spout_r0"], 5)
-    assert all(in_wall(z) for z in below), [round(z, 3) for z in below if not in_wall(z)]
-    assert not in_wall(p["spout_height"] + 0.3 * p["spout_r0"])
+    top = p["spout_height"] + p["spout_r0"] * (1.1 + 1.4 * np.sin(p["spout_angle"])) + 0.004
+    above = np.linspace(top, 0.95 * p["height"], 4) if top < 0.95 * p["height"] else []
+    assert all(in_wall(z) for z in above), [round(z, 3) for z in above if not in_wall(z)]
+    aside = 2.5 * p["spout_r0"] / p["radius_bottom"]
+    assert in_wall(p["spout_height"], aside) and in_wall(p["spout_height"], -aside)
+    assert not in_wall(p["spout_height"]) and not in_wall(p["spout_height"] + 0.3 * p["spout_r0"])

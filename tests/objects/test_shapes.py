@@ -1,10 +1,10 @@
-"""Building blocks: hollow tubes stay hollow for the physics, and a wall can be pierced for a spout."""
+"""Building blocks: hollow tubes stay hollow for the physics, and a wall is open where a spout's bore crosses it."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from funcanon.objects.shapes import pierce, tube, vessel
+from funcanon.objects.shapes import tube, vessel
 
 
 def test_hollow_tubes_stay_hollow_in_the_physics() -> None:
@@ -15,38 +15,39 @@ def test_hollow_tubes_stay_hollow_in_the_physics() -> None:
         assert r.min() > 0.006  # no piece reaches the bore's centre line
 
 
-def test_pierce_opens_the_wall_where_the_points_are() -> None:
+def _walled(points: np.ndarray, part: object) -> np.ndarray:
     from scipy.spatial import Delaunay
 
-    body = vessel([(0.05, 0.0), (0.05, 0.12)], thickness=0.004, rim_band=0.012)
-    hole = np.array([[-0.048, 0.0, 0.06], [-0.052, 0.0, 0.06]])  # through the wall on the -x side
-
-    def blocked(part: object) -> bool:
-        return any(Delaunay(c).find_simplex(hole).max() >= 0 for c in part.convex)  # type: ignore[attr-defined]
-
-    assert blocked(body)
-    opened = pierce(body, hole)
-    assert not blocked(opened) and 1 <= len(body.convex) - len(opened.convex) <= 2
-    assert opened.mesh is body.mesh  # the visual mesh is unchanged
+    hulls = [Delaunay(c) for c in part.convex]  # type: ignore[attr-defined]
+    return np.array([any(h.find_simplex(q[None])[0] >= 0 for h in hulls) for q in points])
 
 
-def test_a_wall_made_to_be_pierced_loses_only_the_hole() -> None:
-    """A bug fixed: a straight wall is one band from floor to rim, so piercing it for a spout took out a sector of
-    wall 22 degrees wide and as tall as the vessel, and the liquid ran out at the floor (kettles, watering cans)."""
-    from scipy.spatial import Delaunay
+def _bore(centre_z: float, radius: float) -> np.ndarray:
+    """Points filling a horizontal bore along -x through a 5 cm wall, at `centre_z`."""
+    a = np.linspace(0, 2 * np.pi, 36, endpoint=False)
+    disc = [(0.0, rho * np.cos(t), centre_z + rho * np.sin(t)) for rho in (0.0, radius / 2, radius) for t in a]
+    return np.array([(-x, y, z) for x in np.linspace(0.04, 0.06, 15) for _, y, z in disc])
 
-    body = vessel([(0.05, 0.0), (0.05, 0.12)], thickness=0.004, rim_band=0.012, pierced=(0.05, 0.07))
-    hole = np.array([[-0.048, 0.0, 0.06], [-0.052, 0.0, 0.06]])
-    opened = pierce(body, hole)
 
-    def walled(points: np.ndarray, part: object) -> np.ndarray:
-        hulls = [Delaunay(c) for c in part.convex]  # type: ignore[attr-defined]
-        return np.array([any(h.find_simplex(q[None])[0] >= 0 for h in hulls) for q in points])
-
+def test_a_wall_built_around_a_bore_is_open_there_and_only_there() -> None:
+    """A bug fixed: a wall was opened by dropping whole pieces (bands as tall as the hole, 5 degrees wide), which
+    left gaps beside the spout's tube where the liquid ran out at the floor; now the wall's columns are cut to
+    the bore's own heights."""
+    body = vessel([(0.05, 0.0), (0.05, 0.12)], thickness=0.004, rim_band=0.012, bore=_bore(0.06, 0.008))
+    axis = np.array([[-x, 0.0, 0.06] for x in (0.0465, 0.048, 0.0495)])
+    inside_bore = np.array([[-0.048, 0.005 * np.cos(t), 0.06 + 0.005 * np.sin(t)] for t in np.linspace(0, 6, 8)])
+    assert not _walled(axis, body).any() and not _walled(inside_bore, body).any()
     above_below = np.array([[-0.048, 0.0, z] for z in (0.01, 0.03, 0.045, 0.075, 0.09, 0.11)])
     beside = np.array([[-0.048 * np.cos(a), 0.048 * np.sin(a), 0.06] for a in (-0.3, 0.3)])
-    assert walled(above_below, opened).all() and walled(beside, opened).all()
-    assert not walled(hole, opened).any() and 1 <= len(body.convex) - len(opened.convex) <= 2
+    assert _walled(above_below, body).all() and _walled(beside, body).all()
+
+
+def test_a_thin_band_across_a_bore_is_cut_as_well() -> None:
+    """A bug fixed: a band thinner than the spacing of the bore's points (a profile's cut) was left whole, a
+    membrane across the spout's root that held the liquid in the teapots."""
+    profile = [(0.05, 0.0), (0.05, 0.0600), (0.05, 0.0603), (0.05, 0.12)]  # a 0.3 mm band across the bore
+    body = vessel(profile, thickness=0.004, rim_band=0.012, bore=_bore(0.06, 0.008))
+    assert not _walled(np.array([[-0.048, 0.0, 0.06015], [-0.048, 0.003, 0.06015]]), body).any()
 
 
 def test_a_straight_wall_is_one_band_and_a_curved_one_follows_its_curve() -> None:
