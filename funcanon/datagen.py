@@ -42,7 +42,7 @@ from funcanon.schemas import GRIPPER
 from funcanon.sim import splits
 from funcanon.sim.cavity import Cavity
 from funcanon.sim.disturbance import Disturbance
-from funcanon.sim.experts import grip_height, handle_grasp, low_spout, world_points
+from funcanon.sim.experts import grip_height, handle_grasp, world_points
 from funcanon.sim.recording import record_demonstration
 from funcanon.sim.replay import approach, follow, grasp_transform, reachable
 from funcanon.sim.tasks import POUR_THRESHOLD, TASKS, Scene, build_world, instance, run_episode, sample_scene, succeeded
@@ -72,7 +72,7 @@ POURING = {TASK_VERBS['pour'], TASK_VERBS['water']}  # the verbs whose replay ma
 # expert grasps a round object facing along the direction from the robot's base, not at its body's random yaw; 8: a
 # transferred grasp that closed above its object is replayed lowered to the expert's grip (`grip_height`); 9: so is
 # one that closed above the top of its object's handle (`_closed_above`)
-FORMAT_VERSION = 9
+FORMAT_VERSION = 10  # 10: liquid that leaves through the spouts (2.5 mm particles, spouts rooted at the floor)
 # how far a kept demonstration may push its receiving object: the policy learns the actor's poses in that object's
 # frame, and where the object was knocked the frame moved under them (data format 4 kept such pours: README)
 STILL_M, STILL_DEG = 0.005, 5.0
@@ -453,11 +453,11 @@ def _save_demo(demo: Demonstration, path: Path) -> None:
 
 def source_task(task: str, scene: Scene, categories: dict[str, str] | None = None) -> str:
     """Whose base demonstration a transfer onto `scene` starts from: the task's own, except that a pour by a
-    vessel with a low spout (a kettle) starts from the water task's (the watering can's spout frame onto the
-    kettle's validates far more of its replays than the mug's rim frame: docs/experiments.md) where the base
-    demonstrations' vessel (`base_scene(task, categories)`) has none."""
-    if task == "pour" and low_spout(scene.objects["actor"]) and \
-            not low_spout(base_scene(task, categories).objects["actor"]):
+    spouted vessel (a kettle) starts from the water task's (a watering can's pour through its outlet carries
+    onto another outlet; a mug's over its rim leaves a rim's radius from its frame) where the base
+    demonstrations' vessel (`base_scene(task, categories)`) has no spout."""
+    if task == "pour" and scene.objects["actor"].outlet is not None and \
+            base_scene(task, categories).objects["actor"].outlet is None:
         return "water"
     return task
 

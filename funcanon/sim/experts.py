@@ -48,6 +48,7 @@ def top_down(world: World, name: str, closing_local: np.ndarray | None) -> Rotat
     return Rotation.from_euler("z", radial + wrap(yaw - radial)) * DOWN
 
 
+SPOUT_REACH = 0.005  # m: liquid gathered this far beyond a spout's bore (two particles) does not run into it
 ROUND = 0.9  # a footprint whose minor-to-major variance ratio is above this has no narrowest direction
 
 
@@ -168,13 +169,6 @@ def pour_lips(obj: ProceduralObject, direction: np.ndarray) -> list[tuple[np.nda
     return [(rim[int(np.argmax(side))], roll), (rim[int(np.argmin(side))], roll), (rim[int(np.argmin(front))], pitch)]
 
 
-def low_spout(obj: ProceduralObject) -> bool:
-    """Whether the vessel has a spout that leaves its body low down (a kettle's, a watering can's), not a pouring
-    lip at the rim."""
-    spout = obj.mesh.triangles_center[obj.labels == "spout"]
-    return len(spout) > 0 and float(spout[:, 2].min()) < obj.mesh.bounds[1, 2] - 0.2 * obj.mesh.extents[2]
-
-
 def _box_points(lo: tuple[float, float, float], hi: tuple[float, float, float], n: int = 3) -> np.ndarray:
     axes = [np.linspace(a, b, n) for a, b in zip(lo, hi, strict=True)]
     return np.stack(np.meshgrid(*axes), axis=-1).reshape(-1, 3)
@@ -230,12 +224,17 @@ class PourPlan:
         low = float(self.carry.apply(self.points_hand)[:, 2].min())
         return np.array([start[0], start[1], max(start[2] + 0.03, hand_z, self.rim_z + 0.03 - low)])
 
-    def over_rim_at(self, rim_hand: np.ndarray, inlet_hand: np.ndarray, limit: float) -> float:
-        """The tilt (rad, at most `limit`) at which the rim's lowest point comes down to the spout's inlet: tipped
-        further, a vessel open at the top pours over its rim as well as through its spout."""
+    def spout_limit(self, rim_hand: np.ndarray, inlet_hand: np.ndarray, reach: float, limit: float) -> float:
+        """The deepest tilt (rad, at most `limit`) that a pour through a spout may go to: tipped further, the
+        cavity's lowest point, where the liquid gathers, moves more than `reach` (m) from the spout's inlet (to a
+        bulging body's belly), or the rim's lowest point comes down to the inlet (an open top pours over its rim
+        as well)."""
         for theta in np.radians(np.arange(30.0, 181.0, 1.0)):
             r = self.rotation(theta)
-            if float(r.apply(rim_hand)[:, 2].min()) < float(r.apply(inlet_hand)[2]):
+            inlet = r.apply(inlet_hand)
+            cavity = r.apply(self.cavity_hand)
+            if float(r.apply(rim_hand)[:, 2].min()) < inlet[2] or \
+                    float(np.linalg.norm(cavity[int(np.argmin(cavity[:, 2]))] - inlet)) > reach:
                 return float(min(theta, limit))
         return limit
 
@@ -294,7 +293,8 @@ def plan_pour(world: World, a: str, actor: ProceduralObject, b: str, target: Pro
                 plan = PourPlan(carry, axis, sign, lip_hand, points, lip_xy, centre[:2], radius, rim_z, cavity)
                 if tilt is None:
                     if actor.inlet is not None:
-                        limit = plan.over_rim_at(rim, offset + in_hand.apply(actor.inlet), max_tilt)
+                        reach = float(actor.params["spout_r0"]) + SPOUT_REACH
+                        limit = plan.spout_limit(rim, offset + in_hand.apply(actor.inlet), reach, max_tilt)
                     tilt = plan.empty_at(slope_deg, limit)
                 plan.tilt, plan.limit = tilt, limit
                 # lowest pour first (the hand and the body kept off the target), then the least turn

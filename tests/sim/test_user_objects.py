@@ -15,6 +15,9 @@ from funcanon.sim.user_objects import user_object
 from funcanon.sim.world import World, convex_pieces
 
 
+SCANS = Path(__file__).resolve().parents[2].parent / "shared" / "meshes" / "ycb_scans"
+
+
 def exported(tmp_path: Path, category: str, seed: int) -> Path:
     """A procedural instance written as a bare mesh file: no labels travel with it."""
     path = tmp_path / f"{category.replace(' ', '_')}.obj"
@@ -46,6 +49,44 @@ def test_a_users_kettle_holds_its_liquid(tmp_path: Path) -> None:
         cavity = pour_liquid(w, "kettle", kettle, 12)
         w.step(240)
         assert fraction_inside(w, "kettle", cavity) >= 0.9
+
+
+def test_a_closed_single_surface_cup_is_opened_at_its_top_and_holds_liquid(tmp_path: Path) -> None:
+    """A container's mesh closed across its top and without wall thickness (a scan that filled its opening, a
+    modelled cup of one surface): opened at its top cap, it holds the liquid in its collision wall."""
+    path = tmp_path / "cup.obj"
+    closed = trimesh.creation.cylinder(radius=0.04, height=0.1, sections=48)
+    closed.apply_translation([0.0, 0.0, 0.05])
+    closed.export(path)
+    cup = user_object(path, "cup")
+    cavity = Cavity.of(cup)
+    assert len(cup.mesh.faces) < len(closed.faces) and abs(cavity.top - 0.1) < 0.005 and cavity.floor < 0.005
+    with World(0) as w:
+        w.add_object("cup", cup, (0.05, 0.0))
+        pour_liquid(w, "cup", cup, 20)
+        w.step(240)
+        assert fraction_inside(w, "cup", cavity) >= 0.9
+
+
+def test_a_closed_solid_is_not_opened(tmp_path: Path) -> None:
+    path = tmp_path / "brick.obj"
+    trimesh.creation.box(extents=[0.05, 0.05, 0.08]).export(path)
+    brick = user_object(path, "box")  # not a container: its top is its top
+    assert not (brick.labels == "interior").any() and len(brick.mesh.faces) == 12
+
+
+@pytest.mark.skipif(not SCANS.is_dir(), reason="the real scans live in ../shared")
+@pytest.mark.parametrize(("folder", "category"), [("025_mug", "mug"), ("019_pitcher_base", "pitcher")])
+def test_real_scans_hold_their_liquid(folder: str, category: str) -> None:
+    """The YCB mug is an open scan, the pitcher one closed across its opening: both hold 20 particles."""
+    obj = user_object(SCANS / folder / "textured.obj", category)
+    cavity = Cavity.of(obj)
+    assert cavity.top > 0.9 * obj.mesh.bounds[1, 2]
+    with World(0) as w:
+        w.add_object(category, obj, (0.05, 0.0))
+        pour_liquid(w, category, obj, 20)
+        w.step(240)
+        assert fraction_inside(w, category, cavity) >= 0.9
 
 
 def test_a_millimetre_mesh_and_an_unknown_category_are_refused(tmp_path: Path) -> None:
