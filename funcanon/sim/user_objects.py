@@ -162,7 +162,7 @@ def user_object(path: str | Path, category: str) -> ProceduralObject:
     if cavity is not None:
         axis = cavity[0]
         labels[interior_faces(mesh, *cavity)] = "interior"
-    pieces = shell_pieces(mesh) if cavity is not None else [h.vertices for h in convex_pieces(mesh)]
+    pieces = shell_pieces(mesh) if cavity is not None else [np.asarray(h.vertices) for h in convex_pieces(mesh)]
     part = Part(mesh, labels.astype(str), pieces)
     return ProceduralObject(category, -1, {"file": nm.name, "sha256": nm.sha256}, 0.0,
                             (float(axis[0]), float(axis[1])), part)

@@ -14,7 +14,6 @@ from funcanon.sim.cavity import Cavity, fraction_inside, pour_liquid
 from funcanon.sim.user_objects import user_object
 from funcanon.sim.world import World, convex_pieces
 
-
 SCANS = Path(__file__).resolve().parents[2].parent / "shared" / "meshes" / "ycb_scans"
 
 
