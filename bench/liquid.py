@@ -1,8 +1,8 @@
 """Where the liquid leaves (issue 55): for each spouted family and each vessel without a spout, the scripted
-expert's pour into a bowl, watched from the particles. Per family: the distance from the pour/active functional
-point (the spout's outlet, or the rim's centre) to where each particle left the vessel (median, p90; target
-<= 15 mm median for a spout), the tilt at which 60 % had left, the deepest tilt, the pour's success and the
-physics steps per second of stepping wall time (target >= 2,000).
+expert's pour into a bowl (instances it can hold by their handle), watched from the particles. Per family: the
+distance from the pour/active functional point (the spout's outlet, or the rim's centre) to where each particle
+left the vessel (median, p90; target <= 15 mm median for a spout), the tilt at which 60 % had left, the deepest
+tilt, the pour's success and the physics steps per second of stepping wall time (target >= 2,000).
 
 Run: .venv/bin/python -m bench.liquid [--instances 6] [--record]; writes liquid.json
 """
@@ -23,11 +23,12 @@ from funcanon.objects import make_object
 from funcanon.objects.families import ProceduralObject
 from funcanon.sim.cavity import LIQUID_RADIUS
 from funcanon.sim.experts import pour_expert
+from funcanon.sim.splits import usable
 from funcanon.sim.stream import StreamLog
 from funcanon.sim.tasks import PARTICLES, Scene, build_world, succeeded
 
 SPOUTED = ("kettle", "teapot", "watering can", "pitcher")
-OPEN = ("mug", "teacup", "cup", "bowl")
+OPEN = ("mug", "teacup")  # the expert pours a vessel held by its handle
 SHARE = 0.6
 
 
@@ -40,12 +41,17 @@ def functional_point(obj: ProceduralObject) -> np.ndarray:
     return np.asarray((c * w[:, None]).sum(axis=0) / w.sum())
 
 
+def usable_seeds(category: str, n: int) -> list[int]:
+    """The first `n` instances of a family that the robot can pour with (a handle it can pinch)."""
+    return [s for s in range(200) if usable("actor", make_object(category, s))][:n]
+
+
 def pour(job: tuple[str, int, bool]) -> dict[str, Any]:
     """One expert pour of instance `seed` of `category` into a bowl; `watched` records where the liquid leaves
     (the watcher's looks count as stepping time, so steps per second are measured unwatched)."""
     category, seed, watched = job
     actor = make_object(category, seed)
-    target = make_object("bowl" if category != "bowl" else "plant pot", 6 if category != "bowl" else 0)
+    target = make_object("bowl", 6)
     scene = Scene("pour", {"actor": actor, "target": target})
     t0 = time.perf_counter()
     with build_world(scene, seed, np.random.default_rng(seed)) as world:
@@ -86,7 +92,7 @@ def main() -> None:
     add_output_options(ap, "liquid")
     args = ap.parse_args()
     speed = machine_speed()
-    jobs = [(c, s) for c in (*SPOUTED, *OPEN) for s in range(args.instances)]
+    jobs = [(c, s) for c in (*SPOUTED, *OPEN) for s in usable_seeds(c, args.instances)]
     with Pool(2) as pool:
         rows = mapped(pool, pour, [(c, s, True) for c, s in jobs], "pours watched")
         speeds = [r["steps_per_s"] for r in mapped(pool, pour, [(c, s, False) for c, s in jobs], "pours unwatched")]
