@@ -43,7 +43,13 @@ def functional_point(obj: ProceduralObject) -> np.ndarray:
 
 def usable_seeds(category: str, n: int) -> list[int]:
     """The first `n` instances of a family that the robot can pour with (a handle it can pinch)."""
-    return [s for s in range(200) if usable("actor", make_object(category, s))][:n]
+    seeds: list[int] = []
+    for s in range(200):
+        if len(seeds) == n:
+            break
+        if usable("actor", make_object(category, s)):
+            seeds.append(s)
+    return seeds
 
 
 def pour(job: tuple[str, int, bool]) -> dict[str, Any]:
