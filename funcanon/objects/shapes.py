@@ -16,6 +16,7 @@ import numpy as np
 import trimesh
 
 HOLED_SECTORS = 144  # a wall band that a bore goes through: 2.5 degree columns (3 mm at a 7 cm radius)
+HOLED_LAYERS = 3  # and where the bore passes, shells across the wall's thickness
 
 PART_LABELS: tuple[str, ...] = ("body", "handle", "spout", "rim", "interior", "base", "top", "shelf", "stem")
 
@@ -182,29 +183,37 @@ def vessel(outer: Sequence[tuple[float, float]], thickness: float, rim_band: flo
     return part
 
 
-def _holed_band(section: np.ndarray, bore: np.ndarray, sectors: int = HOLED_SECTORS) -> list[np.ndarray]:
-    """A wall band (its (r, z) section: outer bottom, outer top, inner top, inner bottom) in `sectors` columns,
-    each without the heights that the points of `bore` within the wall's thickness span in that column (over
-    their whole height, not the band's alone: a thin band is cut as the rest)."""
+def _holed_band(section: np.ndarray, bore: np.ndarray, sectors: int = HOLED_SECTORS, layers: int = HOLED_LAYERS
+                ) -> list[np.ndarray]:
+    """A wall band (its (r, z) section: outer bottom, outer top, inner top, inner bottom) in `sectors` columns.
+    A column that points of `bore` pass through is cut, in `layers` shells across the wall's thickness, to the
+    heights the bore spans in each shell (over the bore's whole height, not the band's alone: a thin band is cut
+    as the rest), so that an inclined bore leaves no gap under the spout's tube where it leaves the wall."""
     (ro0, z0), (ro1, z1), (ri1, _), (ri0, _) = section
     rb = np.hypot(bore[:, 0], bore[:, 1])
     tb = np.arctan2(bore[:, 1], bore[:, 0]) % (2 * np.pi)
-    near = (rb >= min(ri0, ri1) - 1e-3) & (rb <= max(ro0, ro1) + 1e-3)
     pieces = []
     for j in range(sectors):
         t0, t1 = 2 * np.pi * j / sectors, 2 * np.pi * (j + 1.05) / sectors
-        inside = near & (tb >= t0) & (tb <= t1)
-        spans = [(z0, z1)] if not inside.any() else [(z0, min(z1, bore[inside, 2].min())),
-                                                     (max(z0, bore[inside, 2].max()), z1)]
-        for za, zb in spans:
-            if zb - za < 3e-4:
-                continue
-            pts = []
-            for z in (za, zb):
-                u = (z - z0) / (z1 - z0)
-                for r in (ro0 + u * (ro1 - ro0), ri0 + u * (ri1 - ri0)):
-                    pts += [(r * np.cos(t), r * np.sin(t), z) for t in (t0, (t0 + t1) / 2, t1)]
-            pieces.append(np.array(pts))
+        ts = (t0, (t0 + t1) / 2, t1)
+        in_column = (tb >= t0) & (tb <= t1)
+        shells = [(0.0, 1.0)] if not in_column.any() else [(k / layers, (k + 1) / layers) for k in range(layers)]
+        for f0, f1 in shells:  # fractions of the way from the inner face to the outer one
+            inner = min(ri0, ri1) + f0 * (max(ro0, ro1) - min(ri0, ri1)) - (3e-4 if f0 > 0 else 1e-3)
+            outer = min(ri0, ri1) + f1 * (max(ro0, ro1) - min(ri0, ri1)) + (3e-4 if f1 < 1 else 1e-3)
+            inside = in_column & (rb >= inner) & (rb <= outer)
+            spans = [(z0, z1)] if not inside.any() else [(z0, min(z1, bore[inside, 2].min())),
+                                                         (max(z0, bore[inside, 2].max()), z1)]
+            for za, zb in spans:
+                if zb - za < 3e-4:
+                    continue
+                pts = []
+                for z in (za, zb):
+                    u = (z - z0) / (z1 - z0)
+                    r_in, r_out = ri0 + u * (ri1 - ri0), ro0 + u * (ro1 - ro0)
+                    for r in (r_in + f0 * (r_out - r_in), r_in + f1 * (r_out - r_in)):
+                        pts += [(r * np.cos(t), r * np.sin(t), z) for t in ts]
+                pieces.append(np.array(pts))
     return pieces
 
 
