@@ -169,6 +169,13 @@ def pour_lips(obj: ProceduralObject, direction: np.ndarray) -> list[tuple[np.nda
     return [(rim[int(np.argmax(side))], roll), (rim[int(np.argmin(side))], roll), (rim[int(np.argmin(front))], pitch)]
 
 
+def lip_spout(obj: ProceduralObject) -> bool:
+    """Whether the spout is a pouring lip at the rim (a pitcher's), not one rooted low on the body: the liquid
+    leaves over it as over the rim, and the tilt is not held below the rim's."""
+    inlet = obj.inlet
+    return inlet is not None and float(inlet[2]) > 0.75 * float(obj.mesh.bounds[1, 2])
+
+
 def _box_points(lo: tuple[float, float, float], hi: tuple[float, float, float], n: int = 3) -> np.ndarray:
     axes = [np.linspace(a, b, n) for a, b in zip(lo, hi, strict=True)]
     return np.stack(np.meshgrid(*axes), axis=-1).reshape(-1, 3)
@@ -292,7 +299,7 @@ def plan_pour(world: World, a: str, actor: ProceduralObject, b: str, target: Pro
                 lip_xy = centre[:2] + float(cav.radius[-1]) * (shift * across - lead * forward)
                 plan = PourPlan(carry, axis, sign, lip_hand, points, lip_xy, centre[:2], radius, rim_z, cavity)
                 if tilt is None:
-                    if actor.inlet is not None:
+                    if actor.inlet is not None and not lip_spout(actor):
                         reach = float(actor.params["spout_r0"]) + SPOUT_REACH
                         limit = plan.spout_limit(rim, offset + in_hand.apply(actor.inlet), reach, max_tilt)
                     tilt = plan.empty_at(slope_deg, limit)
