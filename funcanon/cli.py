@@ -163,11 +163,36 @@ def _user_objects(task: str, level: str, given: dict[str, tuple[Path | None, str
             fail(f"--{which}-mesh {mesh}: {e}")
     if len({o.category for o in objects.values()}) < len(objects):
         fail("--actor-mesh and --object-mesh need different categories")
+    _check_frames(task, level, objects, {role: which for which, role in zip(given, ROLES[task], strict=True)})
     for role in set(ROLES[task]) - set(objects):
         clash = {c for c, _ in splits.choices(task, role, level, "test")} & {o.category for o in objects.values()}
         if clash:
             fail(f"the scene's {role} can be a {clash.pop()} at {level} level: give your object another category")
     return objects
+
+
+def _check_frames(task: str, level: str, objects: dict[str, Any], flags: dict[str, str]) -> None:
+    """Exit 2 with one line where the aligner finds no part of a user's mesh for a step of the task's plan (the
+    policy needs a frame on it for every step it takes part in)."""
+    from funcanon.align import AlignError, align
+    from funcanon.decompose import decompose
+    from funcanon.rollout.episode import INSTRUCTIONS
+    from funcanon.sim import splits
+    from funcanon.sim.tasks import ROLES
+
+    names = {role: objects[role].category if role in objects else splits.choices(task, role, level, "test")[0][0]
+             for role in ROLES[task]}
+    plan = decompose(INSTRUCTIONS[task].format(**names), scene_objects=list(names.values())).steps
+    for role, obj in objects.items():
+        for step in plan:
+            side = "active" if step.actor == obj.category else "passive" if step.object == obj.category else None
+            if side is None:
+                continue
+            try:
+                align(obj.mesh, step.action, side, obj.category)
+            except AlignError as e:
+                fail(f"--{flags[role]}-mesh: {e} on this {obj.category}, which the step "
+                     f"{step.action}({step.actor}, {step.object}) needs")
 
 
 @sim_app.command("expert")

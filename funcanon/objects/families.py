@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from funcanon.objects.shapes import Part, box, combine, revolve, tube, vessel
+from funcanon.objects.shapes import Bore, Part, box, combine, revolve, tube, vessel
 
 
 @dataclass
@@ -130,14 +130,8 @@ def _spout(rng: np.random.Generator, body: dict[str, float | str], attach_r: flo
     radii = r0 + (r1 - r0) * s
     part = tube(path, radii, "spout", inner=radii - wall)
     part.convex = [np.column_stack([c[:, :2], np.maximum(c[:, 2], 0.0)]) for c in part.convex]  # none below the base
-    # the bore where it crosses the wall, filled with points out to the middle of the spout's wall: the body's
-    # wall opens there and only there
-    ring = np.linspace(0, 2 * np.pi, 48, endpoint=False)
-    side, up = np.array([0.0, 1.0, 0.0]), np.cross(direction, [0.0, 1.0, 0.0])
-    along = start + np.linspace(-0.5 * r0, 2.0 * r0, 40)[:, None] * direction
-    disc = [rho * (np.cos(a) * side + np.sin(a) * up) for rho in (r0 - wall / 2, 0.5 * r0, 0.0) for a in ring]
-    bore = (along[:, None, :] + np.array(disc)[None, :, :]).reshape(-1, 3)
-    bore = bore[bore[:, 2] > float(body["wall"]) + 1e-4]  # the floor stays whole where the bore meets it
+    # the bore where it crosses the wall, out to the middle of the spout's wall: the body's wall opens there
+    bore = Bore(start - 0.5 * r0 * direction, direction, r0 - wall / 2, 2.5 * r0)
     part = combine([_vessel_body(body, bore), part])
     tip = path[-1]  # the outlet: the centre of the opening at the spout's tip, where the liquid leaves
     return part, {"spout_length": length, "spout_angle": elev, "spout_height": z0, "spout_r0": r0, "spout_r1": r1,
@@ -164,8 +158,8 @@ SOLID = {"grasp/passive": ["body"], "place/active": ["base"], "stack/active": ["
          "push/passive": ["body"]}
 
 
-def _vessel_body(params: dict[str, float | str], bore: np.ndarray | None = None) -> Part:
-    """The open vessel of `_vessel_with`'s parameters, its wall open where the points of a spout's `bore` are."""
+def _vessel_body(params: dict[str, float | str], bore: Bore | None = None) -> Part:
+    """The open vessel of `_vessel_with`'s parameters, its wall open where a spout's `bore` crosses it."""
     p = {k: float(v) for k, v in params.items() if k in ("radius_bottom", "radius_top", "height", "wall", "bulge")}
     profile = _cylinder_profile(p["radius_bottom"], p["radius_top"], p["height"], p["bulge"])
     return vessel(profile, p["wall"], rim_band=0.1 * p["height"], bore=bore)

@@ -137,19 +137,19 @@ def _off_line(r: np.ndarray, z: np.ndarray, a: int, b: int) -> float:
 
 
 def vessel(outer: Sequence[tuple[float, float]], thickness: float, rim_band: float, sections: int = 48,
-           bore: np.ndarray | None = None) -> Part:
+           bore: Bore | None = None) -> Part:
     """A hollow open vessel from its outer wall profile [(r, z)] (bottom to top, first point at z = 0).
 
     Faces are labelled base (outer bottom), body (outer wall), rim (the top of the wall and a band of
     `rim_band` below it, inside and out) and interior (inner wall and floor). Convex pieces: the floor
-    and the wall, band by band and sector by sector. `bore` (points filling a spout's bore where it crosses the
-    wall) opens a hole for the physics: the bands it crosses are built in narrow columns, each cut where the
-    bore passes, so the hole is the bore's own shape and no wider (the visual mesh stays whole).
+    and the wall, band by band and sector by sector. `bore` (a spout's, where it crosses the wall) opens a hole
+    for the physics: the bands it crosses are built in narrow cells, each cut where the bore passes, so the
+    hole is the bore's own shape and no wider (the visual mesh stays whole).
     """
     out = np.asarray(outer, dtype=float)
     h = out[-1, 1]
     z_band = h - rim_band
-    hole = [] if bore is None else [float(np.clip(z, thickness, h)) for z in (bore[:, 2].min(), bore[:, 2].max())]
+    hole = [] if bore is None else [float(np.clip(z, thickness, h)) for z in bore.z_range()]
     zs = np.unique(np.concatenate([out[:, 1], [z_band, thickness], hole]))
     zs = zs[(zs >= 0) & (zs <= h)]
     r_out = np.interp(zs, out[:, 1], out[:, 0])
@@ -183,37 +183,61 @@ def vessel(outer: Sequence[tuple[float, float]], thickness: float, rim_band: flo
     return part
 
 
-def _holed_band(section: np.ndarray, bore: np.ndarray, sectors: int = HOLED_SECTORS, layers: int = HOLED_LAYERS
-                ) -> list[np.ndarray]:
-    """A wall band (its (r, z) section: outer bottom, outer top, inner top, inner bottom) in `sectors` columns.
-    A column that points of `bore` pass through is cut, in `layers` shells across the wall's thickness, to the
-    heights the bore spans in each shell (over the bore's whole height, not the band's alone: a thin band is cut
-    as the rest), so that an inclined bore leaves no gap under the spout's tube where it leaves the wall."""
+@dataclass(frozen=True)
+class Bore:
+    """A straight cylindrical hole: from `origin` along the unit `direction` for `length` (m), `radius` across."""
+
+    origin: np.ndarray
+    direction: np.ndarray
+    radius: float
+    length: float
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        rel = points - self.origin
+        t = rel @ self.direction
+        perp = np.linalg.norm(rel - t[..., None] * self.direction, axis=-1)
+        return (t >= 0.0) & (t <= self.length) & (perp <= self.radius)
+
+    def z_range(self) -> tuple[float, float]:
+        ends = np.array([self.origin[2], self.origin[2] + self.length * self.direction[2]])
+        return float(ends.min() - self.radius), float(ends.max() + self.radius)
+
+
+def _holed_band(section: np.ndarray, bore: Bore, sectors: int = HOLED_SECTORS, layers: int = HOLED_LAYERS,
+                dz: float = 4e-4) -> list[np.ndarray]:
+    """A wall band (its (r, z) section: outer bottom, outer top, inner top, inner bottom) in `sectors` columns,
+    each in `layers` shells across the wall's thickness, each cell without the heights at which the bore passes
+    through it (tested on a grid of the cell's points `dz` apart in height): an inclined bore spans other heights
+    at the inner face than at the outer, and leaves no gap under the spout's tube nor a piece across the bore."""
     (ro0, z0), (ro1, z1), (ri1, _), (ri0, _) = section
-    rb = np.hypot(bore[:, 0], bore[:, 1])
-    tb = np.arctan2(bore[:, 1], bore[:, 0]) % (2 * np.pi)
+    zs = np.linspace(z0, z1, max(2, int(np.ceil((z1 - z0) / dz)) + 1))
+    u = (zs - z0) / (z1 - z0)
+    r_in, r_out = ri0 + u * (ri1 - ri0), ro0 + u * (ro1 - ro0)
     pieces = []
     for j in range(sectors):
         t0, t1 = 2 * np.pi * j / sectors, 2 * np.pi * (j + 1.05) / sectors
-        ts = (t0, (t0 + t1) / 2, t1)
-        in_column = (tb >= t0) & (tb <= t1)
-        shells = [(0.0, 1.0)] if not in_column.any() else [(k / layers, (k + 1) / layers) for k in range(layers)]
-        for f0, f1 in shells:  # fractions of the way from the inner face to the outer one
-            inner = min(ri0, ri1) + f0 * (max(ro0, ro1) - min(ri0, ri1)) - (3e-4 if f0 > 0 else 1e-3)
-            outer = min(ri0, ri1) + f1 * (max(ro0, ro1) - min(ri0, ri1)) + (3e-4 if f1 < 1 else 1e-3)
-            inside = in_column & (rb >= inner) & (rb <= outer)
-            spans = [(z0, z1)] if not inside.any() else [(z0, min(z1, bore[inside, 2].min())),
-                                                         (max(z0, bore[inside, 2].max()), z1)]
+        ts, ang = (t0, (t0 + t1) / 2, t1), np.linspace(t0, t1, 5)
+        hits = []
+        for k in range(layers):
+            r = r_in[:, None] + np.linspace(k / layers, (k + 1) / layers, 3)[None, :] * (r_out - r_in)[:, None]
+            pts = np.stack([r[:, :, None] * np.cos(ang), r[:, :, None] * np.sin(ang),
+                            np.broadcast_to(zs[:, None, None], (len(zs), 3, 5))], axis=-1)
+            hits.append(bore.contains(pts).any(axis=(1, 2)))
+        cells = [(0.0, 1.0, None)] if not any(h.any() for h in hits) else \
+            [(k / layers, (k + 1) / layers, hits[k]) for k in range(layers)]
+        for f0, f1, hit in cells:
+            spans = [(z0, z1)] if hit is None or not hit.any() else \
+                [(z0, max(z0, zs[hit].min() - dz)), (min(z1, zs[hit].max() + dz), z1)]
             for za, zb in spans:
                 if zb - za < 3e-4:
                     continue
-                pts = []
+                cell = []
                 for z in (za, zb):
-                    u = (z - z0) / (z1 - z0)
-                    r_in, r_out = ri0 + u * (ri1 - ri0), ro0 + u * (ro1 - ro0)
-                    for r in (r_in + f0 * (r_out - r_in), r_in + f1 * (r_out - r_in)):
-                        pts += [(r * np.cos(t), r * np.sin(t), z) for t in ts]
-                pieces.append(np.array(pts))
+                    v = (z - z0) / (z1 - z0)
+                    a_in, a_out = ri0 + v * (ri1 - ri0), ro0 + v * (ro1 - ro0)
+                    for rr in (a_in + f0 * (a_out - a_in), a_in + f1 * (a_out - a_in)):
+                        cell += [(rr * np.cos(t), rr * np.sin(t), z) for t in ts]
+                pieces.append(np.array(cell))
     return pieces
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from funcanon.objects.shapes import tube, vessel
+from funcanon.objects.shapes import Bore, tube, vessel
 
 
 def test_hollow_tubes_stay_hollow_in_the_physics() -> None:
@@ -22,11 +22,9 @@ def _walled(points: np.ndarray, part: object) -> np.ndarray:
     return np.array([any(h.find_simplex(q[None])[0] >= 0 for h in hulls) for q in points])
 
 
-def _bore(centre_z: float, radius: float) -> np.ndarray:
-    """Points filling a horizontal bore along -x through a 5 cm wall, at `centre_z`."""
-    a = np.linspace(0, 2 * np.pi, 36, endpoint=False)
-    disc = [(0.0, rho * np.cos(t), centre_z + rho * np.sin(t)) for rho in (0.0, radius / 2, radius) for t in a]
-    return np.array([(-x, y, z) for x in np.linspace(0.04, 0.06, 15) for _, y, z in disc])
+def _bore(centre_z: float, radius: float) -> Bore:
+    """A horizontal bore along -x through a 5 cm wall, at `centre_z`."""
+    return Bore(np.array([-0.04, 0.0, centre_z]), np.array([-1.0, 0.0, 0.0]), radius, 0.02)
 
 
 def test_a_wall_built_around_a_bore_is_open_there_and_only_there() -> None:

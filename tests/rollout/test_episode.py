@@ -151,6 +151,19 @@ def test_eval_refuses_bad_user_meshes(users_kettle: Path, extra: list[str], need
     assert p.returncode == 2 and needle in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
+def test_eval_refuses_a_users_vessel_with_no_part_for_a_step(tmp_path: Path) -> None:
+    """A bug fixed: a mesh the aligner finds no part on for a step (a cup given to water with: no spout; the
+    YCB pitcher's scan) ended the episode in a traceback; now eval says so in one line, exit 2."""
+    from funcanon.objects import make_object
+
+    cup = tmp_path / "cup.obj"
+    make_object("cup", 2).mesh.export(cup)
+    p = subprocess.run([CLI, "eval", "--task", "water", "--episodes", "1", "--seeds", "1", "--actor-mesh", str(cup),
+                        "--actor-category", "watering can"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert "no region of this object serves (water, active)" in p.stderr and "water(watering can" in p.stderr
+
+
 def test_the_observer_keeps_poses_one_frame_apart_as_the_policy_learnt() -> None:
     """Regression: the history held one pose per chunk (0.8 s apart) where training windows hold consecutive
     frames (0.1 s): the policy saw eight times the speed. Now every carried-out frame is observed."""
