@@ -78,7 +78,7 @@ services:
       FUNCANON_PORT: "8003"
       FUNCANON_GRPC_PORT: "50051"
       FUNCANON_QUEUE: redis
-      FUNCANON_CKPT: ${FUNCANON_CKPT:-funcanon/policy/stack/model.pt}  # the workers' own: see their comment
+      FUNCANON_CKPT: ${FUNCANON_CKPT:-funcanon/policy/default/model.pt}  # the workers' own: see their comment
     ports: ["8003:8003", "50051:50051"]
     depends_on:
       redis: { condition: service_healthy }
@@ -99,9 +99,9 @@ services:
     command: ["python", "-m", "services.policy.worker"]
     environment:
       <<: *env
-      # the stack's checkpoint: the default's data set and the expert's demonstrations of the stack's own task
-      # (kettle -> cup; funcanon/policy/stack/README.md); FUNCANON_CKPT names another (the same for the front-end)
-      FUNCANON_CKPT: ${FUNCANON_CKPT:-funcanon/policy/stack/model.pt}
+      # the default checkpoint (funcanon/policy/default/README.md), which also pours the stack's kettle -> cup;
+      # FUNCANON_CKPT names another (the same for the front-end)
+      FUNCANON_CKPT: ${FUNCANON_CKPT:-funcanon/policy/default/model.pt}
       FUNCANON_MAX_BATCH: ${FUNCANON_MAX_BATCH:-64}
       FUNCANON_MAX_WAIT_MS: ${FUNCANON_MAX_WAIT_MS:-2}
       FUNCANON_TORCH_THREADS: ${FUNCANON_TORCH_THREADS:-1}

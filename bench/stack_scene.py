@@ -1,7 +1,7 @@
 """The stack's end-to-end task in one process: "pour water from the kettle into the cup" on the scene the sim
 service sets up for the gateway (pose level, test split, the kettle and the cup named: their instance 0), run
-closed loop by `funcanon.rollout.episode` with each checkpoint given (default: the project's default and the
-stack's, `funcanon/policy/stack`), on episode seeds 0 to N-1, and by the scripted
+closed loop by `funcanon.rollout.episode` with each checkpoint given (default: the project's default, which the
+stack serves), on episode seeds 0 to N-1, and by the scripted
 expert on the same scenes (whether they can be done at all); with `--data`, each checkpoint also on the data set's own
 kettle -> cup pours (the scenes it was trained on, placed as their replays were), and on those scenes the executor
 fed each episode's own recorded chunks in place of a policy's: by time (the chunk that starts where the executor
@@ -31,7 +31,7 @@ from bench.common import mapped, repo_path
 from bench.stamp import ROOT, add_output_options, commit, describe, machine, machine_speed, output
 from bench.tables import one_torch_thread
 from funcanon.datagen import Job, Settings, file_sha256, target_scene
-from funcanon.policy.config import DEFAULT_CKPT, STACK_CKPT, PolicyConfig
+from funcanon.policy.config import DEFAULT_CKPT, PolicyConfig
 from funcanon.policy.dataset import (
     PolicyDataset,
     Step,
@@ -133,14 +133,14 @@ def training_scene(data: Path, key: str) -> tuple[Scene, int, str]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--ckpt", type=Path, action="append", help="a checkpoint (repeat for several; default: the "
-                                                               "project's default and the stack's)")
+                                                               "project's default, which the stack serves)")
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--data", type=Path, help="a `funcanon datagen` directory: run each checkpoint on its kettle -> "
                                               "cup pours' own scenes too (what it was trained on)")
     ap.add_argument("--workers", type=int, default=2)
     add_output_options(ap, "stack_scene")
     args = ap.parse_args()
-    ckpts = [p.resolve() for p in (args.ckpt or [DEFAULT_CKPT, STACK_CKPT])]
+    ckpts = [p.resolve() for p in (args.ckpt or [DEFAULT_CKPT])]
     missing = [str(p) for p in ckpts if not p.is_file()]
     if missing:
         sys.exit(f"no checkpoint at {', '.join(missing)}")

@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from bench import gateway as bench
-from funcanon.policy.config import STACK_CKPT
+from funcanon.policy.config import DEFAULT_CKPT
 from services.common.processes import ROOT
 from services.stack import COMPOSE, Service, down, load, status, up
 from tests.servers import franky_sim, franky_sim_address
@@ -61,7 +61,7 @@ def test_the_launcher_follows_the_compose_file() -> None:
             assert key in s.env
         assert not any("redis:6379" in v or "//aligner:" in v for v in s.env.values())  # pointed at loopback
     served = {s.env["FUNCANON_CKPT"] for s in services if s.name in ("policy", "policy-worker")}
-    assert len(served) == 1 and (ROOT / served.pop()).resolve() == STACK_CKPT  # front-end and workers: one checkpoint
+    assert len(served) == 1 and (ROOT / served.pop()).resolve() == DEFAULT_CKPT  # front-end and workers: one checkpoint
     gateway = next(s for s in services if s.name == "gateway")
     assert gateway.env["FUNCANON_POLICY_TARGET"] == "127.0.0.1:50151"
     assert gateway.env["FUNCANON_PORT"] == "8105"

@@ -8,8 +8,6 @@ from pathlib import Path
 from typing import Any, get_type_hints
 
 DEFAULT_CKPT = Path(__file__).resolve().parent / "default" / "model.pt"  # the committed small checkpoint
-# the stack's (docker-compose.yml): the default's recipe with the expert's demonstrations of its kettle -> cup added
-STACK_CKPT = DEFAULT_CKPT.parent.parent / "stack" / "model.pt"
 POSE_DIM = 9  # position + rot6d
 ACTION_DIM = POSE_DIM + 2  # + gripper closed, progress
 MIN_POINTS = 64  # the centroids of the encoder's first set abstraction (encoders.PointCloudEncoder)
