@@ -1,9 +1,11 @@
-"""Functional alignment benchmark (issue 3): accuracy on every procedural family against the ground-truth part labels
-under four conditions (as made, rescaled 0.5-2x, 1 mm vertex noise, moved and turned in the input coordinates: IoU
-of the accepted points with the part, functional-point error in mm, yaw error in degrees, time), equivariance on
-the real YCB meshes, and cold-alignment time and memory.
+"""Functional alignment benchmark: accuracy on every procedural family against the ground-truth part labels under
+four conditions (as made, rescaled 0.5-2x, 1 mm vertex noise, moved and turned in the input coordinates: IoU of the
+accepted points with the part, functional-point error in mm, yaw error in degrees, time); on real meshes from
+elsewhere (scans and YCB models, parts labelled by hand in bench/data/real_parts.json), each as given, turned and
+shifted, and written Y-up: whether the part is found and its point within tolerance; equivariance on the YCB
+meshes; cold-alignment time and memory.
 
-Run: .venv/bin/python -m bench.align [--instances 20] [--record]
+Run: .venv/bin/python -m bench.align [--instances 20] [--only real|families] [--record]
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import trimesh
 
 from bench.stamp import ROOT, add_output_options, commit, output
 from funcanon.align import AlignError, align_detailed
+from funcanon.align.choice import SINGLE_PARTS
 from funcanon.align.frame import frame_for
 from funcanon.align.parts import ASYMMETRIC_PARTS
 from funcanon.align.surface import Surface
@@ -32,6 +35,10 @@ from funcanon.objects import APPLIES, CATEGORIES, load_mesh, make_object, normal
 from funcanon.progress import LoggedProgress
 
 CONDITIONS = ("as_made", "rescaled", "noise_1mm", "moved")
+
+
+WRONG_MM = 25.0  # a handle's or a spout's point this far from the labelled part's is not on it
+SURE = 0.5  # a wrong part reported this sure is what callers would act on
 
 
 @dataclass
@@ -46,6 +53,7 @@ class Row:
     yaw_error_deg: float | None  # None where the ground truth is symmetric
     predicted_symmetric: bool
     seconds: float
+    confidence: float = 0.0
 
 
 def _gt_frame(s: Surface, labels: np.ndarray, gt: list[str], verb_role: str, axis: np.ndarray, radius: float
@@ -93,6 +101,10 @@ def run_instance(category: str, seed: int, n_points: int = 3000) -> list[Row]:
                 rows.append(Row(category, seed, condition, vr, None, 0.0, float("nan"), 180.0, False,
                                 round(time.perf_counter() - t0, 4)))
                 continue
+            if not a.frame.found:  # nothing recognised: a miss
+                rows.append(Row(category, seed, condition, vr, None, 0.0, float("nan"), 180.0, False,
+                                round(time.perf_counter() - t0, 4)))
+                continue
             dt = time.perf_counter() - t0
             s = a.surface
             # ground truth in the normalised frame of this input (labels follow the faces)
@@ -110,7 +122,8 @@ def run_instance(category: str, seed: int, n_points: int = 3000) -> list[Row]:
                 err = 180.0 if a.frame.symmetric else abs(np.degrees(wrap(a.yaw_norm - yaw_gt)))
             rows.append(Row(category, seed, condition, vr, a.frame.part, round(iou, 4),
                             round(float(np.linalg.norm(a.point_norm - v_gt)) * 1000, 2),
-                            None if err is None else round(float(err), 3), a.frame.symmetric, round(dt, 4)))
+                            None if err is None else round(float(err), 3), a.frame.symmetric, round(dt, 4),
+                            a.frame.confidence))
     return rows
 
 
@@ -128,6 +141,16 @@ def run_families(instances: int = 20, workers: int = 2, categories: tuple[str, .
             if progress:
                 progress()
     return rows
+
+
+def _wrong(row: dict[str, Any]) -> bool:
+    """A wrong part: for a part that serves as one piece (a handle, a spout), a point not on it (WRONG_MM off);
+    for a surface, accepted points mostly not the labelled part (IoU under 0.5)."""
+    if row["part"] is None:
+        return False
+    if set(APPLIES[row["category"]][row["verb_role"]]) & set(SINGLE_PARTS):
+        return not row["point_error_mm"] <= WRONG_MM
+    return row["iou"] < 0.5
 
 
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -149,6 +172,7 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "yaw_error_deg_p95": round(float(np.percentile(yaws, 95)), 2) if asym else None,
             "seconds_median": round(float(np.median([r["seconds"] for r in sel])), 4),
         }
+        line["wrong_part_sure"] = sum(r["confidence"] >= SURE and _wrong(r) for r in sel)
         line["meets_iou"] = line["iou_median"] >= 0.6
         line["meets_yaw"] = (not asym) or (line["yaw_error_deg_median"] <= 10 and line["yaw_error_deg_p95"] <= 20)
         out.append(line)
@@ -197,6 +221,139 @@ def ycb_equivariance(folder: Path, trials: int = 4) -> list[dict[str, Any]]:
                          "yaw_shift_error_deg_median": round(float(np.median(y_err)), 2) if y_err else None,
                          "seconds": round(sum(ref.timings.values()), 3)})
     return rows
+
+
+REAL_LABELS = ROOT / "bench" / "data" / "real_parts.json"
+MESHES = ROOT.parent / "shared" / "meshes"
+PART_TASK = {"handle": ("grasp", "passive"), "body": ("grasp", "passive"), "outlet": ("pour", "active"),
+             "opening": ("pour", "passive"), "base": ("place", "active"), "top": ("stack", "passive")}
+PART_NAMED = {"outlet": "spout"}  # the part the frame must name, where it is not the label's name
+TOLERANCE_MM = {"handle": 25.0, "outlet": 20.0}
+DEFAULT_TOLERANCE_MM = 20.0
+REAL_TURNS = 3
+
+
+def _file_mesh(path: Path) -> trimesh.Trimesh:
+    """The mesh as the file holds it, in its own coordinates (no normalisation)."""
+    return load_mesh(path).in_input()
+
+
+def part_references(mesh: trimesh.Trimesh, boxes: dict[str, list[list[float]]], n: int = 20000
+                    ) -> dict[str, np.ndarray]:
+    """Each labelled part's reference point: the mean of the surface samples inside its box (file coordinates)."""
+    pts, _ = trimesh.sample.sample_surface(mesh, n, seed=0)
+    out = {}
+    for part, (lo, hi) in boxes.items():
+        inside = np.all((pts >= lo) & (pts <= hi), axis=1)
+        if inside.sum() < 10:
+            raise ValueError(f"the box of the {part} holds {int(inside.sum())} of {n} samples: label it again")
+        out[part] = pts[inside].mean(axis=0)
+    return out
+
+
+def real_poses(rng: np.random.Generator) -> list[tuple[str, np.ndarray, str]]:
+    """(name, transform from the file's coordinates, up axis) of each copy a user could give: as given, turned
+    and shifted, and exported Y-up (turned as well)."""
+    poses = [("as given", np.eye(4), "z")]
+    for k in range(REAL_TURNS):
+        t = trimesh.transformations.rotation_matrix(float(rng.uniform(-np.pi, np.pi)), [0, 0, 1])
+        t[:3, 3] = [rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(0.0, 0.3)]
+        poses.append((f"turned {k + 1}", t, "z"))
+    turn = trimesh.transformations.rotation_matrix(float(rng.uniform(-np.pi, np.pi)), [0, 0, 1])
+    poses.append(("Y-up", trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]) @ turn, "y"))
+    return poses
+
+
+def run_real(labels: Path = REAL_LABELS, root: Path = MESHES) -> list[dict[str, Any]]:
+    """One row per (mesh, part, pose): found, the part named, confidence, the point's error, within tolerance."""
+    spec = json.loads(labels.read_text())["meshes"]
+    rows: list[dict[str, Any]] = []
+    for rel, entry in spec.items():
+        path = root / rel
+        if not path.is_file():
+            continue
+        mesh = _file_mesh(path)
+        refs = part_references(mesh, entry["parts"])
+        for pose, t, up in real_poses(np.random.default_rng(len(rows))):
+            m = mesh.copy().apply_transform(t)
+            nm = normalize(m, f"{rel}-{pose}", up=up)
+            for part, ref in refs.items():
+                verb, role = PART_TASK[part]
+                t0 = time.perf_counter()
+                try:
+                    f = align_detailed(nm, verb, role, entry["category"]).frame
+                except AlignError as e:
+                    rows.append({"mesh": rel, "part": part, "pose": pose, "found": False, "named": None,
+                                 "confidence": 0.0, "error_mm": None, "ok": False, "error": str(e)})
+                    continue
+                err = float(np.linalg.norm(np.array(f.functional_point) - trimesh.transform_points(ref[None], t)[0]))
+                named = f.part == PART_NAMED.get(part, part)
+                tol = TOLERANCE_MM.get(part, DEFAULT_TOLERANCE_MM)
+                ok = bool(f.found and named and err * 1000 <= tol)
+                rows.append({"mesh": rel, "part": part, "pose": pose, "found": f.found, "named": f.part,
+                             "fallback": f.fallback, "confidence": f.confidence, "error_mm": round(err * 1000, 1),
+                             "tolerance_mm": tol, "ok": ok, "wrong_part_sure": (not ok) and f.confidence >= SURE,
+                             "seconds": round(time.perf_counter() - t0, 3)})
+    return rows
+
+
+def summarise_real(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per (mesh, part): poses within tolerance, the error's median and the confidence's; in all: the share."""
+    lines = []
+    for mesh, part in sorted({(r["mesh"], r["part"]) for r in rows}):
+        sel = [r for r in rows if (r["mesh"], r["part"]) == (mesh, part)]
+        errs = [r["error_mm"] for r in sel if r["error_mm"] is not None]
+        lines.append({"mesh": mesh, "part": part, "n": len(sel), "ok": sum(r["ok"] for r in sel),
+                      "named": sorted({str(r["named"]) for r in sel}),
+                      "error_mm_median": round(float(np.median(errs)), 1) if errs else None,
+                      "confidence_median": round(float(np.median([r["confidence"] for r in sel])), 3),
+                      "wrong_part_sure": sum(bool(r.get("wrong_part_sure")) for r in sel)})
+    n = len(rows)
+    return {"rows": n, "ok": sum(r["ok"] for r in rows), "ok_share": round(sum(r["ok"] for r in rows) / max(n, 1), 3),
+            "wrong_part_sure": sum(bool(r.get("wrong_part_sure")) for r in rows), "lines": lines}
+
+
+def show_labels(out: Path, labels: Path = REAL_LABELS, root: Path = MESHES) -> list[Path]:
+    """A PNG per labelled mesh: its surface from the top and two sides, each part's samples in colour and its
+    reference point as a cross, to check the labels by eye."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for rel, entry in json.loads(labels.read_text())["meshes"].items():
+        if not (root / rel).is_file():
+            continue
+        mesh = _file_mesh(root / rel)
+        pts, _ = trimesh.sample.sample_surface(mesh, 20000, seed=0)
+        refs = part_references(mesh, entry["parts"])
+        fig, axes = plt.subplots(1, 3, figsize=(15, 5))
+        for ax, (i, j, title) in zip(axes, [(0, 1, "top (x, y)"), (0, 2, "side (x, z)"), (1, 2, "side (y, z)")],
+                                     strict=True):
+            ax.scatter(pts[:, i], pts[:, j], s=0.2, c="0.7")
+            for part, (lo, hi) in entry["parts"].items():
+                inside = np.all((pts >= lo) & (pts <= hi), axis=1)
+                ax.scatter(pts[inside, i], pts[inside, j], s=0.5, label=part)
+                ax.plot(refs[part][i], refs[part][j], "kx", ms=10)
+            ax.set_aspect("equal")
+            ax.set_title(title)
+        axes[0].legend(markerscale=10)
+        fig.suptitle(rel)
+        path = out / f"labels_{rel.split('/')[-2]}.png"
+        fig.savefig(path, dpi=60)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def real_table(summary: dict[str, Any]) -> str:
+    lines = ["| mesh | part | named | within tolerance | error mm (median) | confidence (median) | wrong and sure |",
+             "|---|---|---|---|---|---|---|"]
+    for s in summary["lines"]:
+        lines.append(f"| {s['mesh'].split('/')[-2]} | {s['part']} | {', '.join(s['named'])} | {s['ok']} / {s['n']} | "
+                     f"{s['error_mm_median']} | {s['confidence_median']} | {s['wrong_part_sure']} |")
+    return "\n".join(lines)
 
 
 def cold_timing(mesh_path: Path | None = None, faces: int = 20000) -> dict[str, Any]:
@@ -248,34 +405,56 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--instances", type=int, default=20)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--only", choices=("real", "families"), default=None, help="run one table only")
+    ap.add_argument("--show-labels", action="store_true", help="draw the real meshes' hand labels and stop")
     add_output_options(ap, "align")
     args = ap.parse_args()
     args.out = output(args, "align")
+    if args.show_labels:
+        print("\n".join(str(p) for p in show_labels(args.out)))
+        return
     t0 = time.time()
-    with LoggedProgress(transient=False) as progress:
-        task = progress.add_task("aligning", total=len(CATEGORIES) * args.instances)
-        rows = run_families(args.instances, args.workers, progress=lambda: progress.advance(task))
-    (args.out / "align_rows.json").write_text(json.dumps(rows) + "\n")
+    rows: list[dict[str, Any]] = []
+    if args.only != "real":
+        with LoggedProgress(transient=False) as progress:
+            task = progress.add_task("aligning", total=len(CATEGORIES) * args.instances)
+            rows = run_families(args.instances, args.workers, progress=lambda: progress.advance(task))
+        (args.out / "align_rows.json").write_text(json.dumps(rows) + "\n")
     summary = summarise(rows)
-    ycb = ycb_equivariance(YCB) if YCB.is_dir() else []
+    real_rows = run_real() if args.only != "families" and MESHES.is_dir() else []
+    real = summarise_real(real_rows)
+    if real_rows:
+        (args.out / "align_real_rows.json").write_text(json.dumps(real_rows) + "\n")
+    ycb = ycb_equivariance(YCB) if YCB.is_dir() and args.only is None else []
     timing = [cold(None)] + ([cold(next(YCB.glob("YcbMustardBottle/textured*.obj")))] if YCB.is_dir() else [])
     failing = [s for s in summary if not (s["meets_iou"] and s["meets_yaw"])]
     result = {"bench": "align", "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit(),
-              "instances_per_family": args.instances, "wall_s": round(time.time() - t0, 1),
-              "lines": len(summary), "lines_missing_target": len(failing), "summary": summary,
-              "ycb_equivariance": ycb, "cold_alignment": timing}
+              "instances_per_family": args.instances if rows else 0, "wall_s": round(time.time() - t0, 1),
+              "lines": len(summary), "lines_missing_target": len(failing),
+              "wrong_part_sure": sum(s["wrong_part_sure"] for s in summary), "summary": summary,
+              "real": real, "ycb_equivariance": ycb, "cold_alignment": timing}
     (args.out / "align.json").write_text(json.dumps(result, indent=1) + "\n")
-    md = [f"# Functional alignment benchmark ({result['date']})", "",
+    md = [f"# Functional alignment benchmark ({result['date']}, {result['commit']})", "",
           f"{args.instances} instances per family; {len(summary)} lines, {len(failing)} miss a target "
-          "(IoU >= 0.6; yaw median <= 10 deg and p95 <= 20 deg where asymmetric).", "",
+          "(IoU >= 0.6; yaw median <= 10 deg and p95 <= 20 deg where asymmetric); "
+          f"{result['wrong_part_sure']} alignments report a wrong part (a handle's or a spout's point > "
+          f"{WRONG_MM:.0f} mm off it; a surface's IoU < 0.5) with confidence >= {SURE}.", "",
+          "## Real meshes (parts labelled by hand: bench/data/real_parts.json)", "",
+          f"{real['ok']} of {real['rows']} (mesh, part, pose) within tolerance ({real['ok_share']:.0%}); "
+          f"{real['wrong_part_sure']} wrong with confidence >= {SURE}.", "", real_table(real), "",
           "## Cold alignment", "", "```", json.dumps(timing, indent=1), "```", "",
           "## YCB equivariance (no part labels: the frame must move with the object)", "",
           "```", json.dumps(ycb, indent=1), "```", "", "## Procedural families", "", table(summary)]
     (args.out / "align.md").write_text("\n".join(md) + "\n")
-    print(f"{len(summary)} lines, {len(failing)} miss a target; written to {args.out}/align.md")
+    print(f"{len(summary)} lines, {len(failing)} miss a target; real meshes {real['ok']} of {real['rows']} within "
+          f"tolerance, {real['wrong_part_sure']} wrong and sure; written to {args.out}/align.md")
     for s in failing:
         print("  miss:", s["category"], s["verb_role"], s["condition"], "iou", s["iou_median"],
               "yaw", s["yaw_error_deg_median"], s["yaw_error_deg_p95"])
+    for r in real_rows:
+        if not r["ok"]:
+            print("  real miss:", r["mesh"].split("/")[-2], r["part"], r["pose"], r["named"], r["error_mm"],
+                  r["confidence"], r.get("error", ""))
 
 
 if __name__ == "__main__":

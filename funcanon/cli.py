@@ -94,15 +94,18 @@ def align(
     classifier: Annotated[str, typer.Option(help="rules or vlm (FUNCANON_VLM_BASE_URL)")] = "rules",
     mode: Annotated[str, typer.Option(help="functional or geom-only")] = "functional",
     preview: Annotated[Path | None, typer.Option(help="write a PNG of the regions and the frame")] = None,
+    up: Annotated[str | None, typer.Option(help="the file's up axis: z (default) or y (many modelling tools; "
+                                                "glTF's default)")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the frame as JSON")] = False,
 ) -> None:
-    """The functional frame of a mesh for (action, role), in the mesh file's coordinates."""
+    """The functional frame of a mesh for (action, role), in the mesh file's coordinates; `found` and `confidence`
+    say whether the part that serves was recognised and how sure that is."""
     from funcanon.align import AlignError, align_detailed
     from funcanon.align.frame import alignment_yaw
     from funcanon.align.preview import preview_png
     from funcanon.chat import ChatUnavailable
 
-    kw: dict[str, Any] = {"features": features, "classifier": classifier, "mode": mode}
+    kw: dict[str, Any] = {"features": features, "classifier": classifier, "mode": mode, "up": up}
     try:
         a = align_detailed(mesh, action, role, category, **kw)
         out = a.frame.model_dump()
@@ -119,7 +122,9 @@ def align(
         typer.echo(json.dumps(out, indent=2))
         return
     f = a.frame
-    typer.echo(f"{mesh.name}: {action}/{role} -> {f.part}; functional point {f.functional_point}; "
+    served = f"{f.part} (confidence {f.confidence:.2f}{', a fallback' if f.fallback else ''})" \
+        if f.found else "no part found: the footprint's frame"
+    typer.echo(f"{mesh.name}: {action}/{role} -> {served}; functional point {f.functional_point}; "
                f"yaw {f.yaw:.4f} rad{' (symmetric)' if f.symmetric else ''}")
     if to is not None:
         typer.echo(f"alignment yaw onto {to.name}: {out['alignment_yaw']:.4f} rad")
@@ -189,10 +194,12 @@ def _check_frames(task: str, level: str, objects: dict[str, Any], flags: dict[st
             if side is None:
                 continue
             try:
-                align(obj.mesh, step.action, side, obj.category)
+                f = align(obj.mesh, step.action, side, obj.category)
             except AlignError as e:
-                fail(f"--{flags[role]}-mesh: {e} on this {obj.category}, which the step "
-                     f"{step.action}({step.actor}, {step.object}) needs")
+                fail(f"--{flags[role]}-mesh: {e}")
+            if not f.found:
+                fail(f"--{flags[role]}-mesh: no part of this {obj.category} serves ({step.action}, {side}), which "
+                     f"the step {step.action}({step.actor}, {step.object}) needs")
 
 
 @sim_app.command("expert")

@@ -57,6 +57,7 @@ class Region(BaseModel):
     centroid: list[float]
     functional: bool
     part: str | None = None  # the part a rules classifier recognised it as
+    reason: str | None = None  # why it was not accepted
 
 
 class FunctionalFrame(BaseModel):
@@ -76,6 +77,9 @@ class FunctionalFrame(BaseModel):
     features: str = "geometric"
     classifier: str = "rules"
     part: str | None = None  # what served: handle, body, spout, opening, ...
+    found: bool = True  # a part that serves (action, role) was recognised; if not, the frame is the footprint's
+    confidence: float = Field(1.0, ge=0.0, le=1.0)  # how sure recognition is of that part
+    fallback: str | None = None  # the part stood in for the first choice (a body where no handle), or "footprint"
     regions: list[Region]
     functional_point: list[float]
     yaw: float

@@ -21,7 +21,7 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from funcanon.align import Alignment, align, align_detailed
+from funcanon.align import AlignError, Alignment, align, align_detailed
 from funcanon.geometry import heading, matrices, matrix, with_yaw
 from funcanon.objects.mesh_io import NormalizedMesh
 from funcanon.schemas import GRIPPER
@@ -51,6 +51,8 @@ def object_frame(mesh: trimesh.Trimesh | NormalizedMesh, category: str | None, v
     if variant == "raw":
         return Frame.identity()
     f = align(mesh, verb, role, category, mode="functional" if variant == "functional" else "geom-only")
+    if variant == "functional" and not f.found:
+        raise AlignError(f"no part of this {category or 'object'} serves ({verb}, {role})")
     return Frame(matrix(np.asarray(f.pose.position), np.asarray(f.pose.quat_xyzw)), bool(f.symmetric))
 
 

@@ -12,18 +12,20 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from funcanon.align.choice import SINGLE_PARTS, body_radius, off_body
 from funcanon.align.features import EXTRACTORS, FeatureError, make_extractor
-from funcanon.align.frame import alignment_yaw, frame_for, geometric_frame
+from funcanon.align.frame import alignment_yaw, frame_for, geometric_frame, oriented
 from funcanon.align.parts import ASYMMETRIC_PARTS, RoleError, part_masks
-from funcanon.align.recognition import CLASSIFIERS, VLMSettings, recognise_rules, recognise_vlm
+from funcanon.align.recognition import CLASSIFIERS, Recognition, VLMSettings, recognise_rules, recognise_vlm
 from funcanon.align.regions import DEFAULT_REGIONS, propose_regions
-from funcanon.align.surface import Surface, analyse
+from funcanon.align.surface import Surface, analyse, usable
 from funcanon.geometry import pose_matrix
 from funcanon.objects.mesh_io import MeshError, NormalizedMesh, load_mesh, mesh_sha256, normalize
 from funcanon.schemas import FunctionalFrame, Pose, Region
 
-ALGORITHM_VERSION = "align-5"
+ALGORITHM_VERSION = "align-6"
 MODES = ("functional", "geom-only")
+FOOTPRINT = "footprint"  # the fallback frame where no part serves: the centroid and the footprint's major axis
 
 __all__ = ["ALGORITHM_VERSION", "CLASSIFIERS", "EXTRACTORS", "MODES", "AlignError", "Alignment", "align",
            "align_detailed", "align_pair"]
@@ -52,12 +54,13 @@ MeshInput = NormalizedMesh | trimesh.Trimesh | str | Path
 _ANALYSES: OrderedDict[tuple[str, str, int, int, int], tuple[Surface, np.ndarray, dict[str, float]]] = OrderedDict()
 
 
-def as_normalized(mesh: MeshInput) -> NormalizedMesh:
+def as_normalized(mesh: MeshInput, up: str | None = None) -> NormalizedMesh:
+    """The mesh in the normalised frame; `up` ("z" or "y") is the input's up axis (a NormalizedMesh has one)."""
     if isinstance(mesh, NormalizedMesh):
         return mesh
     if isinstance(mesh, trimesh.Trimesh):
-        return normalize(mesh, mesh_sha256(mesh))
-    return load_mesh(mesh)
+        return normalize(mesh, mesh_sha256(mesh), up=up or "z")
+    return load_mesh(mesh, up=up)
 
 
 def _analysis(nm: NormalizedMesh, features: str, n_points: int, n_regions: int, seed: int
@@ -84,7 +87,7 @@ def _analysis(nm: NormalizedMesh, features: str, n_points: int, n_regions: int, 
 def align_detailed(mesh: MeshInput, action: str, role: str, category: str | None = None,
                    features: str = "geometric", classifier: str = "rules", mode: str = "functional",
                    n_points: int = 3000, n_regions: int = DEFAULT_REGIONS, seed: int = 0,
-                   vlm_settings: VLMSettings | None = None) -> Alignment:
+                   vlm_settings: VLMSettings | None = None, up: str | None = None) -> Alignment:
     """`align`, keeping the intermediate results."""
     if mode not in MODES:
         raise AlignError(f"unknown mode '{mode}': choose one of {', '.join(MODES)}")
@@ -93,36 +96,41 @@ def align_detailed(mesh: MeshInput, action: str, role: str, category: str | None
     if role not in ("active", "passive"):
         raise AlignError(f"unknown role '{role}': choose active or passive")
     try:
-        nm = as_normalized(mesh)
+        nm = as_normalized(mesh, up)
         surface, regions, timings = _analysis(nm, features, n_points, n_regions, seed)
+        usable(surface)
     except (MeshError, FeatureError) as e:
         raise AlignError(str(e)) from None
     timings = dict(timings)
     t0 = time.perf_counter()
-    body_r = float(np.median(np.linalg.norm(surface.points[~surface.protrusion, :2] - surface.axis_xy, axis=1))) \
-        if (~surface.protrusion).any() else surface.size / 2
-    part: str | None = None
+    body_r = body_radius(surface)
+    masks: dict[str, np.ndarray] = {}
     try:
         if mode == "geom-only":
-            fr = geometric_frame(surface.points, surface.axis_xy)
-            accepted = np.zeros(len(surface.points), dtype=bool)
-            region_parts: dict[int, str | None] = {}
+            rec = Recognition(np.zeros(len(surface.points), dtype=bool), None, {}, fallback=FOOTPRINT)
         else:
             masks = part_masks(surface)
             if classifier == "rules":
-                rec = recognise_rules(regions, masks, action, role)
+                rec = recognise_rules(surface, regions, masks, action, role)
             else:
                 rec = recognise_vlm(surface, regions, action, role, category, vlm_settings)
-            part, region_parts = rec.part, rec.region_parts
-            accepted = np.isin(regions, rec.accepted)
-            if not accepted.any():
-                raise AlignError(f"no region of this object serves ({action}, {role})")
-            asym = {p: surface.points[masks[p]] for p in ASYMMETRIC_PARTS if p != part}
-            served = part if part is not None else _mostly(masks, accepted)
-            fr = frame_for(f"{action}/{role}", surface.points, surface.normals, surface.covered, accepted,
-                           surface.axis_xy, body_r, asym, served)
     except RoleError as e:
         raise AlignError(str(e)) from None
+    accepted = rec.mask
+    confidence = rec.confidence
+    if not rec.found:  # geom-only, or nothing serves: the footprint's frame, reported as no part found
+        fr = geometric_frame(surface.points, surface.axis_xy)
+        rec.fallback = FOOTPRINT
+    else:
+        asym = {p: surface.points[masks[p]] for p in ASYMMETRIC_PARTS if p != rec.part}
+        served = rec.part if rec.part is not None else _mostly(masks, accepted)
+        if rec.point is not None:
+            fr = oriented(rec.point, surface.axis_xy, body_r, asym)
+        else:
+            fr = frame_for(f"{action}/{role}", surface.points, surface.normals, surface.covered, accepted,
+                           surface.axis_xy, body_r, asym, served)
+        if served in SINGLE_PARTS and not off_body(fr.point, surface, body_r):
+            confidence = 0.0  # a piece that sticks out has its point inside the body: not to be trusted
     timings["recognition_s"] = time.perf_counter() - t0
 
     to_in = nm.to_input
@@ -135,10 +143,12 @@ def align_detailed(mesh: MeshInput, action: str, role: str, category: str | None
         sel = regions == m
         c = nm.points_to_input(surface.points[sel].mean(axis=0))[0]
         region_list.append(Region(id=int(m), n_points=int(sel.sum()), centroid=_r(c),
-                                  functional=bool(accepted[sel].any()), part=region_parts.get(int(m))))
+                                  functional=bool(accepted[sel].any()), part=rec.region_parts.get(int(m)),
+                                  reason=rec.reasons.get(int(m))))
     frame = FunctionalFrame(
         mesh_sha256=nm.sha256, action=action, role=role, category=category, mode=mode, features=features,
-        classifier=classifier, part=part, regions=region_list,
+        classifier=classifier, part=rec.part, found=rec.found, confidence=round(float(confidence), 3),
+        fallback=rec.fallback, regions=region_list,
         functional_point=_r(nm.points_to_input(fr.point)[0]), yaw=round(yaw_in, 6), symmetric=fr.symmetric,
         heading_from=fr.heading_from,
         pose=Pose(position=_r(pose_in[:3, 3]),
@@ -162,7 +172,9 @@ def align(mesh: MeshInput, action: str, role: str, category: str | None = None, 
     """The functional frame of `mesh` for (action, role), in the input file's coordinates.
 
     kwargs: features ("geometric" | "dinov2"), classifier ("rules" | "vlm"), mode ("functional" | "geom-only"),
-    n_points, n_regions, seed, vlm_settings. Raises AlignError with a one-line reason.
+    n_points, n_regions, seed, vlm_settings, up ("z" | "y": the input's up axis; default z, y for glTF). Raises
+    AlignError with a one-line reason when the mesh cannot be used; where no part serves (action, role) the frame
+    says so (`found` false, the footprint's frame) rather than guessing one.
     """
     return align_detailed(mesh, action, role, category, **kwargs).frame
 

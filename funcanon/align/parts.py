@@ -14,6 +14,7 @@ from funcanon.align.surface import Surface
 RIM_BAND = 0.1  # of the body's height: the opening is the top band of a cavity's wall
 BASE_BAND = 0.08
 TOP_BAND = 0.05
+CAVITY_FLOOR = 0.5  # of the body's height: a container's floor lies below this
 
 # (verb, role) -> parts in order of preference: the first part the object has is used
 ROLE_PARTS: dict[tuple[str, str], tuple[str, ...]] = {
@@ -58,8 +59,10 @@ def _floor(s: Surface) -> np.ndarray:
 
 
 def has_cavity(s: Surface) -> bool:
-    """An open container: a cup, a bowl, a basket (not a shelf, which is covered)."""
-    return bool(np.mean(_floor(s)) > 0.01)
+    """An open container: a cup, a bowl, a basket (not a shelf, which is covered; not a recess in the top of a solid,
+    whose floor is high on it)."""
+    floor = _floor(s)
+    return bool(np.mean(floor) > 0.01 and np.median(s.points[floor, 2]) < CAVITY_FLOOR * s.height)
 
 
 def part_masks(s: Surface) -> dict[str, np.ndarray]:

@@ -30,7 +30,8 @@ def preview_png(a: Alignment, size_px: int = 900) -> bytes:
             "z": (np.array([0.0, 0.0, 1.0]), "blue")}
     fig = plt.figure(figsize=(size_px / 100 * 2, size_px / 100), dpi=100)
     f = a.frame
-    title = (f"{f.category or 'object'}: {f.action}/{f.role} -> {f.part or 'no part'}   "
+    served = f"{f.part} ({f.confidence:.2f}{', fallback' if f.fallback else ''})" if f.found else "no part found"
+    title = (f"{f.category or 'object'}: {f.action}/{f.role} -> {served}   "
              f"yaw {np.degrees(f.yaw):.1f} deg{'  (symmetric)' if f.symmetric else ''}   "
              f"{int(a.accepted.sum())} of {len(pts)} points accepted")
     lo = pts.min(axis=0)

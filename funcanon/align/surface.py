@@ -21,8 +21,11 @@ from scipy.spatial import cKDTree
 
 from funcanon.align.render import View, raycasting_scene, render_views, tensor, visibility
 from funcanon.geometry import principal_heading, yaw_rotation
+from funcanon.objects.mesh_io import MeshError
 
 VOXELS = 64  # along the longest side
+REFILL = 1.5  # a grid half a voxel over that fills this much more is the one whose walls held
+ENDS_APART = 0.5  # of a protrusion's own extent: its contacts with the body this far apart are two places
 
 
 @dataclass
@@ -43,6 +46,8 @@ class Surface:
     covered: np.ndarray  # (N,) bool: a ray straight up hits the object (shelves)
     visible: np.ndarray  # (N, K) bool: seen in view k
     views: list[View] = field(repr=False, default_factory=list)
+    thickest: float = 0.0  # m: the largest radius inscribed in a horizontal slice of the filled volume
+    standoff: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) m from the body (0 on it)
 
     @property
     def height(self) -> float:
@@ -57,9 +62,9 @@ def _sample(mesh: trimesh.Trimesh, n: int, seed: int) -> tuple[np.ndarray, np.nd
     return np.asarray(points), np.asarray(faces)
 
 
-def _solid_grid(mesh: trimesh.Trimesh, pitch: float) -> tuple[np.ndarray, np.ndarray]:
+def _solid_grid(mesh: trimesh.Trimesh, pitch: float, margin: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
     """Occupancy grid: the surface voxels, every horizontal slice's enclosed area filled."""
-    lo = mesh.bounds[0] - 2 * pitch
+    lo = mesh.bounds[0] - margin * pitch
     hi = mesh.bounds[1] + 2 * pitch
     om = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces))
     vg = o3d.geometry.VoxelGrid.create_from_triangle_mesh_within_bounds(om, pitch, lo, hi)
@@ -73,15 +78,16 @@ def _solid_grid(mesh: trimesh.Trimesh, pitch: float) -> tuple[np.ndarray, np.nda
     return grid, lo
 
 
-def _body(grid: np.ndarray, pitch: float) -> tuple[np.ndarray, float]:
-    """Open every slice with a disc of half the body's largest inscribed radius; returns body grid and radius."""
+def _body(grid: np.ndarray, pitch: float) -> tuple[np.ndarray, float, float]:
+    """Open every slice with a disc of half the body's largest inscribed radius; returns body grid, the disc's
+    radius and the largest inscribed radius (m)."""
     sampling = (1.0, 1.0, 1e6)  # 2-D distances within each horizontal slice
     inside = ndimage.distance_transform_edt(grid, sampling=sampling)
     rho = max(0.5 * float(inside.max()), 2.0)
     eroded = inside > rho
     body = ndimage.distance_transform_edt(~eroded, sampling=sampling) <= rho
     body &= grid
-    return body, rho * pitch
+    return body, rho * pitch, float(inside.max()) * pitch
 
 
 def _graph(points: np.ndarray, radius: float) -> np.ndarray:
@@ -118,7 +124,10 @@ def _attachments(comp: np.ndarray, cid: int, protrusion: np.ndarray, pairs: np.n
     if len(centres) < 2:
         return len(centres)
     spread = np.linalg.norm(centres[:, None] - centres[None], axis=-1).max()
-    return len(centres) if spread >= 0.2 * size else 1  # a stem's ring of contact is one place
+    extent = float(np.ptp(points[in_c], axis=0).max())
+    # two places far apart for the object, or for the piece itself (a teacup's small handle); a stem's or a spout's
+    # ring of contact is one place
+    return len(centres) if spread >= min(0.2 * size, ENDS_APART * extent) else 1
 
 
 def canonical_yaw(mesh: trimesh.Trimesh) -> float:
@@ -165,7 +174,10 @@ def _analyse(mesh: trimesh.Trimesh, n_points: int, seed: int, view_size: int) ->
     size = float(mesh.extents.max())
     pitch = size / VOXELS
     grid, origin = _solid_grid(mesh, pitch)
-    body, rho = _body(grid, pitch)
+    shifted = _solid_grid(mesh, pitch, margin=2.5)  # faces on the voxel planes (a box turned square) leave gaps
+    if shifted[0].sum() > REFILL * grid.sum():  # that the slices' fill runs out through: half a voxel over holds
+        grid, origin = shifted
+    body, rho, thickest = _body(grid, pitch)
     if not body.any():
         body = grid
     dist_body = ndimage.distance_transform_edt(~body) * pitch
@@ -210,4 +222,20 @@ def _analyse(mesh: trimesh.Trimesh, n_points: int, seed: int, view_size: int) ->
     views = render_views(mesh, scene, size=view_size)
     visible = visibility(origins, views, tolerance=max(0.002, 0.01 * size))
     return Surface(points, normals, faces, size, body_top, axis_xy, protrusion, comp, kinds, facing, enclosed,
-                   covered, visible, views)
+                   covered, visible, views, thickest, depth * rho)
+
+
+FLAT = 0.01  # of the longest side: a mesh lower than this stands up from nothing
+THIN = 3  # voxels: a mesh whose filled slices are nowhere thicker than this encloses nothing
+
+
+def usable(s: Surface) -> None:
+    """Raise MeshError where the mesh cannot be recognised: it encloses no volume (loose lines, a sheet seen edge
+    on) or nothing on it stands up from its base (a sheet lying flat, or a file whose up axis is not z)."""
+    if s.body_top < FLAT * s.size:
+        raise MeshError(f"nothing on this mesh stands up: {s.body_top * 1000:.1f} mm high for {s.size * 1000:.0f} mm "
+                        "long; if the file is Y-up, give up=y (--up y)")
+    if s.thickest < THIN * s.size / VOXELS:
+        raise MeshError(f"the mesh encloses no volume to speak of: nowhere thicker than "
+                        f"{2 * s.thickest * 1000:.1f} mm across at {s.size * 1000:.0f} mm long (lines, or a torn "
+                        "surface?)")

@@ -36,6 +36,7 @@ Action = Annotated[str, Form(description="grasp, place, insert, pour, water, sta
 Role = Annotated[str, Form(description="active or passive")]
 Text = Annotated[str | None, Form()]
 Choice = Annotated[str, Form()]
+Up = Annotated[str | None, Form(description="the file's up axis: z (default) or y (glTF's default)")]
 MeshFile = Annotated[UploadFile | None, File(description="OBJ, STL, PLY, GLB/GLTF or OFF")]
 
 
@@ -107,22 +108,22 @@ class Aligner:
             return cached
         self.cache_events.labels("miss").inc()
         try:
-            a = align_detailed(self.load(data, fmt), **params)
+            a = align_detailed(self.load(data, fmt, params["up"]), **{k: v for k, v in params.items() if k != "up"})
         except (MeshError, AlignError) as e:
             raise HTTPException(422, str(e)) from None
         except ChatUnavailable as e:
             raise HTTPException(503, f"the VLM classifier is unavailable: {e}") from None
         body = a.frame.model_dump()
-        body.update(key=key, preview_url=f"/align/{key}/preview.png")
+        body.update(key=key, up=params["up"], preview_url=f"/align/{key}/preview.png")
         out = json.dumps(body).encode()
         self.meshes.put(sha, data, fmt)
         self.store.set(f"align:{key}:cloud", pack_surface(*surface_sample(a)), self.settings.cache_ttl_s)
         self.store.set(f"align:{key}", out, self.settings.cache_ttl_s)  # last: a reader finds both or neither
         return out
 
-    def load(self, data: bytes, fmt: str) -> NormalizedMesh:
+    def load(self, data: bytes, fmt: str, up: str | None = None) -> NormalizedMesh:
         try:
-            return load_mesh(data, fmt, max_faces=self.settings.max_faces)
+            return load_mesh(data, fmt, max_faces=self.settings.max_faces, up=up)
         except MeshError as e:
             raise HTTPException(422, str(e)) from None
 
@@ -138,7 +139,7 @@ class Aligner:
         data, fmt, _ = self.mesh_bytes(None, None, frame["mesh_sha256"])
         p = {k: frame[k] for k in ("action", "role", "category", "features", "classifier", "mode")}
         try:
-            png = preview_png(align_detailed(self.load(data, fmt), **p))
+            png = preview_png(align_detailed(self.load(data, fmt, frame.get("up")), **p))
         except (MeshError, AlignError, ChatUnavailable) as e:
             raise HTTPException(422, str(e)) from None
         self.store.set(f"preview:{key}", png, self.settings.cache_ttl_s)
@@ -162,10 +163,12 @@ Service = Annotated[Aligner, Depends(_aligner)]
 router = APIRouter()
 
 
-def _params(action: str, role: str, category: str | None, features: str, classifier: str, mode: str
-            ) -> dict[str, Any]:
+def _params(action: str, role: str, category: str | None, features: str, classifier: str, mode: str,
+            up: str | None) -> dict[str, Any]:
+    if up not in (None, "", "z", "y"):
+        raise HTTPException(422, f"unknown up axis '{up[:20]}': use z or y")
     return {"action": action, "role": role, "category": category or None, "features": features,
-            "classifier": classifier, "mode": mode}
+            "classifier": classifier, "mode": mode, "up": up or None}
 
 
 @router.post("/align", responses={200: {"content": {JSON: {}}}, 404: {}, 413: {}, 422: {}, 503: {}})
@@ -173,12 +176,13 @@ def align_route(
     aligner: Service, action: Action, role: Role,
     file: MeshFile = None,
     mesh_key: Text = None, category: Text = None,
-    features: Choice = "geometric", classifier: Choice = "rules", mode: Choice = "functional",
+    features: Choice = "geometric", classifier: Choice = "rules", mode: Choice = "functional", up: Up = None,
 ) -> Response:
-    """The functional frame of the mesh for (action, role), in the file's coordinates (cached)."""
+    """The functional frame of the mesh for (action, role), in the file's coordinates (cached), with `found`,
+    `confidence` and `fallback`: whether the part that serves was recognised, and how sure that is."""
     data = file.file.read() if file is not None else None
     mesh = aligner.mesh_bytes(file, data, mesh_key)
-    return Response(aligner.compute(*mesh, _params(action, role, category, features, classifier, mode)),
+    return Response(aligner.compute(*mesh, _params(action, role, category, features, classifier, mode, up)),
                     media_type=JSON)
 
 
@@ -187,11 +191,11 @@ def align_pair_route(
     aligner: Service, action: Action, role: Role,
     source: MeshFile = None, target: MeshFile = None,
     source_key: Text = None, target_key: Text = None, category: Text = None,
-    features: Choice = "geometric", classifier: Choice = "rules", mode: Choice = "functional",
+    features: Choice = "geometric", classifier: Choice = "rules", mode: Choice = "functional", up: Up = None,
 ) -> dict[str, Any]:
     """Both frames and `alignment_yaw`, the rotation about z carrying the source's functional vector onto the
     target's."""
-    p = _params(action, role, category, features, classifier, mode)
+    p = _params(action, role, category, features, classifier, mode, up)
     src = json.loads(aligner.compute(*aligner.mesh_bytes(source, source.file.read() if source else None, source_key),
                                      p))
     tgt = json.loads(aligner.compute(*aligner.mesh_bytes(target, target.file.read() if target else None, target_key),

@@ -16,7 +16,8 @@ from funcanon.align import ALGORITHM_VERSION
 from funcanon.geometry import matrix
 from services.common.cache import ByteStore
 
-DEFAULTS = {"features": "geometric", "classifier": "rules", "mode": "functional"}  # POST /align's, the gateway's
+# POST /align's defaults, the gateway's requests
+DEFAULTS = {"features": "geometric", "classifier": "rules", "mode": "functional", "up": None}
 
 
 def result_key(mesh_sha: str, params: dict[str, Any]) -> str:

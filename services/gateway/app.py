@@ -15,6 +15,7 @@ import threading
 from collections.abc import AsyncIterator
 from typing import Annotated, Any, Literal
 
+import httpx
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request
 from fastapi.responses import StreamingResponse
 from prometheus_client import Gauge
@@ -23,7 +24,7 @@ from pydantic import BaseModel, Field, field_validator, model_validator
 from funcanon.objects import FORMATS, MeshError, load_mesh
 from funcanon.objects.mesh_io import MESH_KEY, mesh_key
 from services.common.app import create_service_app
-from services.gateway.runner import TERMINAL, Task, TaskRunner
+from services.gateway.runner import TERMINAL, PartMissing, Task, TaskFailed, TaskRunner
 from services.gateway.settings import GatewaySettings
 
 
@@ -118,6 +119,7 @@ class Tasks:
         self.tasks: dict[str, Task] = {}
         self.runners: dict[str, TaskRunner] = {}
         self.estopped = threading.Event()
+        self.starting = threading.Lock()
 
     def running(self) -> list[Task]:
         return [t for t in self.tasks.values() if t.status not in TERMINAL]
@@ -129,6 +131,10 @@ class Tasks:
 
     def start(self, req: TaskRequest) -> Task:
         """A new task from the request, running on its own thread; 409 while the robot is busy or stopped."""
+        with self.starting:  # one at a time: a real task's preflight takes a while, and the robot takes one task
+            return self._start(req)
+
+    def _start(self, req: TaskRequest) -> Task:
         if self.estopped.is_set():
             raise HTTPException(409, "the e-stop is engaged: POST /estop/reset first")
         if len(self.running()) >= self.settings.max_tasks:
@@ -143,10 +149,27 @@ class Tasks:
             scene.append({**o.model_dump(exclude={"mesh", "mesh_format"}), "mesh_key": key})
         task = Task(req.instruction, req.driver, req.sim.model_dump(), scene, meshes,
                     policy_seed=secrets.randbits(63) if req.policy_seed is None else req.policy_seed)
+        runner = TaskRunner(task, self.settings, self.estopped)
+        if req.driver == "franka":
+            self.preflight(runner)
         self.tasks[task.id] = task
-        runner = self.runners[task.id] = TaskRunner(task, self.settings, self.estopped)
+        self.runners[task.id] = runner
         runner.start()
         return task
+
+    @staticmethod
+    def preflight(runner: TaskRunner) -> None:
+        """A real robot's task is planned and aligned before it is accepted: 409 where an object lacks the part a
+        step needs, 422 where the plan or a mesh is refused, 503 where a service cannot be reached."""
+        try:
+            runner.preflight()
+        except (TaskFailed, httpx.HTTPError) as e:
+            runner.close()
+            if isinstance(e, PartMissing):
+                raise HTTPException(409, str(e)) from None
+            if isinstance(e, TaskFailed):
+                raise HTTPException(422, str(e)) from None
+            raise HTTPException(503, f"a service could not be reached: {type(e).__name__}: {e}") from None
 
     def public(self, task_id: str) -> dict[str, Any]:
         task = self.get(task_id)
@@ -171,7 +194,7 @@ Registry = Annotated[Tasks, Depends(_tasks)]
 router = APIRouter()
 
 
-@router.post("/tasks", status_code=202, responses={409: {}, 422: {}})
+@router.post("/tasks", status_code=202, responses={409: {}, 422: {}, 503: {}})
 def create(tasks: Registry, req: TaskRequest) -> dict[str, Any]:
     """Start a task; answers its id at once (follow it with GET /tasks/{id})."""
     if req.driver == "franka":

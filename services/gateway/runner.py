@@ -59,6 +59,11 @@ class TaskFailed(RolloutFailed):
     """The task could not go on; the message is its failure reason."""
 
 
+class PartMissing(TaskFailed):
+    """The aligner recognised no part of a scene object that a step of the plan needs (the frame would be a
+    guess)."""
+
+
 @dataclass
 class Task:
     instruction: str
@@ -186,6 +191,7 @@ class TaskRunner:
         self.loop: ControlLoop | None = None
         self.info = policy_pb2.PolicyInfo()  # the served checkpoint's configuration, asked for when the task starts
         self.http = httpx.Client(timeout=60)
+        self.frames: dict[tuple[str, str, str], tuple[np.ndarray, bool]] = {}  # (mesh key, verb, role) -> frame
         self.policy_channel = grpc.insecure_channel(settings.policy_target, options=KEEPALIVE)
         self.policy = policy_pb2_grpc.PolicyServiceStub(self.policy_channel)
 
@@ -201,7 +207,7 @@ class TaskRunner:
     def _driver(self) -> SimDriver | FrankaTaskDriver:
         """The task's robot and scene: a sim session with the scene the plan names, or the real arm."""
         if self.task.driver == "franka":
-            items = [SceneItem(o["name"], o["category"], o["mesh_key"]) for o in self.task.scene]
+            items = self._items()
             objects = self._real_scene(items, {o["name"]: matrix(np.array(o["pose"]["position"]),
                                                                  np.array(o["pose"]["quat_xyzw"]))
                                                for o in self.task.scene})
@@ -240,7 +246,7 @@ class TaskRunner:
             self._set("running")
             # the sim's scene is made from the plan (its categories); a real scene's names are the user's
             names = [o["name"] for o in self.task.scene] if self.task.driver == "franka" else None
-            self.task.plan = plan = self._decompose(names)
+            self.task.plan = plan = self.task.plan or self._decompose(names)
             driver = self._driver()
             self.info = self.policy.Info(policy_pb2.InfoRequest(), timeout=self.s.chunk_timeout_s)
             scene = {o.name: o for o in driver.scene}
@@ -287,8 +293,7 @@ class TaskRunner:
                                 timing=st.timing())
             if driver is not None:
                 driver.close()
-            self.policy_channel.close()
-            self.http.close()
+            self.close()
             self._set(*outcome)  # last: whoever sees the end sees every event before it
 
     def _limits(self) -> Limits:
@@ -297,6 +302,25 @@ class TaskRunner:
             (s.workspace_min, s.workspace_max)
         return Limits(*box, s.max_velocity, s.max_acceleration, s.max_rotational_velocity,
                       s.max_rotational_acceleration)
+
+    def _items(self) -> list[SceneItem]:
+        return [SceneItem(o["name"], o["category"], o["mesh_key"]) for o in self.task.scene]
+
+    def preflight(self) -> None:
+        """Before a real robot is given the task: its plan and every frame the plan needs, so that a task whose
+        object lacks the part a step needs is refused at once (PartMissing), not found out mid-task."""
+        items = {o.name: o for o in self._items()}
+        self.task.plan = self._decompose(list(items))
+        for step in self.task.plan.steps:
+            if step.object in items:
+                self.frame(items[step.object], step.action, "passive")
+            if step.actor in items:
+                self.frame(items[step.actor], step.action, "active")
+
+    def close(self) -> None:
+        """Release the service connections of a runner that will not run."""
+        self.policy_channel.close()
+        self.http.close()
 
     def _decompose(self, scene: list[str] | None) -> Plan:
         r = self.http.post(f"{self.s.decomposer_url}/decompose",
@@ -339,7 +363,10 @@ class TaskRunner:
 
 
     def frame(self, obj: SceneItem, verb: str, role: str) -> tuple[np.ndarray, bool]:
-        """The object's functional frame in its body frame, and whether the frame is symmetric (its yaw free)."""
+        """The object's functional frame in its body frame, and whether the frame is symmetric (its yaw free);
+        PartMissing where the aligner found no part that serves."""
+        if (obj.mesh_key, verb, role) in self.frames:
+            return self.frames[(obj.mesh_key, verb, role)]
         form = {"action": verb, "role": role, "category": obj.category}
         upload = self.task.meshes.pop(obj.mesh_key, None)  # the aligner stores it, for the policy's workers too
         if upload is None:
@@ -349,8 +376,15 @@ class TaskRunner:
                                files={"file": (f"{obj.name}.{upload[1]}", upload[0])})
         if r.status_code != 200:
             raise TaskFailed(f"the aligner could not align the {obj.category}: {r.json().get('detail', r.text)}")
-        f = r.json()["frame"]
-        return matrix(np.array(f["position"]), np.array(f["quat_xyzw"])), bool(r.json()["symmetric"])
+        body = r.json()
+        if not body.get("found", True):
+            rejected = [g["reason"] for g in body.get("regions", []) if g.get("reason") and "candidate" in g["reason"]]
+            raise PartMissing(f"the aligner found no part of the {obj.name} ({obj.category}) that serves ({verb}, "
+                              f"{role})" + (f": {rejected[0]}" if rejected else ""))
+        f = body["frame"]
+        out = matrix(np.array(f["position"]), np.array(f["quat_xyzw"])), bool(body["symmetric"])
+        self.frames[(obj.mesh_key, verb, role)] = out
+        return out
 
     def _check(self) -> None:
         if self.task.cancel.is_set():

@@ -11,6 +11,7 @@ import trimesh
 from funcanon.align import AlignError, align, align_detailed, align_pair
 from funcanon.geometry import wrap
 from funcanon.objects import load_mesh, make_object, normalize
+from tests.align import foreign
 
 YCB = Path(__file__).resolve().parents[2].parent / "shared" / "meshes" / "ycb"
 
@@ -140,8 +141,59 @@ def test_errors(kwargs: dict[str, str], reason: str) -> None:
 
 
 def test_water_needs_a_spout() -> None:
-    with pytest.raises(AlignError, match="no region of this object serves"):
-        align(normalize(make_object("cup", 0).mesh.copy(), "c"), "water", "active")
+    """A cup has no spout: not found, confidence 0, the footprint's frame, and every region says why not."""
+    f = align(normalize(make_object("cup", 0).mesh.copy(), "c"), "water", "active")
+    assert not f.found and f.part is None and f.confidence == 0.0 and f.fallback == "footprint"
+    assert all(g.reason and not g.functional for g in f.regions)
+
+
+def test_each_answer_says_how_sure_it_is() -> None:
+    mug = align(normalize(make_object("mug", 1).mesh.copy(), "m1"), "grasp", "passive", "mug")
+    assert mug.found and mug.part == "handle" and mug.fallback is None and mug.confidence >= 0.8
+    apple = align(normalize(make_object("apple", 1).mesh.copy(), "a1"), "grasp", "passive", "apple")
+    assert apple.found and apple.part == "body" and apple.fallback == "body"
+    assert apple.confidence >= 0.5  # nothing sticks out of an apple: no handle was missed
+
+
+FOREIGN = [
+    ("teapot", "grasp", "passive", "handle", 25), ("teapot", "pour", "active", "outlet", 20),
+    ("kettle", "grasp", "passive", "handle", 25), ("kettle", "water", "active", "outlet", 20),
+    ("mug apart", "grasp", "passive", "handle", 25), ("scanned teapot", "pour", "active", "outlet", 20),
+    ("scanned teapot", "grasp", "passive", "handle", 25), ("Y-up teapot", "pour", "active", "outlet", 20),
+    ("Y-up teapot", "grasp", "passive", "handle", 25), ("jug", "pour", "active", "outlet", 20),
+]
+
+
+FOREIGN_MESHES = {"teapot": (foreign.teapot, "z"), "kettle": (foreign.kettle, "z"),
+                  "mug apart": (lambda: foreign.mug_shells(gap=0.002), "z"),
+                  "scanned teapot": (lambda: foreign.scanned(foreign.teapot()), "z"),
+                  "Y-up teapot": (lambda: foreign.y_up(foreign.teapot()), "y"), "jug": (foreign.jug, "z")}
+
+
+def _foreign(name: str) -> tuple[foreign.Foreign, str]:
+    build, up = FOREIGN_MESHES[name]
+    return build(), up
+
+
+@pytest.mark.parametrize(("name", "verb", "role", "part", "tolerance_mm"), FOREIGN)
+def test_meshes_made_the_way_other_tools_make_them(name: str, verb: str, role: str, part: str,
+                                                   tolerance_mm: float) -> None:
+    """Surfaces without thickness or bottom, parts overlapping as a soup, shells apart, scan noise and holes, a
+    Y-up file given as such: the part is found, sure, and its point within the issue's tolerance."""
+    obj, up = _foreign(name)
+    f = align(obj.mesh, verb, role, up=up)
+    assert f.found and f.part == ("spout" if part == "outlet" else part) and f.confidence >= 0.5
+    assert np.linalg.norm(np.array(f.functional_point) - obj.parts[part]) * 1000 < tolerance_mm
+
+
+@pytest.mark.parametrize(("mesh", "reason"), [
+    (trimesh.creation.box([0.3, 0.2, 0.002]), "nothing on this mesh stands up"),
+    (trimesh.util.concatenate([trimesh.creation.cylinder(0.0005, 0.2).apply_translation([x, y, 0.1])
+                               for x, y in ((0, 0), (0.15, 0), (0, 0.15))]), "encloses no volume"),
+])
+def test_a_mesh_that_cannot_be_recognised_is_refused_with_the_reason(mesh: trimesh.Trimesh, reason: str) -> None:
+    with pytest.raises(AlignError, match=reason):
+        align(mesh, "grasp", "passive")
 
 
 @pytest.mark.skipif(not YCB.is_dir(), reason="../shared/meshes/ycb is not here")

@@ -161,7 +161,7 @@ def test_eval_refuses_a_users_vessel_with_no_part_for_a_step(tmp_path: Path) -> 
     p = subprocess.run([CLI, "eval", "--task", "water", "--episodes", "1", "--seeds", "1", "--actor-mesh", str(cup),
                         "--actor-category", "watering can"], capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
-    assert "no region of this object serves (water, active)" in p.stderr and "water(watering can" in p.stderr
+    assert "serves (water, active)" in p.stderr and "water(watering can" in p.stderr
 
 
 def test_the_observer_keeps_poses_one_frame_apart_as_the_policy_learnt() -> None:

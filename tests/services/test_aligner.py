@@ -67,6 +67,8 @@ def test_align_then_cached(url: str, store: ByteStore) -> None:
     for k in ("mesh_sha256", "action", "role", "regions", "functional_point", "yaw", "symmetric", "frame"):
         assert k in body
     assert body["part"] == "handle" and body["regions"][0].keys() >= {"id", "n_points", "centroid", "functional"}
+    assert body["found"] is True and body["fallback"] is None and 0.5 <= body["confidence"] <= 1.0
+    assert all(g["reason"] for g in body["regions"] if not g["functional"])  # each rejection says why
     assert store.get(f"align:{body['key']}") is not None  # cached in Redis under the key it returned
     second = post_align(url, data)
     assert second.json() == body
@@ -100,10 +102,34 @@ def test_preview_png(url: str) -> None:
     (b"v 0 0 0\n", "x.dae", {}, "unsupported mesh format"),
     (None, "mug.obj", {"action": "fly"}, "no object region serves"),
     (None, "mug.obj", {"role": "sideways"}, "unknown role"),
+    (None, "mug.obj", {"up": "x"}, "unknown up axis"),
 ])
 def test_bad_input_is_422(url: str, data: bytes | None, name: str, fields: dict[str, str], reason: str) -> None:
     r = post_align(url, data if data is not None else mesh_file(), name, **fields)
     assert r.status_code == 422 and reason in r.json()["detail"]
+
+
+def test_a_part_that_is_not_there_is_answered_as_not_found(url: str) -> None:
+    """A cup has no spout to water from: 200 with found false, no part and confidence 0 (the footprint's frame), so
+    that a caller refuses rather than acts on a guess."""
+    r = post_align(url, mesh_file("cup", 2), action="water", role="active", category="cup")
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["found"] is False and body["part"] is None and body["confidence"] == 0.0
+    assert body["fallback"] == "footprint" and all(g["reason"] for g in body["regions"])
+
+
+def test_a_y_up_file_is_aligned_with_up_y(url: str) -> None:
+    """The same mug written Y-up and aligned with up=y: the same handle, its point in the file's own axes."""
+    mesh = make_object("mug", 3).mesh.copy()
+    z_up = post_align(url, mesh_file()).json()
+    to_y = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0], [0, -1, 0, 0], [0, 0, 0, 1]])  # z -> y
+    buf = io.BytesIO()
+    mesh.apply_transform(to_y).export(buf, file_type="obj")
+    y_up = post_align(url, buf.getvalue(), up="y").json()
+    assert y_up["part"] == "handle" and y_up["up"] == "y"
+    expect = to_y[:3, :3] @ np.array(z_up["functional_point"])
+    assert np.linalg.norm(np.array(y_up["functional_point"]) - expect) < 0.005
 
 
 def test_no_mesh_at_all_is_422(url: str) -> None:

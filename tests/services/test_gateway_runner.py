@@ -18,6 +18,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import httpx
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -387,3 +388,33 @@ def test_every_chunk_of_a_task_draws_its_own_noise_and_a_task_s_policy_seed_repe
     assert len(asked[0]) == 3 and len(set(asked[0])) == 3
     assert not set(asked[0]) & set(asked[1]) and asked[2] == asked[0]
     assert all(0 <= s < 2**63 for s in asked[0] + asked[1])
+
+
+def _b64_mesh(category: str, seed: int) -> str:
+    import base64
+
+    buf = io.BytesIO()
+    make_object(category, seed).mesh.export(buf, file_type="obj")
+    return base64.b64encode(buf.getvalue()).decode()
+
+
+def test_a_real_task_whose_object_lacks_the_part_a_step_needs_is_refused_with_409() -> None:
+    """Watering with a cup: the plan is made and every frame asked for before the arm is given the task, and the
+    cup's missing spout is the reason of a 409; nothing is queued."""
+    from services.decomposer.app import create_app as decomposer_app
+    from services.gateway.app import create_app as gateway_app
+
+    store = ByteStore(os.environ.get("REDIS_URL", "redis://127.0.0.1:6379/0"),
+                      prefix=f"funcanon-test-{uuid.uuid4().hex[:8]}")
+    pose = {"position": [0.5, 0.0, 0.0], "quat_xyzw": [0, 0, 0, 1]}
+    scene = [{"name": "cup", "category": "cup", "mesh": _b64_mesh("cup", 1), "mesh_format": "obj", "pose": pose},
+             {"name": "plant pot", "category": "plant pot", "mesh": _b64_mesh("plant pot", 1), "mesh_format": "obj",
+              "pose": {**pose, "position": [0.5, 0.3, 0.0]}}]
+    with serve(decomposer_app()) as decomposer, serve(create_app(AlignerSettings(), store)) as aligner:
+        app = gateway_app(GatewaySettings(decomposer_url=decomposer, aligner_url=aligner))
+        with serve(app) as gateway:
+            r = httpx.post(f"{gateway}/tasks", json={"instruction": "water the plant pot with the cup",
+                                                     "driver": "franka", "scene": scene}, timeout=120)
+    assert r.status_code == 409, r.text
+    assert "found no part of the cup (cup) that serves (water, active)" in r.json()["detail"]
+    assert app.state.tasks.tasks == {}
