@@ -8,6 +8,7 @@ the last one sent, which a real arm may not have reached) and closes the stream:
 
 from __future__ import annotations
 
+import logging
 import os
 import threading
 import time
@@ -21,6 +22,8 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from funcanon.geometry import from_rot6d, matrix, observed_frame, relative_pose
 from funcanon.robot.safety import SafetyLayer, Verdict
+
+log = logging.getLogger(__name__)
 
 
 class Driver(Protocol):
@@ -181,6 +184,7 @@ class ControlLoop:
         self.lock = threading.Lock()
         self.stats = LoopStats()
         self.closed_reason: str | None = None
+        self.fault: str | None = None  # why the loop stopped by itself (its driver failed), if it did
         self._stop = threading.Event()
         self._wake = threading.Event()  # cuts the wait for the next cycle short (the e-stop, stop)
         self._estop_at: float | None = None
@@ -327,6 +331,27 @@ class ControlLoop:
             self.realtime = f"normal scheduling (SCHED_FIFO priority {self.priority} refused: {e.strerror or e})"
 
     def _run(self) -> None:
+        try:
+            self._cycles()
+        except Exception as e:  # a driver that fails (a dead sim, a lost connection to the arm) ends the loop with why
+            self._fault(e)
+        finally:
+            self.stats.stopped = time.monotonic()
+
+    def _fault(self, error: Exception) -> None:
+        """Hold where the driver still answers, and close the stream with the driver's error as the reason, so that
+        the command source's next push or keep-alive fails with it (a task ends `failed`, not `running`)."""
+        reason = f"the robot's driver failed: {type(error).__name__}: {str(error)[:200]}"
+        log.error("control loop stopped: %s", reason)
+        try:
+            self.driver.hold()
+        except Exception as e:  # the driver is gone: nothing more can be commanded
+            reason += f" (and no hold could be sent: {type(e).__name__})"
+        with self.lock:
+            self._close(reason)
+            self.fault = reason
+
+    def _cycles(self) -> None:
         self._schedule()
         self.stats.started = next_t = time.monotonic()
         while not self._stop.is_set():
@@ -377,4 +402,3 @@ class ControlLoop:
         if self._estop_at is not None:  # stopped before the cycle that holds: hold now, never skip it
             self._stop_here("estop")
             self.driver.tick()
-        self.stats.stopped = time.monotonic()

@@ -26,6 +26,7 @@ TIME_STEP = 1.0 / 240.0
 SOLVER_ITERATIONS = 15  # contact solver iterations: PyBullet's default 50 costs 1.7x the time, no better here
 TABLE_TOP = 0.626  # height of pybullet_data's table top above its base
 ROBOT_BASE = (-0.55, 0.0, 0.0)
+REACH = 1.5  # m from the arm's base: past a Panda's 0.86 m by a margin, short of where PyBullet's IK never returns
 ARM_JOINTS = tuple(range(7))
 FINGERS = (9, 10)
 TCP_LINK = 11  # panda_grasptarget
@@ -94,7 +95,14 @@ class Kinematics:
 
     def solve(self, seed: np.ndarray, position: np.ndarray, quat: np.ndarray, rounds: int = 4
               ) -> tuple[np.ndarray, float]:
-        """Arm joints reaching the TCP pose, near `seed`; and the remaining position error (m)."""
+        """Arm joints reaching the TCP pose, near `seed`; and the remaining position error (m). ValueError for a
+        target the arm cannot be near (REACH): PyBullet's IK never returns on one far enough, holding the GIL."""
+        position, quat = np.asarray(position, dtype=float), np.asarray(quat, dtype=float)
+        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(quat)) and np.linalg.norm(quat) > 1e-9):
+            raise ValueError("a TCP target needs a finite position and a non-zero quaternion")
+        if np.linalg.norm(position - np.array(ROBOT_BASE)) > REACH:
+            raise ValueError(f"the TCP target {np.round(position, 3).tolist()} is beyond the arm's reach ({REACH} m "
+                             "from its base): refused before the IK")
         q = np.clip(np.asarray(seed, dtype=float), self.lower[:7], self.upper[:7])
         err = np.inf
         for _ in range(rounds):

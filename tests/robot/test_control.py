@@ -320,3 +320,34 @@ def test_with_nothing_queued_the_hold_goes_on_to_the_last_pose_within_the_limits
     # the rate limit may pass the pose by a few millimetres and come back (8 mm seen)
     assert np.abs(steps).max() < 0.03
     assert sum(n for k, n in loop.safety.counts.items() if k.startswith("rate_limited")) > 1
+
+
+def test_a_driver_that_fails_ends_the_loop_with_a_hold_and_the_reason() -> None:
+    """A bug fixed: an exception in the driver (the sim killed mid-pour) killed the loop's thread silently: no hold,
+    no reason, the task left running. Now the loop holds where the driver still answers and closes the stream with
+    the driver's error, which the command source's next push raises."""
+
+    class Dying(Recorder):
+        ticks = 0
+
+        def tick(self) -> None:
+            self.ticks += 1
+            if self.ticks == 20:
+                raise ConnectionError("the sim went away")
+
+    driver = Dying()
+    loop = ControlLoop(driver, SafetyLayer(), rate_hz=100).start()
+    loop.push([Command(np.array([0.0, 0.001 * k, 0.3]), DOWN, False) for k in range(1, 60)])
+    deadline = time.monotonic() + 1.0
+    while loop.fault is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert loop.fault is not None and "ConnectionError: the sim went away" in loop.fault
+    assert loop._thread is not None and not loop._thread.is_alive()
+    held = driver.sent[-1][1]
+    assert np.allclose(held, driver.sent[-2][1])  # the last thing sent was a hold where the arm was
+    with pytest.raises(StreamClosed, match="driver failed"):
+        loop.push([Command(np.array([0.0, 0.0, 0.3]), DOWN, False)])
+    with pytest.raises(StreamClosed, match="driver failed"):
+        loop.keep_alive()
+    loop.stop()  # returns at once
+    assert loop.stats.stopped is not None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 
 import grpc
@@ -77,7 +78,8 @@ def test_grpc_bad_requests_get_codes_not_crashes(stub: tuple[sim_pb2_grpc.SimSer
     sid = sim.Reset(sim_pb2.ResetRequest(task="pour"), timeout=30).session_id
     for pose in (sim_pb2.Pose(position=[float("nan"), 0, 0.3], quat_xyzw=DOWN),
                  sim_pb2.Pose(position=[0, 0], quat_xyzw=DOWN),
-                 sim_pb2.Pose(position=[0, 0, 0.3], quat_xyzw=[0] * 4)):
+                 sim_pb2.Pose(position=[0, 0, 0.3], quat_xyzw=[0] * 4),
+                 sim_pb2.Pose(position=[1e308, 1e308, 1e308], quat_xyzw=DOWN)):  # a bug fixed: the IK never returned
         with pytest.raises(grpc.RpcError) as e:
             sim.CommandPose(sim_pb2.CommandPoseRequest(session_id=sid, target=pose), timeout=10)
         assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT
@@ -109,6 +111,10 @@ def test_http_mirror(pool: SessionPool) -> None:
         bad = httpx.post(f"{url}/sessions/{sid}/pose", content=b'{"position": [NaN, 0, 0.3]}',
                          headers={"content-type": "application/json"}, timeout=10)
         assert bad.status_code == 422 and "finite" in bad.json()["detail"]
+        t0 = time.monotonic()  # a bug fixed: a finite but huge target froze the sim in PyBullet's IK for good
+        far = httpx.post(f"{url}/sessions/{sid}/pose", json={"position": [1e308, 1e308, 1e308]}, timeout=10)
+        assert far.status_code == 422 and "beyond the arm's reach" in far.json()["detail"]
+        assert time.monotonic() - t0 < 1.0 and httpx.get(url + "/healthz", timeout=5).status_code == 200
         assert httpx.post(url + "/sessions", json={"task": "juggle"}, timeout=10).status_code == 422
         for seed in (-1, 2**31):  # the seeds gRPC's int32 carries, over HTTP too
             r = httpx.post(url + "/sessions", json={"task": "pour", "seed": seed}, timeout=10)
