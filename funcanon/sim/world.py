@@ -100,9 +100,10 @@ class Kinematics:
         position, quat = np.asarray(position, dtype=float), np.asarray(quat, dtype=float)
         if not (np.all(np.isfinite(position)) and np.all(np.isfinite(quat)) and np.linalg.norm(quat) > 1e-9):
             raise ValueError("a TCP target needs a finite position and a non-zero quaternion")
-        if np.linalg.norm(position - np.array(ROBOT_BASE)) > REACH:
-            raise ValueError(f"the TCP target {np.round(position, 3).tolist()} is beyond the arm's reach ({REACH} m "
-                             "from its base): refused before the IK")
+        if np.abs(position - np.array(ROBOT_BASE)).max() > REACH or np.linalg.norm(position - ROBOT_BASE) > REACH:
+            shown = ", ".join(f"{x:.4g}" for x in position)
+            raise ValueError(f"the TCP target [{shown}] is beyond the arm's reach ({REACH} m from its base): refused "
+                             "before the IK")
         q = np.clip(np.asarray(seed, dtype=float), self.lower[:7], self.upper[:7])
         err = np.inf
         for _ in range(rounds):
