@@ -150,8 +150,7 @@ class Tasks:
         task = Task(req.instruction, req.driver, req.sim.model_dump(), scene, meshes,
                     policy_seed=secrets.randbits(63) if req.policy_seed is None else req.policy_seed)
         runner = TaskRunner(task, self.settings, self.estopped)
-        if req.driver == "franka":
-            self.preflight(runner)
+        self.preflight(runner)
         self.tasks[task.id] = task
         self.runners[task.id] = runner
         runner.start()
@@ -159,8 +158,9 @@ class Tasks:
 
     @staticmethod
     def preflight(runner: TaskRunner) -> None:
-        """A real robot's task is planned and aligned before it is accepted: 409 where an object lacks the part a
-        step needs, 422 where the plan or a mesh is refused, 503 where a service cannot be reached."""
+        """A task is planned before it is accepted (422 at once for an instruction the decomposer refuses), and a
+        real robot's is aligned too: 409 where an object lacks the part a step needs, 422 where a mesh is refused,
+        503 where a service cannot be reached."""
         try:
             runner.preflight()
         except (TaskFailed, httpx.HTTPError) as e:

@@ -307,8 +307,12 @@ class TaskRunner:
         return [SceneItem(o["name"], o["category"], o["mesh_key"]) for o in self.task.scene]
 
     def preflight(self) -> None:
-        """Before a real robot is given the task: its plan and every frame the plan needs, so that a task whose
-        object lacks the part a step needs is refused at once (PartMissing), not found out mid-task."""
+        """Before the task is accepted: its plan (an instruction the decomposer refuses fails here, not later), and
+        for a real robot every frame the plan needs, so that a task whose object lacks the part a step needs is
+        refused at once (PartMissing), not found out mid-task."""
+        if self.task.driver != "franka":  # the sim's scene is made from the plan, its objects named by category
+            self.task.plan = self._decompose(None)
+            return
         items = {o.name: o for o in self._items()}
         self.task.plan = self._decompose(list(items))
         for step in self.task.plan.steps:

@@ -418,3 +418,22 @@ def test_a_real_task_whose_object_lacks_the_part_a_step_needs_is_refused_with_40
     assert r.status_code == 409, r.text
     assert "found no part of the cup (cup) that serves (water, active)" in r.json()["detail"]
     assert app.state.tasks.tasks == {}
+
+
+def test_an_instruction_the_decomposer_refuses_is_refused_at_once() -> None:
+    """422 with the decomposer's reason on POST /tasks, not 202 and a task that fails later; 503 naming the
+    failure where the decomposer cannot be reached. Nothing is queued either way."""
+    from services.decomposer.app import create_app as decomposer_app
+    from services.gateway.app import create_app as gateway_app
+    from tests.servers import free_port
+
+    with serve(decomposer_app()) as decomposer:
+        app = gateway_app(GatewaySettings(decomposer_url=decomposer))
+        with serve(app) as gateway:
+            r = httpx.post(f"{gateway}/tasks", json={"instruction": "sing a song for me"}, timeout=60)
+    assert r.status_code == 422 and "no manipulation verb" in r.json()["detail"], r.text
+    down = gateway_app(GatewaySettings(decomposer_url=f"http://127.0.0.1:{free_port()}"))
+    with serve(down) as gateway:
+        r = httpx.post(f"{gateway}/tasks", json={"instruction": "pour water from the kettle into the cup"}, timeout=60)
+    assert r.status_code == 503 and "could not be reached" in r.json()["detail"], r.text
+    assert app.state.tasks.tasks == {} and down.state.tasks.tasks == {}
