@@ -89,11 +89,11 @@ def handles(s: Surface, radius: float) -> list[Candidate]:
     return out
 
 
-def _loops_back(s: Surface, mask: np.ndarray) -> bool:
+def _loops_back(s: Surface, mask: np.ndarray, tip: np.ndarray | None = None) -> bool:
     """Whether a one-place protrusion's far end comes back to the body (a loop) instead of standing off it as a
     spout's open end does."""
     pts = s.points[mask]
-    tip = outlet(pts, s.axis_xy)
+    tip = outlet(pts, s.axis_xy) if tip is None else tip
     near_tip = np.linalg.norm(pts - tip, axis=1) <= TIP_NEAR * float(np.ptp(pts, axis=0).max())
     if not near_tip.any():
         return False
@@ -118,7 +118,7 @@ def spouts(s: Surface, radius: float) -> list[Candidate]:
             reason = "on the top, within the body's outline: a knob or a lid's grip, not a spout"
         elif tip[2] < SPOUT_END_LOW * s.height:
             reason = f"its end is low on the body (at {tip[2] / s.height:.0%} of its height): not a spout"
-        elif _loops_back(s, mask):
+        elif _loops_back(s, mask, tip):
             reason = "its far end comes back to the body: a loop, not a spout"
         elif reach < radius:
             reason = "its end does not stand off the body"
