@@ -1,20 +1,31 @@
 # FunCanon deployment. Build the shared base image first: `make images` (docker build -f docker/base.Dockerfile).
+# Every service asks for a key (FUNCANON_CLIENT_KEY, FUNCANON_OPERATOR_KEY; `funcanon stack up` makes both into
+# .funcanon/keys.env, with Redis's password) and refuses all but its probes without one. Only the gateway and the
+# aligner are published; the rest is reached on the stack's own network.
 name: funcanon
 
 x-service: &service
   restart: unless-stopped
   environment: &env
-    FUNCANON_REDIS_URL: redis://redis:6379/0
-    FUNCANON_API_KEY: ${FUNCANON_API_KEY:-}
+    FUNCANON_REDIS_URL: redis://:${FUNCANON_REDIS_PASSWORD:-}@redis:6379/0
+    FUNCANON_CLIENT_KEY: ${FUNCANON_CLIENT_KEY:-}
+    FUNCANON_OPERATOR_KEY: ${FUNCANON_OPERATOR_KEY:-}
+    FUNCANON_AUTH: ${FUNCANON_AUTH:-on}  # off: no keys asked (a developer's machine; every service warns)
     FUNCANON_LOG_LEVEL: ${FUNCANON_LOG_LEVEL:-INFO}
 
 services:
   redis:
     image: redis:7.0-alpine
-    command: ["redis-server", "--save", "", "--appendonly", "no"]
-    ports: ["6379:6379"]
+    # a password; the append-only file kept; under its memory cap only keys with a TTL (cached frames, previews)
+    # are evicted, never the meshes (stored without one: tasks and workers fetch them by key)
+    command: ["redis-server", "--requirepass", "${FUNCANON_REDIS_PASSWORD:-}", "--appendonly", "yes",
+              "--maxmemory", "${FUNCANON_REDIS_MAXMEMORY:-2gb}", "--maxmemory-policy", "volatile-lru"]
+    environment:
+      FUNCANON_REDIS_PASSWORD: ${FUNCANON_REDIS_PASSWORD:-}
+    expose: ["6379"]
+    volumes: ["redis-data:/data"]
     healthcheck:
-      test: ["CMD", "redis-cli", "ping"]
+      test: ["CMD-SHELL", "REDISCLI_AUTH=\"$$FUNCANON_REDIS_PASSWORD\" redis-cli ping | grep -q PONG"]
       interval: 5s
       timeout: 2s
       retries: 10
@@ -33,7 +44,7 @@ services:
       FUNCANON_LLM_BASE_URL: ${FUNCANON_LLM_BASE_URL:-}
       FUNCANON_LLM_MODEL: ${FUNCANON_LLM_MODEL:-gpt-4o}
       FUNCANON_LLM_API_KEY: ${FUNCANON_LLM_API_KEY:-}
-    ports: ["8001:8001"]
+    expose: ["8001"]
     healthcheck:
       test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8001/healthz', timeout=2)"]
       interval: 10s
@@ -79,7 +90,7 @@ services:
       FUNCANON_GRPC_PORT: "50051"
       FUNCANON_QUEUE: redis
       FUNCANON_CKPT: ${FUNCANON_CKPT:-funcanon/policy/default/model.pt}  # the workers' own: see their comment
-    ports: ["8003:8003", "50051:50051"]
+    expose: ["8003", "50051"]
     depends_on:
       redis: { condition: service_healthy }
     healthcheck:
@@ -130,7 +141,7 @@ services:
       FUNCANON_GRPC_PORT: "50052"
       FUNCANON_MAX_SESSIONS: ${FUNCANON_SIM_MAX_SESSIONS:-8}
       FUNCANON_IDLE_TIMEOUT_S: ${FUNCANON_SIM_IDLE_TIMEOUT_S:-300}
-    ports: ["8004:8004", "50052:50052"]
+    expose: ["8004", "50052"]
     depends_on:
       redis: { condition: service_healthy }
     healthcheck:
@@ -175,3 +186,6 @@ services:
       interval: 10s
       timeout: 3s
       retries: 5
+
+volumes:
+  redis-data:

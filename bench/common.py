@@ -4,6 +4,7 @@ process pool's map with a progress bar."""
 from __future__ import annotations
 
 import os
+import secrets
 import socket
 import subprocess
 import sys
@@ -48,17 +49,28 @@ def percentiles_ms(samples_s: list[float]) -> dict[str, float]:
             "mean_ms": round(float(ms.mean()), 4), "n": len(ms)}
 
 
+BENCH_KEY = secrets.token_hex(16)  # the client key of the services a benchmark starts (they ask for one)
+BENCH_METADATA = (("authorization", f"Bearer {BENCH_KEY}"),)  # the same on a gRPC call
+
+
+def bench_env() -> dict[str, str]:
+    """What a service a benchmark starts needs to answer it: auth on, with the benchmark's key."""
+    return {"FUNCANON_AUTH": "on", "FUNCANON_CLIENT_KEY": BENCH_KEY}
+
+
 @contextmanager
 def service(module: str, env: dict[str, str] | None = None, ready_path: str = "/healthz") -> Iterator[httpx.Client]:
-    """`python -m MODULE` on a free port; yields a keep-alive client once `ready_path` answers 200."""
+    """`python -m MODULE` on a free port, with the benchmark's key; yields a keep-alive client that sends it, once
+    `ready_path` answers 200."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    full_env = {**os.environ, "FUNCANON_PORT": str(port), "FUNCANON_HOST": "127.0.0.1", **(env or {})}
+    full_env = {**os.environ, "FUNCANON_PORT": str(port), "FUNCANON_HOST": "127.0.0.1", **bench_env(), **(env or {})}
     proc = subprocess.Popen([sys.executable, "-m", module], cwd=ROOT, env=full_env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60) as client:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60,
+                          headers={"Authorization": f"Bearer {BENCH_KEY}"}) as client:
             deadline = time.monotonic() + 60
             while True:
                 try:

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.common import service
+from bench.common import BENCH_KEY, service
 from bench.stamp import add_output_options, commit, output
 from funcanon.robot.control import Command, ControlLoop
 from funcanon.robot.safety import Limits, SafetyLayer
@@ -53,7 +53,7 @@ def run(target: str, seconds: float, switch_s: float, thread: bool, hogs: int, n
     busy = threading.Thread(target=_busy, args=(stop,), daemon=True)
     before = sys.getswitchinterval()
     sys.setswitchinterval(switch_s)
-    driver = SimDriver(target, "pour", seed=5)
+    driver = SimDriver(target, "pour", seed=5, key=BENCH_KEY)
     try:
         if thread:
             busy.start()

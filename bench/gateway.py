@@ -4,6 +4,7 @@ and the control loop alone on a sim session to time the watchdog's hold after a 
 
 from __future__ import annotations
 
+import os
 import tempfile
 import time
 from collections.abc import Callable
@@ -19,7 +20,7 @@ from funcanon.robot.safety import SafetyLayer
 from services.common.processes import ROOT
 from services.gateway.drivers import SimDriver
 from services.gateway.runner import TERMINAL
-from services.stack import down, load, up
+from services.stack import down, load, new_keys, up
 
 SCENE = 5  # the sim scene's seed of issue 8's end-to-end task
 POUR = {"instruction": "pour water from the kettle into the cup", "sim": {"seed": SCENE}}
@@ -37,15 +38,21 @@ def parse_scenes(text: str) -> list[int]:
     return seeds
 
 
+def key_headers(keys: dict[str, str], role: str = "client") -> dict[str, str]:
+    """The headers of a call with the stack's client (or operator) key."""
+    return {"Authorization": f"Bearer {keys[f'FUNCANON_{role.upper()}_KEY']}"}
+
+
 def run_task(url: str, body: dict[str, Any], during: Callable[[str], object] | None = None,
-             timeout_s: float = 180) -> tuple[dict[str, Any], float]:
-    """Post a task to the gateway at `url` and poll it to its end: the final task and the seconds it took.
-    `during(task_id)` runs once, a second after the first step began (an e-stop, a cancel, a killed worker)."""
+             timeout_s: float = 180, headers: dict[str, str] | None = None) -> tuple[dict[str, Any], float]:
+    """Post a task to the gateway at `url` (with `headers`: a key) and poll it to its end: the final task and the
+    seconds it took. `during(task_id)` runs once, a second after the first step began (an e-stop, a cancel, a
+    killed worker)."""
     t0 = time.monotonic()
-    task_id = httpx.post(url + "/tasks", json=body, timeout=10).raise_for_status().json()["id"]
+    task_id = httpx.post(url + "/tasks", json=body, timeout=10, headers=headers).raise_for_status().json()["id"]
     fired = False
     while time.monotonic() - t0 < timeout_s:
-        task = httpx.get(f"{url}/tasks/{task_id}", timeout=10).json()
+        task = httpx.get(f"{url}/tasks/{task_id}", timeout=10, headers=headers).json()
         if task["status"] in TERMINAL:
             return task, time.monotonic() - t0
         if during is not None and not fired and task["step"] is not None:
@@ -62,12 +69,13 @@ def _loop_event(task: dict[str, Any]) -> dict[str, Any]:
                 {"command_rate_hz": None, "jitter_p99_ms": None, "safety": {}, "estop_ms": None})
 
 
-def watchdog_holds(sim_target: str, rate_hz: float, watchdog_ms: float, trials: int = 5) -> list[float]:
+def watchdog_holds(sim_target: str, rate_hz: float, watchdog_ms: float, trials: int = 5,
+                   key: str | None = None) -> list[float]:
     """The control loop on a sim session: a short stream, then silence; how long past its deadline the watchdog
     took to hold, per trial."""
     out = []
     for k in range(trials):
-        driver = SimDriver(sim_target, "pour", seed=k, rate_hz=rate_hz)
+        driver = SimDriver(sim_target, "pour", seed=k, rate_hz=rate_hz, key=key)
         loop = ControlLoop(driver, SafetyLayer(), rate_hz, watchdog_ms).start()
         try:
             p, q = driver.pose()
@@ -90,7 +98,9 @@ def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = pr
     pour and the watchdog's trials."""
     scenes = scenes or [SCENE]
     with tempfile.TemporaryDirectory(prefix="funcanon-gateway-") as tmp:
-        services = load(port_offset=port_offset)
+        keys = new_keys()  # the stack's own, kept nowhere
+        services = load(port_offset=port_offset, environ={**os.environ, **keys})
+        client, operator = key_headers(keys), key_headers(keys, "operator")
         by_name = {s.name: s for s in services}
         up(services, Path(tmp), log=log)
         try:
@@ -99,7 +109,7 @@ def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = pr
             tasks = []
             for k in range(runs):
                 seed = scenes[k % len(scenes)]
-                task, seconds = run_task(url, {**POUR, "sim": {"seed": seed}, "policy_seed": k})
+                task, seconds = run_task(url, {**POUR, "sim": {"seed": seed}, "policy_seed": k}, headers=client)
                 loop = _loop_event(task)
                 tasks.append({"scene_seed": seed, "policy_seed": k, "status": task["status"],
                               "failure": task["failure"], "seconds": round(seconds, 2),
@@ -111,12 +121,13 @@ def run(runs: int = 3, port_offset: int = 12000, log: Callable[[str], None] = pr
                                         for e in task["events"] if e["event"] == "step_done"]})
                 log(f"pour {k + 1}/{runs} (scene {seed}): {task['status']} in {seconds:.1f} s "
                     f"({task['failure'] or 'ok'}); {loop['command_rate_hz']} Hz, jitter p99 {loop['jitter_p99_ms']} ms")
-            stopped, _ = run_task(url, POUR, during=lambda _: httpx.post(url + "/estop", timeout=10))
-            httpx.post(url + "/estop/reset", timeout=10)
+            stopped, _ = run_task(url, POUR, during=lambda _: httpx.post(url + "/estop", timeout=10, headers=client),
+                                  headers=client)
+            httpx.post(url + "/estop/reset", timeout=10, headers=operator)
             estop_ms = _loop_event(stopped)["estop_ms"]
             log(f"e-stop: held after {'-' if estop_ms is None else f'{estop_ms:.1f}'} ms ({stopped['failure']})")
             holds = watchdog_holds(gw["FUNCANON_SIM_TARGET"], float(gw["FUNCANON_RATE_HZ"]),
-                                   float(gw["FUNCANON_WATCHDOG_MS"]))
+                                   float(gw["FUNCANON_WATCHDOG_MS"]), key=keys["FUNCANON_CLIENT_KEY"])
             log(f"watchdog: held {np.round(holds, 2).tolist()} ms past its deadline")
         finally:
             down(Path(tmp), log=lambda _: None)

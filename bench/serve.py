@@ -22,6 +22,7 @@ import numpy as np
 import redis
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
+from bench.common import BENCH_KEY, BENCH_METADATA, bench_env
 from funcanon.objects import make_object
 from funcanon.policy.config import DEFAULT_CKPT
 from services.common.cache import ByteStore
@@ -45,7 +46,7 @@ class Stack:
         self.grpc_port, self.http_port = free_port(), free_port()
         self.env = {"FUNCANON_REDIS_URL": self.redis_url, "FUNCANON_CKPT": str(ckpt), "FUNCANON_HOST": "127.0.0.1",
                     "FUNCANON_GRPC_PORT": str(self.grpc_port), "FUNCANON_PORT": str(self.http_port),
-                    "FUNCANON_CLAIM_IDLE_MS": str(claim_idle_ms), "FUNCANON_LOG_LEVEL": "WARNING"}
+                    "FUNCANON_CLAIM_IDLE_MS": str(claim_idle_ms), "FUNCANON_LOG_LEVEL": "WARNING", **bench_env()}
         self.keys = self._store_meshes()
         self.frontend = start_module("services.policy", self.env, work / "frontend.log")
         self.workers: list[subprocess.Popen[bytes]] = []
@@ -96,7 +97,8 @@ class Stack:
         self.workers = []
 
     def duplicates_dropped(self) -> int:
-        text = httpx.get(f"http://127.0.0.1:{self.http_port}/metrics", timeout=10).text
+        text = httpx.get(f"http://127.0.0.1:{self.http_port}/metrics", timeout=10,
+                         headers={"Authorization": f"Bearer {BENCH_KEY}"}).text
         m = re.search(r"^funcanon_policy_duplicate_replies (\S+)$", text, re.M)
         return int(float(m.group(1))) if m else 0
 
@@ -139,7 +141,8 @@ async def load(target: str, keys: dict[str, str], clients: int, duration_s: floa
                 obs = observation(keys, i, k)
                 t0 = time.perf_counter()
                 try:
-                    chunk = await stub.Predict(policy_pb2.PredictRequest(observation=obs), timeout=60)
+                    chunk = await stub.Predict(policy_pb2.PredictRequest(observation=obs), timeout=60,
+                                               metadata=BENCH_METADATA)
                     latencies.append((time.perf_counter() - t0) * 1000)
                     duplicated += chunk.step_index != obs.step_index
                 except grpc.aio.AioRpcError:

@@ -44,10 +44,11 @@ def serve(app: FastAPI) -> Iterator[str]:
         thread.join(timeout=10)
 
 
-def assert_no_server_errors(url: str, mode: schemathesis.GenerationMode, max_examples: int) -> None:
+def assert_no_server_errors(url: str, mode: schemathesis.GenerationMode, max_examples: int,
+                            headers: dict[str, str] | None = None) -> None:
     """Schemathesis generates valid (positive) or invalid (negative) requests from the service's OpenAPI
-    spec; none may get a 5xx."""
-    schema = schemathesis.openapi.from_url(url + "/openapi.json")
+    spec, sent with `headers` (a key); none may get a 5xx."""
+    schema = schemathesis.openapi.from_url(url + "/openapi.json", headers=headers)
     ops = [op.ok() for op in schema.get_all_operations()]
     if mode == schemathesis.GenerationMode.NEGATIVE:  # a GET without parameters has no invalid input
         ops = [op for op in ops if op.method.upper() == "POST"]
@@ -57,7 +58,7 @@ def assert_no_server_errors(url: str, mode: schemathesis.GenerationMode, max_exa
         @given(case=op.as_strategy(generation_mode=mode))
         @settings(max_examples=max_examples, deadline=None, suppress_health_check=list(HealthCheck), database=None)
         def check(case: schemathesis.Case) -> None:
-            response = case.call(timeout=60)
+            response = case.call(timeout=60, headers=headers)
             assert response.status_code < 500, (case.path, case.body, response.status_code, response.text[:300])
 
         check()

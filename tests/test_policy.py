@@ -215,6 +215,23 @@ def test_checkpoints_refuse_what_they_cannot_load(tmp_path: Path) -> None:
         load_policy(wrong)
 
 
+class _Runs:
+    """What a hostile checkpoint would pickle: unpickling it would run code."""
+
+    def __reduce__(self) -> tuple[object, tuple[str]]:
+        return (print, ("unpickled",))
+
+
+def test_a_checkpoint_is_never_unpickled(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """torch.load with weights_only: a file that holds an object (code that would run on load) is refused, and
+    nothing of it runs."""
+    hostile = tmp_path / "hostile.pt"
+    torch.save({"format": FORMAT, "config": SMALL.to_dict(), "state_dict": {}, "run": _Runs()}, hostile)
+    with pytest.raises(CheckpointError, match="not a policy checkpoint"):
+        load_policy(hostile)
+    assert "unpickled" not in capsys.readouterr().out
+
+
 @pytest.fixture(scope="module")
 def tiny_data(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from funcanon.datagen import Settings, generate

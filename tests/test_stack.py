@@ -11,16 +11,21 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import grpc
 import httpx
 import numpy as np
 import pytest
+import schemathesis
 import yaml
 
 from bench import gateway as bench
 from funcanon.policy.config import DEFAULT_CKPT
+from services.common.auth import keyed_channel
+from services.common.grpc_setup import KEEPALIVE
 from services.common.processes import ROOT
-from services.stack import COMPOSE, Service, down, load, status, up
-from tests.servers import franky_sim, franky_sim_address
+from services.gen.funcanon.v1 import policy_pb2, policy_pb2_grpc, sim_pb2, sim_pb2_grpc
+from services.stack import COMPOSE, Service, down, load, new_keys, status, up
+from tests.servers import assert_no_server_errors, franky_sim, franky_sim_address
 
 OFFSET = 11000 + os.getpid() % 2000  # the compose ports + OFFSET stay under 65536
 POUR = {"instruction": "pour water from the kettle into the cup", "sim": {"seed": 5}}  # the sim sets the scene up
@@ -29,13 +34,16 @@ POUR = {"instruction": "pour water from the kettle into the cup", "sim": {"seed"
 LONG_POUR = {"instruction": "pour water from the mug into the bowl", "sim": {"seed": 5}}
 IN_FRONT = {"position": [0.6, 0.0, 0.0], "quat_xyzw": [0, 0, 0, 1]}  # a registered pose in front of the arm
 ARM = franky_sim_address(salt=1)  # where the stack's gateway finds the Franka (franky-sim, started when needed)
+KEYS = new_keys()  # the stack runs with keys, as `funcanon stack up` starts it
+CLIENT, OPERATOR = bench.key_headers(KEYS), bench.key_headers(KEYS, "operator")
 
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, list[Service], Path]]:
     state = tmp_path_factory.mktemp("stack")
     services = load(port_offset=OFFSET, scale={"policy-worker": 2},
-                    environ={**os.environ, "FUNCANON_FRANKA_HOST": ARM, "FUNCANON_FRANKA_REALTIME_IGNORE": "true",
+                    environ={**{k: v for k, v in os.environ.items() if k != "FUNCANON_AUTH"}, **KEYS,
+                             "FUNCANON_FRANKA_HOST": ARM, "FUNCANON_FRANKA_REALTIME_IGNORE": "true",
                              "FUNCANON_FRANKA_DYNAMICS_FACTOR": "0.3"})
     up(services, state, log=lambda _: None)
     gateway = next(s for s in services if s.name == "gateway")
@@ -43,8 +51,8 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, list[
     down(state, log=lambda _: None)
 
 
-def run_task(url: str, body: dict[str, Any], during: Any = None) -> dict[str, Any]:
-    return bench.run_task(url, body, during, timeout_s=150)[0]
+def run_task(url: str, body: dict[str, Any], during: Any = None, headers: dict[str, str] = CLIENT) -> dict[str, Any]:
+    return bench.run_task(url, body, during, timeout_s=150, headers=headers)[0]
 
 
 def test_the_launcher_follows_the_compose_file() -> None:
@@ -55,7 +63,8 @@ def test_the_launcher_follows_the_compose_file() -> None:
     for s in services:  # every dependency starts first
         assert all(names.index(d) < names.index(s.name) for d in s.depends_on)
         spec = data["services"][s.name]
-        assert s.ports == [int(str(p).split(":")[-1]) + 100 for p in spec.get("ports", [])]
+        declared = [*spec.get("ports", []), *spec.get("expose", [])]  # published, or on the stack's network only
+        assert s.ports == [int(str(p).split(":")[-1]) + 100 for p in declared]
         assert s.command[:2] == [str(c) for c in spec["command"]][:2]
         for key in (spec.get("environment") or {}):
             assert key in s.env
@@ -126,30 +135,63 @@ def test_bad_requests_get_a_reason(stack: tuple[str, list[Service], Path]) -> No
                                                       ({"mesh": "aGk="}, "mesh_format is needed"),
                                                       ({"mesh": "aGk=", "mesh_format": "dwg"}, "mesh_format"),
                                                       ({"mesh": "aGk=", "mesh_format": "obj"}, "does not load")]]]:
-        r = httpx.post(url + "/tasks", json=body, timeout=10)
+        r = httpx.post(url + "/tasks", json=body, timeout=10, headers=OPERATOR)
         assert r.status_code == code and needle in r.text, (body, r.text)
-    assert httpx.get(url + "/tasks/nope", timeout=10).status_code == 404
+    assert httpx.get(url + "/tasks/nope", timeout=10, headers=CLIENT).status_code == 404
     task = run_task(url, {"instruction": "pour water from the dolomiti bear into the cup", "policy_seed": 7})
     assert task["status"] == "failed" and "dolomiti bear" in task["failure"]  # no such object in the sim
     assert task["policy_seed"] == 7  # given back, to repeat the run
 
 
+HTTP_SERVICES = ("decomposer", "aligner", "policy", "sim", "gateway")  # each one's first port is its HTTP API
+
+
+def _http(services: list[Service], name: str) -> str:
+    return f"http://127.0.0.1:{next(s for s in services if s.name == name).ports[0]}"
+
+
+def test_nothing_but_the_probes_answers_without_a_key(stack: tuple[str, list[Service], Path]) -> None:
+    """Every operation of every service's OpenAPI is 401 without a key (its probes 200), and every gRPC service
+    call UNAUTHENTICATED; with the client key the same calls go through."""
+    _, services, _ = stack
+    for name in HTTP_SERVICES:
+        base = _http(services, name)
+        assert httpx.get(base + "/openapi.json", timeout=10).status_code == 401
+        schema = httpx.get(base + "/openapi.json", timeout=10, headers=CLIENT).json()
+        assert "bearer" in schema["components"]["securitySchemes"]
+        for path, ops in schema["paths"].items():
+            for method in ops:
+                r = httpx.request(method, base + path.replace("{", "").replace("}", ""), timeout=10)
+                assert r.status_code == (200 if path in ("/healthz", "/readyz") else 401), (name, method, path)
+    for name, stub, call, request in [("policy", policy_pb2_grpc.PolicyServiceStub, "Info", policy_pb2.InfoRequest()),
+                                      ("sim", sim_pb2_grpc.SimServiceStub, "Reset", sim_pb2.ResetRequest(task="pour"))]:
+        target = f"127.0.0.1:{next(s for s in services if s.name == name).ports[1]}"
+        with grpc.insecure_channel(target) as channel, pytest.raises(grpc.RpcError) as e:
+            getattr(stub(channel), call)(request, timeout=10)
+        assert e.value.code() == grpc.StatusCode.UNAUTHENTICATED, name
+    policy = next(s for s in services if s.name == "policy")
+    with keyed_channel(f"127.0.0.1:{policy.ports[1]}", KEYS["FUNCANON_CLIENT_KEY"], KEEPALIVE) as channel:
+        assert policy_pb2_grpc.PolicyServiceStub(channel).Info(policy_pb2.InfoRequest(), timeout=10).horizon > 0
+
+
 def test_the_estop_stops_the_task_and_latches(stack: tuple[str, list[Service], Path]) -> None:
     url, _, _ = stack
     try:
-        task = run_task(url, LONG_POUR, during=lambda _: httpx.post(url + "/estop", timeout=10))
+        task = run_task(url, LONG_POUR, during=lambda _: httpx.post(url + "/estop", timeout=10, headers=CLIENT))
         assert task["status"] == "failed" and "e-stop" in task["failure"]
         loop = next(e for e in task["events"] if e["event"] == "loop")
         assert loop["estop_ms"] is not None  # the hold was sent (its latency: bench gateway)
-        r = httpx.post(url + "/tasks", json=POUR, timeout=10)
+        r = httpx.post(url + "/tasks", json=POUR, timeout=10, headers=CLIENT)
         assert r.status_code == 409 and "e-stop" in r.json()["detail"]
+        assert httpx.post(url + "/estop/reset", timeout=10, headers=CLIENT).status_code == 403  # the operator's
     finally:
-        assert httpx.post(url + "/estop/reset", timeout=10).status_code == 200
+        assert httpx.post(url + "/estop/reset", timeout=10, headers=OPERATOR).status_code == 200
 
 
 def test_cancel_ends_the_task(stack: tuple[str, list[Service], Path]) -> None:
     url, _, _ = stack
-    task = run_task(url, LONG_POUR, during=lambda task_id: httpx.post(f"{url}/tasks/{task_id}/cancel", timeout=10))
+    task = run_task(url, LONG_POUR, during=lambda task_id: httpx.post(f"{url}/tasks/{task_id}/cancel", timeout=10,
+                                                                     headers=CLIENT))
     assert task["status"] == "cancelled"
 
 
@@ -169,13 +211,14 @@ def _registered_scene(url: str) -> list[dict[str, Any]]:
         key = hashlib.sha256(data).hexdigest()
         pose = {"position": [*xy, 0.0], "quat_xyzw": [0, 0, 0, 1]}
         if name == "kettle":
-            r = httpx.post(url + "/align", data={"action": "grasp", "role": "passive", "mesh_key": key}, timeout=30)
+            r = httpx.post(url + "/align", data={"action": "grasp", "role": "passive", "mesh_key": key}, timeout=30,
+                           headers=CLIENT)
             assert r.status_code == 404, r.text  # not there yet: the task's upload is what brings it
             scene.append({"name": name, "category": name, "mesh": base64.b64encode(data).decode(),
                           "mesh_format": "obj", "pose": pose})
             continue
         r = httpx.post(url + "/align", data={"action": "grasp", "role": "passive", "category": name},
-                       files={"file": (f"{name}.obj", data)}, timeout=120)
+                       files={"file": (f"{name}.obj", data)}, timeout=120, headers=CLIENT)
         assert r.status_code == 200, r.text
         scene.append({"name": name, "category": name, "mesh_key": key, "pose": pose})
     return scene
@@ -190,10 +233,12 @@ def test_a_task_on_the_franka_driver_drives_the_arm_over_libfranka(stack: tuple[
     aligner = next(s for s in services if s.name == "aligner")
     body = {"instruction": "pour water from the kettle into the cup", "driver": "franka",
             "scene": _registered_scene(f"http://127.0.0.1:{aligner.ports[0]}")}
-    task = run_task(url, body)
+    r = httpx.post(url + "/tasks", json=body, timeout=10, headers=CLIENT)
+    assert r.status_code == 403 and "operator key" in r.json()["detail"]  # a client may not move the real arm
+    task = run_task(url, body, headers=OPERATOR)
     assert task["status"] == "failed" and f"could not connect to the Franka at {ARM}" in task["failure"]
     with franky_sim(ARM):
-        task = run_task(url, body)
+        task = run_task(url, body, headers=OPERATOR)
     assert [(s["action"], s["object"]) for s in task["plan"]] == [("grasp", "kettle"), ("pour", "cup")]
     assert task["status"] == "failed" and task["failure"] in (
         "step 1: the grasp of the kettle did not hold", "step 1 (grasp) ran past its 20 s limit"), task["failure"]
@@ -222,3 +267,14 @@ def test_a_policy_worker_killed_mid_task_never_leaves_it_running(stack: tuple[st
         assert task["failure"]  # a reason, e.g. the policy's chunk came too late
     events = [e["event"] for e in task["events"]]
     assert "loop" in events  # the control loop was stopped and reported
+
+
+@pytest.mark.parametrize("mode", list(schemathesis.GenerationMode), ids=lambda m: m.value)
+def test_no_request_to_any_service_gets_a_server_error(stack: tuple[str, list[Service], Path],
+                                                       mode: schemathesis.GenerationMode) -> None:
+    """Schemathesis over each of the five OpenAPIs of the running stack, with the client key (last: the sessions
+    it opens on the sim stay until they idle out)."""
+    _, services, _ = stack
+    for name in HTTP_SERVICES:
+        assert_no_server_errors(_http(services, name), mode, max_examples=8, headers=CLIENT)
+    assert httpx.post(_http(services, "gateway") + "/estop/reset", timeout=10, headers=OPERATOR).status_code == 200

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -92,6 +93,44 @@ def normalize(mesh: trimesh.Trimesh, sha256: str = "", name: str = "mesh",
     return NormalizedMesh(mesh, np.linalg.inv(to_norm), sha256, name)
 
 
+def declared_faces(data: bytes, file_type: str) -> int | None:
+    """How many faces the file says it has, read without parsing it (at least that many: an OBJ's polygons
+    become more triangles); None where the format does not say cheaply (glTF text)."""
+    if file_type == "stl":
+        if len(data) >= 84:
+            n = int.from_bytes(data[80:84], "little")
+            if 84 + 50 * n == len(data):  # binary STL: its count, checked against its size
+                return n
+        return data.count(b"facet ") if data.lstrip()[:5].lower() == b"solid" else None
+    if file_type == "obj":
+        return data.count(b"\nf ") + data.startswith(b"f ")
+    if file_type == "ply":
+        header = data[:data.find(b"end_header")] if b"end_header" in data[:65536] else b""
+        m = re.search(rb"element\s+face\s+(\d+)", header)
+        return int(m.group(1)) if m else None
+    if file_type == "off":
+        rows = [r.split(b"#")[0].split() for r in data[:4096].splitlines()]
+        rows = [r for r in rows if r]
+        counts = rows[0][3:] if rows and rows[0][0].upper().endswith(b"OFF") and len(rows[0]) > 3 else \
+            (rows[1] if len(rows) > 1 else [])
+        return int(counts[1]) if len(counts) > 1 and counts[1].isdigit() else None
+    if file_type == "glb" and len(data) >= 20 and data[:4] == b"glTF" and data[16:20] == b"JSON":
+        try:
+            doc = json.loads(data[20:20 + int.from_bytes(data[12:16], "little")])
+            accessors = doc.get("accessors", [])
+            total = 0
+            for mesh in doc.get("meshes", []):
+                for prim in mesh.get("primitives", []):
+                    if prim.get("mode", 4) != 4:
+                        continue
+                    index = prim.get("indices", prim.get("attributes", {}).get("POSITION"))
+                    total += int(accessors[index]["count"]) // 3
+            return total
+        except (ValueError, KeyError, IndexError, TypeError, AttributeError):
+            return None
+    return None
+
+
 def load_mesh(source: str | Path | bytes, file_type: str | None = None, max_faces: int = DEFAULT_MAX_FACES,
               up: str | None = None) -> NormalizedMesh:
     """Load OBJ, STL, PLY, GLB/GLTF or OFF from a path or bytes, validate it and normalise it.
@@ -112,6 +151,9 @@ def load_mesh(source: str | Path | bytes, file_type: str | None = None, max_face
         raise MeshError(f"unsupported mesh format '{file_type}': use one of {', '.join(FORMATS)}")
     if not data:
         raise MeshError("the file is empty")
+    declared = declared_faces(data, file_type)
+    if declared is not None and declared > max_faces:  # before the parse, which would take the memory
+        raise MeshError(f"the mesh has {declared} faces; the limit is {max_faces}")
     try:
         loaded = trimesh.load(io.BytesIO(data), file_type=file_type, process=False)
     except Exception as e:  # trimesh raises many types for malformed files

@@ -38,7 +38,7 @@ def load_policy(path: Path, device: str = "cpu") -> FuncDiffuser:
     if not path.exists():
         raise CheckpointError(f"no checkpoint at {path}")
     try:
-        state = torch.load(path, map_location=device, weights_only=False)
+        state = torch.load(path, map_location=device, weights_only=True)
     except Exception as e:  # torch raises many kinds on a file that is not a checkpoint
         raise CheckpointError(f"{path} is not a policy checkpoint: {type(e).__name__}") from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:

@@ -67,7 +67,7 @@ def train(data: Path | Sequence[Path], out: Path, steps: int = 4000, seed: int =
     losses: list[float] = []
     start, ckpt = 0, out / "checkpoint.pt"
     if ckpt.exists():
-        state = torch.load(ckpt, map_location=device, weights_only=False)
+        state = torch.load(ckpt, map_location=device, weights_only=True)
         if state["run"] == run:
             model.load_state_dict(state["model"])
             optimizer.load_state_dict(state["optimizer"])

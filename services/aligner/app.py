@@ -28,7 +28,6 @@ from services.aligner.settings import AlignerSettings
 from services.common.aligned import pack_surface, result_key
 from services.common.app import create_service_app
 from services.common.cache import ByteStore
-from services.common.limits import BodySizeLimit
 from services.common.meshes import MeshStore
 
 JSON = "application/json"
@@ -244,8 +243,9 @@ def transfer_route(aligner: Service, req: TransferRequest) -> dict[str, Any]:
 def create_app(settings: AlignerSettings | None = None, store: ByteStore | None = None) -> FastAPI:
     settings = settings or AlignerSettings()
     store = store or ByteStore(settings.redis_url)
-    app = create_service_app("aligner", settings, readiness={"redis": store.ping}, optional=frozenset({"redis"}))
-    app.add_middleware(BodySizeLimit, max_bytes=int(settings.max_upload_mb * 1e6))
+    upload = int(settings.max_upload_mb * 1e6)
+    app = create_service_app("aligner", settings, readiness={"redis": store.ping}, optional=frozenset({"redis"}),
+                             body_limits={"/align": upload, "/align/pair": 2 * upload})
     cache_events = Counter("funcanon_align_cache_total", "alignment cache lookups", ["result"],
                            registry=app.state.metrics.registry)
     app.state.aligner = Aligner(settings, store, cache_events)

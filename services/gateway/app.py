@@ -8,22 +8,26 @@ from __future__ import annotations
 import asyncio
 import base64
 import binascii
+import collections
+import hashlib
 import json
 import math
 import secrets
 import threading
+import time
 from collections.abc import AsyncIterator
 from typing import Annotated, Any, Literal
 
 import httpx
-from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
 from fastapi.responses import StreamingResponse
 from prometheus_client import Gauge
 from pydantic import BaseModel, Field, field_validator, model_validator
 
 from funcanon.objects import FORMATS, MeshError, load_mesh
 from funcanon.objects.mesh_io import MESH_KEY, mesh_key
-from services.common.app import create_service_app
+from services.common.app import create_service_app, given_key, require_operator
+from services.gateway.history import TaskHistory
 from services.gateway.runner import TERMINAL, PartMissing, Task, TaskFailed, TaskRunner
 from services.gateway.settings import GatewaySettings
 
@@ -111,23 +115,57 @@ class TaskRequest(BaseModel):
                                     "one each task, given back in the task's record so that a run can be repeated")
 
 
-class Tasks:
-    """The gateway's tasks and their runners, and the e-stop's latch: what every route works on."""
+class RateLimit:
+    """At most `per_minute` calls per key in any 60 s (a sliding window)."""
 
-    def __init__(self, settings: GatewaySettings, refusals: Gauge) -> None:
-        self.settings, self.refusals = settings, refusals
-        self.tasks: dict[str, Task] = {}
+    def __init__(self, per_minute: int) -> None:
+        self.per_minute = per_minute
+        self.calls: dict[str, collections.deque[float]] = {}
+        self.lock = threading.Lock()
+
+    def take(self, key: str) -> float | None:
+        """None where the call may go; else the seconds until it may."""
+        now = time.monotonic()
+        with self.lock:
+            calls = self.calls.setdefault(hashlib.sha256(key.encode()).hexdigest(), collections.deque())
+            while calls and now - calls[0] >= 60.0:
+                calls.popleft()
+            if len(calls) >= self.per_minute:
+                return 60.0 - (now - calls[0])
+            calls.append(now)
+            return None
+
+
+class Tasks:
+    """The gateway's tasks: those running (with their runners) in memory, the finished ones' records in the task
+    history (Redis); and the e-stop's latch. What every route works on."""
+
+    def __init__(self, settings: GatewaySettings, refusals: Gauge, history: TaskHistory) -> None:
+        self.settings, self.refusals, self.history = settings, refusals, history
+        self.tasks: dict[str, Task] = {}  # running, or about to be recorded
         self.runners: dict[str, TaskRunner] = {}
         self.estopped = threading.Event()
         self.starting = threading.Lock()
+        self.lock = threading.Lock()
+        self.rate = RateLimit(settings.tasks_per_minute)
 
     def running(self) -> list[Task]:
-        return [t for t in self.tasks.values() if t.status not in TERMINAL]
+        with self.lock:
+            return [t for t in self.tasks.values() if t.status not in TERMINAL]
 
-    def get(self, task_id: str) -> Task:
-        if task_id not in self.tasks:
+    def live(self, task_id: str) -> Task | None:
+        with self.lock:
+            return self.tasks.get(task_id)
+
+    def record(self, task_id: str) -> dict[str, Any]:
+        """A task's public record: the live task's, or the history's; 404 where neither has it."""
+        task = self.live(task_id)
+        if task is not None:
+            return self.public(task)
+        record = self.history.get(task_id) if len(task_id) <= 64 else None
+        if record is None:
             raise HTTPException(404, f"no task {task_id}")
-        return self.tasks[task_id]
+        return record
 
     def start(self, req: TaskRequest) -> Task:
         """A new task from the request, running on its own thread; 409 while the robot is busy or stopped."""
@@ -137,8 +175,9 @@ class Tasks:
     def _start(self, req: TaskRequest) -> Task:
         if self.estopped.is_set():
             raise HTTPException(409, "the e-stop is engaged: POST /estop/reset first")
-        if len(self.running()) >= self.settings.max_tasks:
-            raise HTTPException(409, f"a task is already running on the robot ({self.running()[0].id})")
+        busy = self.running()
+        if len(busy) >= self.settings.max_tasks:
+            raise HTTPException(409, f"a task is already running on the robot ({busy[0].id})")
         scene: list[dict[str, Any]] = []
         meshes: dict[str, tuple[bytes, str]] = {}
         for o in (req.scene or []) if req.driver == "franka" else []:  # the sim brings its own scene
@@ -149,12 +188,20 @@ class Tasks:
             scene.append({**o.model_dump(exclude={"mesh", "mesh_format"}), "mesh_key": key})
         task = Task(req.instruction, req.driver, req.sim.model_dump(), scene, meshes,
                     policy_seed=secrets.randbits(63) if req.policy_seed is None else req.policy_seed)
-        runner = TaskRunner(task, self.settings, self.estopped)
+        runner = TaskRunner(task, self.settings, self.estopped, on_end=self.finished)
         self.preflight(runner)
-        self.tasks[task.id] = task
-        self.runners[task.id] = runner
+        with self.lock:
+            self.tasks[task.id] = task
+            self.runners[task.id] = runner
         runner.start()
         return task
+
+    def finished(self, task: Task) -> None:
+        """A task ended: its record goes to the history, then it and its runner leave memory."""
+        self.history.put(self.public(task))
+        with self.lock:
+            self.tasks.pop(task.id, None)
+            self.runners.pop(task.id, None)
 
     @staticmethod
     def preflight(runner: TaskRunner) -> None:
@@ -171,16 +218,18 @@ class Tasks:
                 raise HTTPException(422, str(e)) from None
             raise HTTPException(503, f"a service could not be reached: {type(e).__name__}: {e}") from None
 
-    def public(self, task_id: str) -> dict[str, Any]:
-        task = self.get(task_id)
-        loop = self.runners[task_id].loop
+    def public(self, task: Task) -> dict[str, Any]:
+        runner = self.runners.get(task.id)
+        loop = runner.loop if runner is not None else None
         if loop is not None:
             for reason, n in loop.safety.counts.items():
                 self.refusals.labels(reason).set(n)
         return task.public()
 
     def estop(self) -> None:
-        for r in self.runners.values():  # the loops hold first; then the runners see the latch and end their tasks
+        with self.lock:
+            runners = list(self.runners.values())
+        for r in runners:  # the loops hold first; then the runners see the latch and end their tasks
             if r.loop is not None and r.task.status not in TERMINAL:
                 r.loop.estop()
         self.estopped.set()
@@ -194,37 +243,52 @@ Registry = Annotated[Tasks, Depends(_tasks)]
 router = APIRouter()
 
 
-@router.post("/tasks", status_code=202, responses={409: {}, 422: {}, 503: {}})
-def create(tasks: Registry, req: TaskRequest) -> dict[str, Any]:
-    """Start a task; answers its id at once (follow it with GET /tasks/{id})."""
+@router.post("/tasks", status_code=202, responses={403: {}, 409: {}, 422: {}, 503: {}})
+def create(tasks: Registry, req: TaskRequest, request: Request) -> dict[str, Any]:
+    """Start a task; answers its id at once (follow it with GET /tasks/{id}). A task on the real robot needs the
+    operator key."""
     if req.driver == "franka":
+        require_operator(request, "a task on the real robot (driver franka)")
         if not req.scene or any(o.pose is None for o in req.scene):
             raise HTTPException(422, "the franka driver needs the scene: every object with its name, category, "
                                      "mesh_key and pose in the robot's base frame (nothing tracks them)")
         if len({o.name for o in req.scene}) != len(req.scene):
             raise HTTPException(422, "the scene's object names must differ")
+    wait = tasks.rate.take(given_key(request))
+    if wait is not None:
+        raise HTTPException(429, f"more than {tasks.settings.tasks_per_minute} tasks a minute with this key: try "
+                                 f"again in {math.ceil(wait)} s", headers={"Retry-After": str(math.ceil(wait))})
     task = tasks.start(req)
     return {"id": task.id, "status": task.status, "url": f"/tasks/{task.id}"}
 
 
+@router.get("/tasks", responses={200: {}})
+def recent(tasks: Registry, limit: Annotated[int, Query(ge=1, le=1000)] = 50) -> dict[str, Any]:
+    """The ids of the tasks running and of those kept in the history, newest first."""
+    running = [t.id for t in tasks.running()]
+    return {"running": running, "finished": [i for i in tasks.history.ids() if i not in running][:limit]}
+
+
 @router.get("/tasks/{task_id}", responses={404: {}})
 def status(tasks: Registry, task_id: str) -> dict[str, Any]:
-    """Status, current step, plan, events and failure reason."""
-    return tasks.public(task_id)
+    """Status, current step, plan, events and failure reason (a finished task's from the history)."""
+    return tasks.record(task_id)
 
 
 @router.get("/tasks/{task_id}/events", responses={404: {}})
 async def events(tasks: Registry, task_id: str) -> StreamingResponse:
     """The task's events as server-sent events, until it ends."""
-    task = tasks.get(task_id)
+    task = tasks.live(task_id)
+    record = tasks.record(task_id) if task is None else None
 
     async def stream() -> AsyncIterator[str]:
         sent = 0
         while True:
-            for e in task.events[sent:]:
+            now = task.events if task is not None else record["events"]  # type: ignore[index]
+            for e in now[sent:]:
                 yield f"event: {e['event']}\ndata: {json.dumps(e)}\n\n"
-            sent = len(task.events)
-            if task.status in TERMINAL and sent == len(task.events):
+            sent = len(now)
+            if (task is None or task.status in TERMINAL) and sent == len(now):
                 return
             await asyncio.sleep(0.05)
 
@@ -233,7 +297,11 @@ async def events(tasks: Registry, task_id: str) -> StreamingResponse:
 
 @router.post("/tasks/{task_id}/cancel", responses={404: {}})
 def cancel(tasks: Registry, task_id: str) -> dict[str, Any]:
-    task = tasks.get(task_id)
+    """Ask a running task to stop (a finished one is left as it ended)."""
+    task = tasks.live(task_id)
+    if task is None:
+        record = tasks.record(task_id)
+        return {"id": record["id"], "status": record["status"]}
     task.cancel.set()
     return {"id": task.id, "status": task.status}
 
@@ -245,19 +313,23 @@ def estop(tasks: Registry) -> dict[str, Any]:
     return {"estop": True}
 
 
-@router.post("/estop/reset")
-def estop_reset(tasks: Registry) -> dict[str, Any]:
+@router.post("/estop/reset", responses={403: {}})
+def estop_reset(tasks: Registry, request: Request) -> dict[str, Any]:
+    """Release the latched e-stop (the operator key)."""
+    require_operator(request, "releasing the e-stop")
     tasks.estopped.clear()
     return {"estop": False}
 
 
 def create_app(settings: GatewaySettings | None = None) -> FastAPI:
     settings = settings or GatewaySettings()
-    app = create_service_app("gateway", settings)
+    history = TaskHistory(settings.redis_url, settings.task_ttl_s, settings.task_history)
+    app = create_service_app("gateway", settings, readiness={"redis": history.store.ping},
+                             optional=frozenset({"redis"}), body_limits={"/tasks": settings.max_task_mb * 1_000_000})
     registry = app.state.metrics.registry
     refusals = Gauge("funcanon_gateway_refused_commands", "commands the safety layer refused or slowed, by reason",
                      ["reason"], registry=registry)
-    tasks = app.state.tasks = Tasks(settings, refusals)
+    tasks = app.state.tasks = Tasks(settings, refusals, history)
     Gauge("funcanon_gateway_estop_engaged", "1 while the e-stop is latched", registry=registry).set_function(
         lambda: float(tasks.estopped.is_set()))
     app.include_router(router)

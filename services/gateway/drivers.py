@@ -16,6 +16,7 @@ from funcanon.geometry import matrix
 from funcanon.robot.franka import FrankaDriver
 from funcanon.robot.scene import RegisteredScene
 from funcanon.rollout.paced import RobotState
+from services.common.auth import keyed_channel
 from services.common.grpc_setup import KEEPALIVE
 from services.gen.funcanon.v1 import sim_pb2, sim_pb2_grpc
 
@@ -42,8 +43,8 @@ class SimDriver:
     checks_success = True
 
     def __init__(self, target: str, task: str, level: str = "pose", seed: int = 0, rate_hz: float = 100.0,
-                 categories: dict[str, str] | None = None, timeout_s: float = 30.0) -> None:
-        self.channel = grpc.insecure_channel(target, options=KEEPALIVE)
+                 categories: dict[str, str] | None = None, timeout_s: float = 30.0, key: str | None = None) -> None:
+        self.channel = keyed_channel(target, key, KEEPALIVE)
         self.stub = sim_pb2_grpc.SimServiceStub(self.channel)
         self.timeout = timeout_s
         first = self.stub.Reset(sim_pb2.ResetRequest(task=task, level=level, seed=seed, categories=categories or {}),

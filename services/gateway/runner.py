@@ -11,7 +11,7 @@ import queue
 import threading
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -32,6 +32,7 @@ from funcanon.rollout.paced import PacedBody, Pacing
 from funcanon.rollout.steps import LoopSettings, RolloutFailed, StepFrames, run_plan
 from funcanon.schemas import GRIPPER, AVOStep, Plan
 from funcanon.sim.tasks import scene_categories
+from services.common.auth import Keys, http_headers, keyed_channel
 from services.common.grpc_setup import KEEPALIVE
 from services.gateway.drivers import FrankaTaskDriver, SceneItem, SimDriver
 from services.gateway.settings import GatewaySettings
@@ -92,7 +93,7 @@ class Task:
 
     def public(self) -> dict[str, Any]:
         return {"id": self.id, "instruction": self.instruction, "driver": self.driver,
-                "policy_seed": self.policy_seed, "status": self.status,
+                "policy_seed": self.policy_seed, "status": self.status, "created": self.created,
                 "step": self.step, "failure": self.failure,
                 "plan": [] if self.plan is None else [s.model_dump() for s in self.plan.steps],
                 "subtask_success": self.subtask_success, "events": self.events}
@@ -186,13 +187,15 @@ class ServicePolicy:
 class TaskRunner:
     """Runs one task in its own thread. `loop` is the task's control loop while it runs (the e-stop reaches it)."""
 
-    def __init__(self, task: Task, settings: GatewaySettings, estopped: threading.Event) -> None:
-        self.task, self.s, self.estopped = task, settings, estopped
+    def __init__(self, task: Task, settings: GatewaySettings, estopped: threading.Event,
+                 on_end: Callable[[Task], None] | None = None) -> None:
+        self.task, self.s, self.estopped, self.on_end = task, settings, estopped, on_end
         self.loop: ControlLoop | None = None
         self.info = policy_pb2.PolicyInfo()  # the served checkpoint's configuration, asked for when the task starts
-        self.http = httpx.Client(timeout=60)
+        self.key = Keys.of(settings).outgoing()  # the gateway calls the other services with its client key
+        self.http = httpx.Client(timeout=60, headers=http_headers(self.key))
         self.frames: dict[tuple[str, str, str], tuple[np.ndarray, bool]] = {}  # (mesh key, verb, role) -> frame
-        self.policy_channel = grpc.insecure_channel(settings.policy_target, options=KEEPALIVE)
+        self.policy_channel = keyed_channel(settings.policy_target, self.key, KEEPALIVE)
         self.policy = policy_pb2_grpc.PolicyServiceStub(self.policy_channel)
 
     def start(self) -> threading.Thread:
@@ -223,7 +226,8 @@ class TaskRunner:
         if task_name is None:
             raise TaskFailed(f"the sim has no task for the verb '{steps[-1]['action']}'")
         return SimDriver(self.s.sim_target, task_name, self.task.sim.get("level", "pose"),
-                         int(self.task.sim.get("seed", 0)), self.s.rate_hz, scene_categories(task_name, steps))
+                         int(self.task.sim.get("seed", 0)), self.s.rate_hz, scene_categories(task_name, steps),
+                         key=self.key)
 
     def _settings(self) -> LoopSettings:
         i = self.info
@@ -295,6 +299,11 @@ class TaskRunner:
                 driver.close()
             self.close()
             self._set(*outcome)  # last: whoever sees the end sees every event before it
+            if self.on_end is not None:
+                try:
+                    self.on_end(self.task)
+                except Exception:
+                    log.exception("a finished task's record was not kept", extra={"task": self.task.id})
 
     def _limits(self) -> Limits:
         s = self.s

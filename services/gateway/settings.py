@@ -31,6 +31,11 @@ class GatewaySettings(ServiceSettings):
     grasp_attempts: PositiveInt = 1  # how often a grasp may run whose gripper closed on nothing (1: never again)
     back_off_speed: PositiveFloat = 0.3  # m/s, the hand's way back to where such a grasp began
     max_tasks: int = 1  # tasks running at once (one robot)
+    task_ttl_s: PositiveInt = 7 * 24 * 3600  # how long a finished task's record is kept (in Redis)
+    task_history: PositiveInt = 1000  # at most this many records kept, the oldest dropped first
+    tasks_per_minute: PositiveInt = 30  # POST /tasks per key and minute (429 beyond)
+    max_task_mb: PositiveInt = 70  # a POST /tasks body: one 50 MB mesh in base64 (or smaller ones; larger scenes
+    # give the aligner their meshes first, POST /align, and name them by mesh_key)
     loop_priority: int = 10  # SCHED_FIFO priority of the control loop's thread (needs CAP_SYS_NICE); 0: normal
     gil_switch_ms: float = 0.5  # how long another thread may hold the GIL before the control loop's turn (Python: 5)
     workspace_min: tuple[float, float, float] = (-0.30, -0.55, 0.0)  # m, the sim's world frame

@@ -12,6 +12,7 @@ from collections.abc import AsyncIterator
 
 import grpc
 
+from services.common.auth import AioKeyInterceptor, Keys
 from services.common.grpc_setup import KEEPALIVE, NOT_SERVING, SERVING, add_health_and_reflection
 from services.gen.funcanon.v1 import policy_pb2, policy_pb2_grpc
 from services.policy.convert import PolicyError
@@ -109,7 +110,7 @@ class PolicyServicer(policy_pb2_grpc.PolicyServiceServicer):
 async def serve(dispatcher: Dispatcher, settings: PolicySettings, info: policy_pb2.PolicyInfo, host: str,
                 port: int) -> tuple[grpc.aio.Server, int, PolicyServicer]:
     """Start the server on the running loop; returns it, the bound port (0 picks one) and the servicer."""
-    server = grpc.aio.server(options=KEEPALIVE)
+    server = grpc.aio.server(options=KEEPALIVE, interceptors=[AioKeyInterceptor(Keys.of(settings))])
     servicer = PolicyServicer(dispatcher, settings, info)
     policy_pb2_grpc.add_PolicyServiceServicer_to_server(servicer, server)
     health = add_health_and_reflection(server, [SERVICE], aio=True)

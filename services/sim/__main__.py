@@ -4,6 +4,7 @@
 import uvicorn
 
 from funcanon.sim.session import SessionPool
+from services.common.auth import Keys
 from services.common.cache import ByteStore
 from services.common.meshes import MeshStore
 from services.sim.app import create_app, publish_meshes
@@ -15,7 +16,7 @@ if __name__ == "__main__":
     meshes = MeshStore(ByteStore(s.redis_url))
     pool = SessionPool(s.max_sessions, s.idle_timeout_s, on_create=lambda session: publish_meshes(session, meshes))
     reaper = pool.start_reaper()
-    server, _ = serve(pool, s.host, s.grpc_port, s.grpc_workers)
+    server, _ = serve(pool, s.host, s.grpc_port, s.grpc_workers, Keys.of(s))
     try:
         uvicorn.run(create_app(s, pool), host=s.host, port=s.port, log_config=None)
     finally:

@@ -11,9 +11,11 @@ import grpc
 import numpy as np
 
 from funcanon.sim.session import Session, SessionPool
+from services.common.auth import KeyInterceptor, Keys
 from services.common.grpc_setup import KEEPALIVE, SERVING, add_health_and_reflection
 from services.gen.funcanon.v1 import sim_pb2, sim_pb2_grpc
 from services.sim.errors import EXPECTED, status_of
+from services.sim.settings import SimSettings
 
 T = TypeVar("T")
 
@@ -102,9 +104,13 @@ class SimServicer(sim_pb2_grpc.SimServiceServicer):
         return sim_pb2.CloseResponse()
 
 
-def serve(pool: SessionPool, host: str, port: int, workers: int = 8) -> tuple[grpc.Server, int]:
-    """Start the gRPC server; returns it and the bound port (port 0 picks a free one)."""
-    server = grpc.server(futures.ThreadPoolExecutor(max_workers=workers), options=KEEPALIVE)
+def serve(pool: SessionPool, host: str, port: int, workers: int = 8,
+          keys: Keys | None = None) -> tuple[grpc.Server, int]:
+    """Start the gRPC server; returns it and the bound port (port 0 picks a free one). `keys`: who may call (every
+    service but health checking needs a key; none given: the settings' from the environment)."""
+    keys = keys if keys is not None else Keys.of(SimSettings())
+    server = grpc.server(futures.ThreadPoolExecutor(max_workers=workers), options=KEEPALIVE,
+                         interceptors=[KeyInterceptor(keys)])
     sim_pb2_grpc.add_SimServiceServicer_to_server(SimServicer(pool), server)
     name = sim_pb2.DESCRIPTOR.services_by_name["SimService"].full_name
     health_servicer = add_health_and_reflection(server, [name])

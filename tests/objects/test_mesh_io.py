@@ -10,6 +10,7 @@ import pytest
 import trimesh
 
 from funcanon.objects import FORMATS, MeshError, load_mesh, make_object
+from funcanon.objects.mesh_io import declared_faces
 
 YCB = Path(__file__).resolve().parents[2].parent / "shared" / "meshes" / "ycb"
 
@@ -73,6 +74,24 @@ def test_face_limit() -> None:
     data = _bytes(trimesh.creation.icosphere(subdivisions=3), "stl")
     with pytest.raises(MeshError, match="limit is 100"):
         load_mesh(data, "stl", max_faces=100)
+
+
+@pytest.mark.parametrize("fmt", [*[f for f in FORMATS if f != "gltf"], "stl_ascii"])
+def test_the_face_count_is_read_without_parsing_and_the_limit_checked_before_the_parse(
+        fmt: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A file with too many faces is refused before trimesh reads it (a 2M-face mesh would take hundreds of MB
+    first)."""
+    sphere = trimesh.creation.icosphere(subdivisions=3)  # 1,280 faces
+    data = sphere.export(file_type="stl_ascii").encode() if fmt == "stl_ascii" else _bytes(sphere, fmt)
+    fmt = fmt.removesuffix("_ascii")
+    assert declared_faces(data, fmt) == len(sphere.faces)
+
+    def no_parse(*_: object, **__: object) -> None:
+        raise AssertionError("parsed")
+
+    monkeypatch.setattr(trimesh, "load", no_parse)
+    with pytest.raises(MeshError, match="1280 faces; the limit is 1000"):
+        load_mesh(data, fmt, max_faces=1000)
 
 
 def test_missing_file() -> None:

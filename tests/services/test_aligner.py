@@ -178,10 +178,10 @@ def test_redis_down_still_answers_and_readyz_says_degraded() -> None:
         assert post_align(base, mesh_file(seed=2)).status_code == 200
 
 
-def test_api_key_protects_align(store: ByteStore) -> None:
+def test_a_key_protects_align(store: ByteStore) -> None:
     from pydantic import SecretStr
 
-    with serve(create_app(AlignerSettings(api_key=SecretStr("k")), store)) as base:
+    with serve(create_app(AlignerSettings(client_key=SecretStr("k"), auth="on"), store)) as base:
         assert post_align(base, mesh_file()).status_code == 401
         r = httpx.post(base + "/align", data=FIELDS, files={"file": ("m.obj", mesh_file())},
                        headers={"X-API-Key": "k"}, timeout=60)

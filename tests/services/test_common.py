@@ -6,7 +6,6 @@ import json
 import logging
 
 import httpx
-from pydantic import SecretStr
 
 from services.common.app import create_service_app
 from services.common.logging import JsonFormatter
@@ -37,32 +36,15 @@ def test_readyz_is_503_when_a_dependency_fails() -> None:
         assert r.status_code == 503 and r.json()["checks"] == {"db": False, "cache": True}
 
 
-def test_api_key(monkeypatch: object) -> None:
-    app = create_service_app("probe", ServiceSettings(api_key=SecretStr("s3cret")))
-
-    @app.get("/thing")
-    def thing() -> dict[str, int]:
-        return {"n": 1}
-
-    with serve(app) as url:
-        assert httpx.get(url + "/thing").status_code == 401
-        assert httpx.get(url + "/thing", headers={"X-API-Key": "wrong"}).status_code == 401
-        assert httpx.get(url + "/thing", headers={"X-API-Key": "s3cret"}).json() == {"n": 1}
-        assert httpx.get(url + "/thing", headers={"Authorization": "Bearer s3cret"}).status_code == 200
-        assert httpx.get(url + "/metrics").status_code == 401
-        assert httpx.get(url + "/healthz").status_code == 200  # probes stay open
-        assert httpx.get(url + "/readyz").status_code == 200
-
-
 def test_settings_come_from_the_environment(monkeypatch: object) -> None:
     import pytest
 
     mp = pytest.MonkeyPatch()
     mp.setenv("FUNCANON_PORT", "9999")
-    mp.setenv("FUNCANON_API_KEY", "k")
+    mp.setenv("FUNCANON_CLIENT_KEY", "k")
     try:
         s = ServiceSettings()
-        assert s.port == 9999 and s.api_key is not None and s.api_key.get_secret_value() == "k"
+        assert s.port == 9999 and s.client_key is not None and s.client_key.get_secret_value() == "k"
     finally:
         mp.undo()
 

@@ -4,6 +4,7 @@ healthy, services with none between them start side by side, and a service that 
 from __future__ import annotations
 
 import os
+import signal
 import time
 from pathlib import Path
 
@@ -67,3 +68,29 @@ def running(needle: str) -> bool:
         except OSError:
             continue
     return False
+
+
+def test_a_service_that_dies_is_restarted_with_a_backoff_and_counted(tmp_path: Path) -> None:
+    """compose's `restart: unless-stopped`: the supervisor `up` leaves starts a killed process again (1 s, then 2 s
+    for one that dies again soon), `status` counts it; `down` stops the supervisor first, so nothing comes back."""
+    path = compose(tmp_path, {"base": (0.0, []), "worker": (0.0, ["base"])})
+    state = tmp_path / "state"
+    try:
+        up(load(path), state, timeout_s=60, log=lambda _: None)
+        assert status(state)["supervised"] and running(f"supervise\x00{state}")  # (argv is NUL-separated)
+        for restarts in (1, 2):
+            pid = status(state)["services"]["worker"]["pids"][0]
+            os.kill(pid, signal.SIGKILL)
+            t0 = time.monotonic()
+            while status(state)["services"]["worker"]["restarts"] < restarts:
+                assert time.monotonic() - t0 < 10, (state / "supervisor.log").read_text()
+                time.sleep(0.1)
+            waited = time.monotonic() - t0
+            assert waited >= 0.9 * restarts and all(status(state)["services"]["worker"]["alive"])  # 1 s, then 2 s
+        assert status(state)["services"]["base"]["restarts"] == 0
+        assert "env" not in str(status(state))  # the keys stay in stack.json (mode 0600)
+        assert (state / "stack.json").stat().st_mode & 0o777 == 0o600
+    finally:
+        down(state, log=lambda _: None)
+    time.sleep(1.5)
+    assert not running(str(tmp_path / "worker.up")) and not running(f"supervise\x00{state}")
