@@ -261,6 +261,19 @@ def up(services: list[Service], state: Path = STATE, timeout_s: float = 180.0,
     return started
 
 
+def wait_healthy(svc: Service, state: Path, timeout_s: float = 120.0) -> bool:
+    """Whether every replica of `svc` passes its healthcheck within `timeout_s` (after the supervisor started it
+    again, say)."""
+    checks = [(svc, svc.env)] if svc.image_only else \
+        [(check, env) for env, check in (_replica_env(svc, k, state) for k in range(svc.replicas))]
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if all(_healthy(check, env) for check, env in checks):
+            return True
+        time.sleep(0.5)
+    return False
+
+
 STABLE_S = 60.0  # a process that ran this long before it died is restarted after the first backoff again
 MAX_BACKOFF_S = 30.0
 

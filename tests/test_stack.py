@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -76,7 +77,8 @@ def test_the_launcher_follows_the_compose_file() -> None:
     assert gateway.env["FUNCANON_PORT"] == "8105"
 
 
-SYSTEM_FAULTS = ("watchdog", "service call failed", "internal error", "no chunk", "not held", "names an object")
+SYSTEM_FAULTS = ("watchdog", "service at", "driver failed", "could not be reached", "internal error", "no chunk",
+                 "not held", "names an object")
 
 
 def policy_miss(failure: str | None) -> bool:
@@ -267,6 +269,48 @@ def test_a_policy_worker_killed_mid_task_never_leaves_it_running(stack: tuple[st
         assert task["failure"]  # a reason, e.g. the policy's chunk came too late
     events = [e["event"] for e in task["events"]]
     assert "loop" in events  # the control loop was stopped and reported
+
+
+def _restarted(state: Path, name: str, before: int, timeout_s: float = 90) -> None:
+    """Wait until the supervisor has started `name` again and its healthcheck passes."""
+    svc = next(s for s in load(port_offset=OFFSET) if s.name == name)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        now = status(state)["services"][name]
+        if now["restarts"] > before and all(now["alive"]) and _port_open(svc.ports[-1]):
+            return
+        time.sleep(0.5)
+    raise AssertionError(f"{name} was not restarted: {status(state)['services'][name]}")
+
+
+def _port_open(port: int) -> bool:
+    import socket
+
+    with socket.socket() as s:
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+@pytest.mark.parametrize("name,named", [("sim", "the sim service at"), ("policy", "the policy service at")])
+def test_a_service_killed_mid_pour_fails_the_task_at_once_naming_it_and_comes_back(
+        stack: tuple[str, list[Service], Path], name: str, named: str) -> None:
+    """kill -9 of the sim (the driver's) or the policy front-end (the chunks') during a pour: the task ends
+    `failed` within a second, its reason names the service; the supervisor starts it again and the next task runs
+    its plan on the robot."""
+    url, _, state = stack
+    before = status(state)["services"][name]["restarts"]
+    killed_at: list[float] = []
+
+    def kill(_: str) -> None:
+        killed_at.append(time.time())
+        os.kill(status(state)["services"][name]["pids"][0], signal.SIGKILL)
+
+    task = run_task(url, LONG_POUR, during=kill)
+    ended = next(e for e in reversed(task["events"]) if e["event"] == "status")
+    assert task["status"] == "failed" and named in task["failure"], task["failure"]
+    assert ended["t"] - killed_at[0] <= 1.0, (ended["t"] - killed_at[0], task["failure"])
+    _restarted(state, name, before)
+    task = run_task(url, {**POUR, "policy_seed": 0})
+    assert any(e["event"] == "step_done" for e in task["events"]), task["failure"]  # the robot moved again
 
 
 @pytest.mark.parametrize("mode", list(schemathesis.GenerationMode), ids=lambda m: m.value)

@@ -170,6 +170,16 @@ class LoopStats:
         return np.abs(np.diff(self.sent_at) - period_s) * 1000
 
 
+def error_text(error: Exception) -> str:
+    """One line for an error: an RPC error's status code and details (not its multi-line repr), else its type and
+    message."""
+    code, details = getattr(error, "code", None), getattr(error, "details", None)
+    if callable(code) and callable(details):
+        status = code()
+        return f"{getattr(status, 'name', status)}: {str(details() or '')[:200]}"
+    return f"{type(error).__name__}: {str(error).splitlines()[0][:200] if str(error) else ''}"
+
+
 class ControlLoop:
     """A paced thread that owns the driver's command channel. `push` replaces what is queued; the loop sends one
     command per cycle, holding the last pose when the queue is empty."""
@@ -341,7 +351,7 @@ class ControlLoop:
     def _fault(self, error: Exception) -> None:
         """Hold where the driver still answers, and close the stream with the driver's error as the reason, so that
         the command source's next push or keep-alive fails with it (a task ends `failed`, not `running`)."""
-        reason = f"the robot's driver failed: {type(error).__name__}: {str(error)[:200]}"
+        reason = f"{getattr(self.driver, 'name', 'the robot')}'s driver failed: {error_text(error)}"
         log.error("control loop stopped: %s", reason)
         try:
             self.driver.hold()

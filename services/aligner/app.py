@@ -93,6 +93,9 @@ class Aligner:
             return data, fmt, mesh_key(data)
         if key:
             stored = self.meshes.raw(key)
+            if stored is None and self.store.degraded:  # not "not there": the store could not be asked
+                raise HTTPException(503, f"the mesh store (Redis) is unavailable: the mesh under key {key} cannot be "
+                                         "read now; try again, or upload it as `file`")
             if stored is None:
                 raise HTTPException(404, f"no mesh stored under key {key}: upload it as `file` first")
             return stored[0], stored[1], key

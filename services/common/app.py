@@ -121,7 +121,7 @@ def create_service_app(
 
     /readyz is 503 when a required check fails (or the service has no keys), and 200 "degraded" when only
     `optional` ones do. Request bodies are limited while they stream in: 1 MB, or `body_limits[path]` bytes, each
-    part within READ_TIMEOUT_S; the key is checked first, so a caller without one sends nothing that is read.
+    part within `settings.read_timeout_s`; the key is checked first, so a caller without one sends nothing that is read.
     """
     configure_logging(name, settings.log_level)
     app = FastAPI(title=f"FunCanon {name}", version=version)
@@ -133,7 +133,7 @@ def create_service_app(
     checks = dict(readiness or {})
     if keys.refusing:
         checks["keys"] = lambda: False
-    app.add_middleware(BodySizeLimit, routes=body_limits)
+    app.add_middleware(BodySizeLimit, routes=body_limits, read_timeout_s=settings.read_timeout_s)
     app.add_middleware(_Observe, name=name, metrics=metrics, keys=keys)  # outermost: the key before the body
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
 

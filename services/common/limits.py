@@ -11,7 +11,6 @@ from typing import Any
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 DEFAULT_BODY_BYTES = 1_000_000  # a JSON request's; routes that take files say their own
-READ_TIMEOUT_S = 30.0
 
 
 class BodySizeLimit:
@@ -20,7 +19,7 @@ class BodySizeLimit:
     a body does not come within `read_timeout_s` (a half-sent body holds no connection open)."""
 
     def __init__(self, app: ASGIApp, max_bytes: int = DEFAULT_BODY_BYTES, routes: Mapping[str, int] | None = None,
-                 read_timeout_s: float = READ_TIMEOUT_S) -> None:
+                 read_timeout_s: float = 30.0) -> None:
         self.app, self.max_bytes, self.routes, self.read_timeout_s = app, max_bytes, dict(routes or {}), read_timeout_s
 
     def limit(self, path: str) -> int:

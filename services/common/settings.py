@@ -19,5 +19,6 @@ class ServiceSettings(BaseSettings):
     operator_key: SecretStr | None = None  # FUNCANON_OPERATOR_KEY: a client's calls, a real robot, e-stop reset
     auth: Literal["on", "off"] = "on"  # off: no key asked of anyone (a developer's machine); on with no key: only
     # the probes answer
+    read_timeout_s: float = 30.0  # a request body's next part must come within this (else 408)
     log_level: str = "INFO"
     redis_url: str = "redis://127.0.0.1:6379/0"

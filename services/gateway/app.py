@@ -18,7 +18,6 @@ import time
 from collections.abc import AsyncIterator
 from typing import Annotated, Any, Literal
 
-import httpx
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
 from fastapi.responses import StreamingResponse
 from prometheus_client import Gauge
@@ -28,7 +27,7 @@ from funcanon.objects import FORMATS, MeshError, load_mesh
 from funcanon.objects.mesh_io import MESH_KEY, mesh_key
 from services.common.app import create_service_app, given_key, require_operator
 from services.gateway.history import TaskHistory
-from services.gateway.runner import TERMINAL, PartMissing, Task, TaskFailed, TaskRunner
+from services.gateway.runner import TERMINAL, PartMissing, ServiceUnreachable, Task, TaskFailed, TaskRunner
 from services.gateway.settings import GatewaySettings
 
 
@@ -210,13 +209,10 @@ class Tasks:
         503 where a service cannot be reached."""
         try:
             runner.preflight()
-        except (TaskFailed, httpx.HTTPError) as e:
+        except TaskFailed as e:
             runner.close()
-            if isinstance(e, PartMissing):
-                raise HTTPException(409, str(e)) from None
-            if isinstance(e, TaskFailed):
-                raise HTTPException(422, str(e)) from None
-            raise HTTPException(503, f"a service could not be reached: {type(e).__name__}: {e}") from None
+            code = 409 if isinstance(e, PartMissing) else 503 if isinstance(e, ServiceUnreachable) else 422
+            raise HTTPException(code, str(e)) from None
 
     def public(self, task: Task) -> dict[str, Any]:
         runner = self.runners.get(task.id)

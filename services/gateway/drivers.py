@@ -44,6 +44,7 @@ class SimDriver:
 
     def __init__(self, target: str, task: str, level: str = "pose", seed: int = 0, rate_hz: float = 100.0,
                  categories: dict[str, str] | None = None, timeout_s: float = 30.0, key: str | None = None) -> None:
+        self.name = f"the sim service at {target}"  # how a failure names it
         self.channel = keyed_channel(target, key, KEEPALIVE)
         self.stub = sim_pb2_grpc.SimServiceStub(self.channel)
         self.timeout = timeout_s

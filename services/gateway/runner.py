@@ -24,7 +24,7 @@ from funcanon.geometry import matrix
 from funcanon.objects import MeshError, load_mesh
 from funcanon.policy.chunking import ActionChunk
 from funcanon.robot.camera import RealSenseCamera, load_camera_pose
-from funcanon.robot.control import ControlLoop
+from funcanon.robot.control import ControlLoop, error_text
 from funcanon.robot.franka import FrankaDriver
 from funcanon.robot.safety import Limits, SafetyLayer
 from funcanon.robot.scene import RegisteredScene, TrackedScene
@@ -58,6 +58,10 @@ def _names_in(plan: Plan, scene: dict[str, SceneItem]) -> bool:
 
 class TaskFailed(RolloutFailed):
     """The task could not go on; the message is its failure reason."""
+
+
+class ServiceUnreachable(TaskFailed):
+    """A service the task needs did not answer (the message names it)."""
 
 
 class PartMissing(TaskFailed):
@@ -153,6 +157,8 @@ class ServiceSession:
             answer = self.chunks.get(timeout=s.chunk_timeout_s)
         except queue.Empty:
             raise TaskFailed(f"the policy sent no chunk within {s.chunk_timeout_s:.0f} s") from None
+        if isinstance(answer, grpc.RpcError):
+            raise TaskFailed(f"the policy service at {s.policy_target} failed: {error_text(answer)}")
         if isinstance(answer, Exception):
             raise answer
         try:
@@ -252,7 +258,10 @@ class TaskRunner:
             names = [o["name"] for o in self.task.scene] if self.task.driver == "franka" else None
             self.task.plan = plan = self.task.plan or self._decompose(names)
             driver = self._driver()
-            self.info = self.policy.Info(policy_pb2.InfoRequest(), timeout=self.s.chunk_timeout_s)
+            try:
+                self.info = self.policy.Info(policy_pb2.InfoRequest(), timeout=self.s.chunk_timeout_s)
+            except grpc.RpcError as e:
+                raise TaskFailed(f"the policy service at {self.s.policy_target} failed: {error_text(e)}") from None
             scene = {o.name: o for o in driver.scene}
             if names is None and not _names_in(plan, scene):  # a role the instruction left to the sim's draw
                 self.task.plan = plan = self._decompose([o.category for o in driver.scene])
@@ -276,10 +285,8 @@ class TaskRunner:
                 outcome = ("failed", f"the task's success check failed in the sim: {why}")
         except RolloutFailed as e:
             outcome = ("cancelled" if self.task.cancel.is_set() else "failed", str(e))
-        except grpc.RpcError as e:
-            outcome = ("failed", f"a service call failed: {e.code().name}: {e.details()}")
-        except httpx.HTTPError as e:
-            outcome = ("failed", f"a service call failed: {type(e).__name__}: {e}")
+        except grpc.RpcError as e:  # the sim's, as the driver was made (its calls in the loop say so themselves)
+            outcome = ("failed", f"the sim service at {self.s.sim_target} failed: {error_text(e)}")
         except Exception as e:  # never leave a task "running"
             log.exception("task crashed", extra={"task": self.task.id})
             outcome = ("failed", f"internal error: {type(e).__name__}: {e}")
@@ -335,9 +342,17 @@ class TaskRunner:
         self.policy_channel.close()
         self.http.close()
 
+    def _http(self, service: str, base: str, method: str, path: str, **kw: Any) -> httpx.Response:
+        """A call to another HTTP service; ServiceUnreachable, naming it, where it does not answer."""
+        try:
+            return self.http.request(method, base + path, **kw)
+        except httpx.HTTPError as e:
+            raise ServiceUnreachable(f"the {service} at {base} could not be reached: {type(e).__name__}: "
+                                     f"{str(e)[:160]}") from None
+
     def _decompose(self, scene: list[str] | None) -> Plan:
-        r = self.http.post(f"{self.s.decomposer_url}/decompose",
-                           json={"instruction": self.task.instruction, "scene_objects": scene})
+        r = self._http("decomposer", self.s.decomposer_url, "POST", "/decompose",
+                       json={"instruction": self.task.instruction, "scene_objects": scene})
         if r.status_code != 200:
             raise TaskFailed(f"the decomposer refused the instruction: {r.json().get('detail', r.text)}")
         return Plan.model_validate(r.json())
@@ -364,7 +379,7 @@ class TaskRunner:
         stored by the aligner under its key."""
         upload = self.task.meshes.get(obj.mesh_key)
         if upload is None:
-            r = self.http.get(f"{self.s.aligner_url}/meshes/{obj.mesh_key}")
+            r = self._http("aligner", self.s.aligner_url, "GET", f"/meshes/{obj.mesh_key}")
             if r.status_code != 200:
                 raise TaskFailed(f"the aligner has no mesh of the {obj.name} to track it by: "
                                  f"{r.json().get('detail', r.text)}")
@@ -383,9 +398,9 @@ class TaskRunner:
         form = {"action": verb, "role": role, "category": obj.category}
         upload = self.task.meshes.pop(obj.mesh_key, None)  # the aligner stores it, for the policy's workers too
         if upload is None:
-            r = self.http.post(f"{self.s.aligner_url}/align", data={**form, "mesh_key": obj.mesh_key})
+            r = self._http("aligner", self.s.aligner_url, "POST", "/align", data={**form, "mesh_key": obj.mesh_key})
         else:
-            r = self.http.post(f"{self.s.aligner_url}/align", data=form,
+            r = self._http("aligner", self.s.aligner_url, "POST", "/align", data=form,
                                files={"file": (f"{obj.name}.{upload[1]}", upload[0])})
         if r.status_code != 200:
             raise TaskFailed(f"the aligner could not align the {obj.category}: {r.json().get('detail', r.text)}")

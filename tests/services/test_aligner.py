@@ -176,6 +176,8 @@ def test_redis_down_still_answers_and_readyz_says_degraded() -> None:
         r = httpx.get(base + "/readyz")
         assert r.status_code == 200 and r.json() == {"status": "degraded", "checks": {"redis": False}}
         assert post_align(base, mesh_file(seed=2)).status_code == 200
+        r = httpx.post(base + "/align", data={**FIELDS, "mesh_key": "ab" * 32}, timeout=30)
+        assert r.status_code == 503 and "Redis" in r.json()["detail"]  # not a 404: the store could not be asked
 
 
 def test_a_key_protects_align(store: ByteStore) -> None:

@@ -79,7 +79,7 @@ def test_a_gateway_started_again_still_reads_the_finished_tasks(private_redis: R
             while first.state.tasks.tasks and time.monotonic() < deadline:
                 time.sleep(0.05)
             assert first.state.tasks.tasks == {} and first.state.tasks.runners == {}  # nothing kept in memory
-        assert all(t["status"] == "failed" and "service call failed" in str(t["failure"]) for t in ended)
+        assert all(t["status"] == "failed" and "the sim service at" in str(t["failure"]) for t in ended)
         with serve(gateway_app(settings)) as url:
             for task_id, before in zip(ids[1:], ended[1:], strict=True):
                 after = httpx.get(f"{url}/tasks/{task_id}", timeout=10).json()
