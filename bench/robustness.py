@@ -162,13 +162,16 @@ def markdown(result: dict[str, Any]) -> str:
     lines += ["## A service killed mid-pour", "", "| killed | task | ended after the kill | reason | restarted after "
               "| next task |", "|---|---|---|---|---|---|"]
     for f in result["faults"]:
+        moved = "accepted, the arm moved" if f["next_task_moved"] else "did not move"
         lines.append(f"| {f['killed']} | {f['status']} | {f['ended_after_kill_s']} s | {f['failure']} | "
-                     f"{f['restarted_after_s']} s | {f['next_task']}{' (moved)' if f['next_task_moved'] else ''} |")
-    for key, title in (("loop_quiet", "no other requests"), ("loop_under_load", "clients polling at once")):
+                     f"{f['restarted_after_s']} s | {f['next_task']} ({moved}: {f['next_failure'] or 'ok'}) |")
+    lines += ["", "## The control loop while requests hit the gateway", ""]
+    for key in ("loop_quiet", "loop_under_load"):
         row = result[key]
         if row:
-            lines += ["", f"Control loop during a pour, {row['clients']} {title}: {row['command_rate_hz']} Hz, "
-                      f"jitter p99 {row['jitter_p99_ms']} ms ({row['requests_answered']} requests answered; "
+            who = f"{row['clients']} clients polling GET /tasks at once" if row["clients"] else "no other requests"
+            lines += [f"- {who}: {row['command_rate_hz']} Hz, jitter p99 {row['jitter_p99_ms']} ms "
+                      f"({row['requests_answered']} requests answered; the pour {row['status']}; "
                       f"{row['scheduling']})"]
     return "\n".join(lines) + "\n"
 

@@ -20,7 +20,7 @@ from funcanon.policy.inference import BatchedPolicy, check
 from services.gen.funcanon.v1 import policy_pb2
 from services.policy.convert import PolicyError, status_of, to_proto, to_request
 from services.policy.settings import PolicySettings
-from services.policy.streams import REPLIES, STREAM
+from services.policy.streams import ALIVE_S, REPLIES, STREAM, WORKERS
 
 log = logging.getLogger("funcanon.policy.dispatch")
 
@@ -81,6 +81,8 @@ class RedisDispatcher:
         self.known_meshes: dict[str, float] = {}
         self._listener: asyncio.Task[None] | None = None
         self._stopping = asyncio.Event()
+        self._worker_seen: float | None = None  # when a live worker was last seen (monotonic); None: never yet
+        self._workers_checked = 0.0
 
     async def start(self) -> None:
         self._listener = asyncio.create_task(self._listen())
@@ -114,11 +116,34 @@ class RedisDispatcher:
         self.pending[request_id] = future
         try:
             await self._enqueue(obs, request_id, deadline)
-            return await asyncio.wait_for(future, max(0.0, deadline - time.monotonic()))
-        except TimeoutError:
-            raise PolicyError(grpc.StatusCode.DEADLINE_EXCEEDED, "no chunk before the deadline") from None
+            while True:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise PolicyError(grpc.StatusCode.DEADLINE_EXCEEDED, "no chunk before the deadline")
+                try:
+                    return await asyncio.wait_for(asyncio.shield(future), min(0.5, left))
+                except TimeoutError:
+                    if await self._no_workers():
+                        raise PolicyError(grpc.StatusCode.UNAVAILABLE, "no policy worker is alive: none has said so "
+                                          f"in the last {self.s.no_worker_s:g} s (python -m services.policy.worker)"
+                                          ) from None
         finally:
             self.pending.pop(request_id, None)
+
+    async def _no_workers(self) -> bool:
+        """Whether the workers, once seen (a heartbeat, or a reply), have all been silent for `no_worker_s`: asked of
+        Redis at most every 0.25 s; a Redis that does not answer counts as a worker seen, and a worker never seen
+        yet as a stack still starting."""
+        now = time.monotonic()
+        if now - self._workers_checked >= 0.25:
+            self._workers_checked = now
+            try:
+                if await self.client.zcount(WORKERS, time.time() - ALIVE_S, "+inf"):
+                    self._worker_seen = now
+            except redis.RedisError:
+                if self._worker_seen is not None:
+                    self._worker_seen = now
+        return self._worker_seen is not None and now - self._worker_seen > self.s.no_worker_s
 
     async def _enqueue(self, obs: policy_pb2.PolicyObservation, request_id: str, deadline: float) -> None:
         """XADD with bounded backoff while Redis is unreachable; UNAVAILABLE when the deadline comes first."""
@@ -141,6 +166,7 @@ class RedisDispatcher:
                 backoff = min(backoff * 2, self.s.redis_backoff_max_s)
 
     def _deliver(self, reply: policy_pb2.WorkerReply) -> None:
+        self._worker_seen = time.monotonic()  # a worker answered: one was alive just now
         future = self.pending.get(reply.request_id)
         if reply.request_id in self.answered or future is None or future.done():
             self.duplicates += reply.request_id in self.answered

@@ -25,4 +25,5 @@ class PolicySettings(ServiceSettings):
     torch_threads: int = 1  # per worker process: run one worker per core
     cache_ttl_s: int = 7 * 24 * 3600
     redis_backoff_max_s: float = 2.0
+    no_worker_s: float = 2.0  # a request fails (UNAVAILABLE) once no worker has been alive for this long
     heartbeat_file: Path | None = None  # a worker touches it every loop (at least once a second): its healthcheck

@@ -10,6 +10,9 @@ DEAD = "funcanon:policy:dead"  # dead-letter stream: entries no worker could ans
 REPLIES = "funcanon:policy:replies:"  # + a front-end's id: its WorkerReply entries
 BATCH_SIZES = "funcanon:policy:batch_sizes"  # hash: batch size -> forward passes
 REPLY_MAXLEN = 10_000  # approximate cap of a reply or dead-letter stream
+WORKERS = "funcanon:policy:workers"  # sorted set: worker name -> when it last said it is alive (wall time)
+BEAT_S = 0.5  # how often a worker says so, from a thread of its own (a long batch does not silence it)
+ALIVE_S = 2.0  # a worker silent this long is taken for dead
 
 
 def ensure_group(client: redis.Redis) -> None:

@@ -7,6 +7,7 @@ on, goes to the dead-letter stream and its caller gets an error. Redis going awa
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import signal
@@ -29,7 +30,7 @@ from services.common.meshes import MeshStore
 from services.gen.funcanon.v1 import policy_pb2
 from services.policy.convert import PolicyError, status_of, to_proto, to_request
 from services.policy.settings import PolicySettings
-from services.policy.streams import BATCH_SIZES, DEAD, GROUP, REPLY_MAXLEN, STREAM, ensure_group
+from services.policy.streams import BATCH_SIZES, BEAT_S, DEAD, GROUP, REPLY_MAXLEN, STREAM, WORKERS, ensure_group
 
 log = logging.getLogger("funcanon.policy.worker")
 Entry = tuple[str, dict[bytes, bytes]]
@@ -167,6 +168,23 @@ class Worker:
             backoff = min(backoff * 2, self.s.redis_backoff_max_s)
 
 
+def heartbeat(client: redis.Redis, name: str, stop: threading.Event) -> threading.Thread:
+    """Say every BEAT_S that this worker is alive (WORKERS), from its start, so that a front-end can tell that no
+    worker is left; the name is taken out when the worker stops."""
+    def beat() -> None:
+        while True:
+            with contextlib.suppress(redis.RedisError):  # Redis away: the front-ends give the benefit of the doubt
+                client.zadd(WORKERS, {name: time.time()})
+            if stop.wait(BEAT_S):
+                break
+        with contextlib.suppress(redis.RedisError):
+            client.zrem(WORKERS, name)
+
+    thread = threading.Thread(target=beat, name="heartbeat", daemon=True)
+    thread.start()
+    return thread
+
+
 def build_policy(s: PolicySettings, store: ByteStore) -> BatchedPolicy:
     torch.set_num_threads(s.torch_threads)
     model = load_policy(s.ckpt)
@@ -184,12 +202,15 @@ def main() -> None:
     configure_logging("policy-worker", s.log_level)
     client = redis.Redis.from_url(s.redis_url, socket_timeout=5, socket_connect_timeout=2,
                                   health_check_interval=10)
-    worker = Worker(build_policy(s, ByteStore(s.redis_url)), client, s)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
+    name = f"worker-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+    beats = heartbeat(client, name, stop)  # from the start: a worker loading its model is one on its way
+    worker = Worker(build_policy(s, ByteStore(s.redis_url)), client, s, name)
     log.info("worker ready", extra={"worker": worker.name, "max_batch": s.max_batch})
     worker.run(stop)
+    beats.join(2)
 
 
 if __name__ == "__main__":

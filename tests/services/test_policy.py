@@ -45,7 +45,9 @@ class Stack:
         self.grpc_port, self.http_port = free_port(), free_port()
         self.env = {"FUNCANON_REDIS_URL": self.redis.url, "FUNCANON_CKPT": str(ckpt), "FUNCANON_HOST": "127.0.0.1",
                     "FUNCANON_GRPC_PORT": str(self.grpc_port), "FUNCANON_PORT": str(self.http_port),
-                    "FUNCANON_CLAIM_IDLE_MS": "800", "FUNCANON_MAX_DELIVERIES": "2", "FUNCANON_LOG_LEVEL": "WARNING"}
+                    "FUNCANON_CLAIM_IDLE_MS": "800", "FUNCANON_MAX_DELIVERIES": "2", "FUNCANON_LOG_LEVEL": "WARNING",
+                    # the redelivery tests leave no worker alive for a while on purpose: calls wait for the next
+                    "FUNCANON_NO_WORKER_S": "60"}
         self.store_meshes()
         self.frontend = start_module("services.policy", self.env, tmp / "frontend.log")
         self.workers = [start_module("services.policy.worker", self.env, tmp / "worker0.log")]
@@ -268,6 +270,41 @@ def test_redis_restarting_fails_calls_cleanly_and_service_comes_back(stack: Stac
 
     wait_for(retry, 60, "the service did not come back after Redis restarted")
     assert result[0].horizon == SMALL.horizon
+
+
+def test_a_call_fails_soon_when_no_worker_is_left_and_names_them(stack: Stack) -> None:
+    """A front-end of its own at the default `no_worker_s` (2 s): once its only worker is killed, a call fails
+    UNAVAILABLE about 2 s after the worker's last sign of life, not at its deadline; a new worker serves again."""
+    env = {**stack.env, "FUNCANON_GRPC_PORT": str(free_port()), "FUNCANON_PORT": str(free_port()),
+           "FUNCANON_NO_WORKER_S": "2"}
+    frontend = start_module("services.policy", env, stack.tmp / "frontend-soon.log")
+    channel = grpc.insecure_channel(f"127.0.0.1:{env['FUNCANON_GRPC_PORT']}")
+    stub = policy_pb2_grpc.PolicyServiceStub(channel)
+    try:
+        def answers() -> bool:
+            try:
+                return stub.Predict(policy_pb2.PredictRequest(observation=stack.obs()), timeout=5).horizon > 0
+            except grpc.RpcError:
+                return False
+
+        wait_for(answers, 60, "the second front-end did not answer")
+        for worker in stack.workers:
+            worker.kill()
+            worker.wait(10)
+        stack.workers.clear()
+        killed = time.monotonic()
+        with pytest.raises(grpc.RpcError) as e:
+            stub.Predict(policy_pb2.PredictRequest(observation=stack.obs(seed=21)), timeout=30)
+        took = time.monotonic() - killed
+        assert e.value.code() == grpc.StatusCode.UNAVAILABLE and "no policy worker is alive" in (e.value.details()
+                                                                                              or "")
+        assert took < 4.0, took  # not the 30 s deadline
+    finally:
+        channel.close()
+        frontend.terminate()
+        frontend.wait(15)
+        stack.workers.append(start_module("services.policy.worker", stack.env, stack.tmp / "worker-back.log"))
+    assert stack.predict(stack.obs(), timeout=60).horizon == SMALL.horizon
 
 
 def test_health_and_reflection(stack: Stack) -> None:
