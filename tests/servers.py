@@ -10,6 +10,7 @@ import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from typing import Any
 
 import httpx
 import schemathesis
@@ -48,7 +49,8 @@ def assert_no_server_errors(url: str, mode: schemathesis.GenerationMode, max_exa
                             headers: dict[str, str] | None = None) -> None:
     """Schemathesis generates valid (positive) or invalid (negative) requests from the service's OpenAPI
     spec, sent with `headers` (a key); none may get a 5xx."""
-    schema = schemathesis.openapi.from_url(url + "/openapi.json", headers=headers)
+    keyed: dict[str, Any] = {"headers": headers} if headers else {}
+    schema = schemathesis.openapi.from_url(url + "/openapi.json", **keyed)
     ops = [op.ok() for op in schema.get_all_operations()]
     if mode == schemathesis.GenerationMode.NEGATIVE:  # a GET without parameters has no invalid input
         ops = [op for op in ops if op.method.upper() == "POST"]
@@ -58,7 +60,7 @@ def assert_no_server_errors(url: str, mode: schemathesis.GenerationMode, max_exa
         @given(case=op.as_strategy(generation_mode=mode))
         @settings(max_examples=max_examples, deadline=None, suppress_health_check=list(HealthCheck), database=None)
         def check(case: schemathesis.Case) -> None:
-            response = case.call(timeout=60, headers=headers)
+            response = case.call(timeout=60, **keyed)
             assert response.status_code < 500, (case.path, case.body, response.status_code, response.text[:300])
 
         check()
