@@ -22,9 +22,11 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import redis
 
 from bench.gateway import POUR, key_headers, run_task
 from bench.stamp import add_output_options, commit, output
+from services.policy.streams import WORKERS
 from services.stack import Service, down, load, new_keys, status, up, wait_healthy
 
 LONG_POUR = {"instruction": "pour water from the mug into the bowl", "sim": {"seed": 5}}  # its grasp runs for seconds
@@ -48,7 +50,12 @@ def _wait_back(state: Path, svc: Service, before: int, since: float, timeout_s: 
             return float("nan"), False
         time.sleep(0.2)
     started = json.loads((state / "stack.json").read_text())["services"][svc.name]["procs"][0]["started"]
-    return started - since, wait_healthy(svc, state, timeout_s)
+    healthy = wait_healthy(svc, state, timeout_s)
+    if svc.name == "policy-worker":  # its healthcheck's file may be the killed one's: wait for the new one's beat
+        client = redis.Redis.from_url(svc.env["FUNCANON_REDIS_URL"])
+        while not client.zrangebyscore(WORKERS, started, "+inf") and time.monotonic() < deadline:
+            time.sleep(0.2)
+    return started - since, healthy
 
 
 def memory(url: str, state: Path, services: dict[str, Service], headers: dict[str, str], tasks: int,

@@ -259,6 +259,12 @@ class ControlLoop:
                 raise StreamClosed(self.closed_reason)
             self._fresh = time.monotonic()
 
+    def abort(self, reason: str) -> None:
+        """The command source failed (its policy went away): nothing more queued is carried out, the loop holds the
+        last pose, and the source's next push or keep-alive raises StreamClosed(reason)."""
+        with self.lock:
+            self._close(reason)
+
     def estop(self) -> None:
         """Engage the e-stop: the loop holds the pose at once (after the cycle in flight, without waiting for the
         next scheduled one), and every later command is refused until reset. Returns once the hold was sent."""

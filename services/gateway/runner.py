@@ -140,6 +140,11 @@ class ServiceSession:
                     chunks.put(c)
             except grpc.RpcError as e:
                 chunks.put(e)
+                loop = self.owner.runner.loop
+                if e.code() != grpc.StatusCode.CANCELLED and self.stream is stream and loop is not None:
+                    # the policy went away mid-attempt: stop carrying out its last chunk now, not when the next
+                    # one is asked for
+                    loop.abort(f"the policy service at {self.owner.s.policy_target} failed: {error_text(e)}")
 
         threading.Thread(target=read, daemon=True).start()
         self.stream, self.requests, self.chunks = stream, requests, chunks

@@ -351,3 +351,24 @@ def test_a_driver_that_fails_ends_the_loop_with_a_hold_and_the_reason() -> None:
         loop.keep_alive()
     loop.stop()  # returns at once
     assert loop.stats.stopped is not None
+
+
+def test_an_aborted_stream_stops_carrying_out_its_chunk_and_says_why() -> None:
+    """The command source's policy went away: what is queued is dropped, the arm holds where it was sent last,
+    and the source's next push or keep-alive fails with the reason."""
+    driver = Recorder()
+    loop = ControlLoop(driver, SafetyLayer(), rate_hz=100, watchdog_ms=2000).start()
+    try:
+        loop.push([Command(np.array([0.0, 0.001 * k, 0.3]), DOWN, False) for k in range(1, 101)])
+        time.sleep(0.1)
+        loop.abort("the policy service failed")
+        sent = loop.stats.commands_from_stream
+        time.sleep(0.2)
+        assert loop.stats.commands_from_stream <= sent + 1 and loop.stats.commands_from_stream < 30
+        with pytest.raises(StreamClosed, match="the policy service failed"):
+            loop.keep_alive()
+        with pytest.raises(StreamClosed, match="the policy service failed"):
+            loop.push([Command(np.array([0.0, 0.0, 0.3]), DOWN, False)])
+        assert np.allclose(driver.sent[-1][1], driver.sent[-5][1])  # holding, never silent
+    finally:
+        loop.stop()
