@@ -258,15 +258,17 @@ def create(tasks: Registry, req: TaskRequest, request: Request) -> dict[str, Any
     return {"id": task.id, "status": task.status, "url": f"/tasks/{task.id}"}
 
 
+# the read routes run on the event loop, not the thread pool: under a flood of polls, dozens of threads would
+# contend for the GIL with the control loop's (their Redis reads are short, with a timeout)
 @router.get("/tasks", responses={200: {}})
-def recent(tasks: Registry, limit: Annotated[int, Query(ge=1, le=1000)] = 50) -> dict[str, Any]:
+async def recent(tasks: Registry, limit: Annotated[int, Query(ge=1, le=1000)] = 50) -> dict[str, Any]:
     """The ids of the tasks running and of those kept in the history, newest first."""
     running = [t.id for t in tasks.running()]
     return {"running": running, "finished": [i for i in tasks.history.ids() if i not in running][:limit]}
 
 
 @router.get("/tasks/{task_id}", responses={404: {}})
-def status(tasks: Registry, task_id: str) -> dict[str, Any]:
+async def status(tasks: Registry, task_id: str) -> dict[str, Any]:
     """Status, current step, plan, events and failure reason (a finished task's from the history)."""
     return tasks.record(task_id)
 
