@@ -165,12 +165,15 @@ def test_nothing_but_the_probes_answers_without_a_key(stack: tuple[str, list[Ser
             for method in ops:
                 r = httpx.request(method, base + path.replace("{", "").replace("}", ""), timeout=10)
                 assert r.status_code == (200 if path in ("/healthz", "/readyz") else 401), (name, method, path)
-    for name, stub, call, request in [("policy", policy_pb2_grpc.PolicyServiceStub, "Info", policy_pb2.InfoRequest()),
-                                      ("sim", sim_pb2_grpc.SimServiceStub, "Reset", sim_pb2.ResetRequest(task="pour"))]:
+    for name, stub, call, request in [
+            ("policy", policy_pb2_grpc.PolicyServiceStub, "Info", policy_pb2.InfoRequest()),
+            ("policy", policy_pb2_grpc.PolicyServiceStub, "Predict", policy_pb2.PredictRequest()),
+            ("sim", sim_pb2_grpc.SimServiceStub, "Reset", sim_pb2.ResetRequest(task="pour")),
+            ("sim", sim_pb2_grpc.SimServiceStub, "Step", sim_pb2.StepRequest(session_id="any", steps=1))]:
         target = f"127.0.0.1:{next(s for s in services if s.name == name).ports[1]}"
         with grpc.insecure_channel(target) as channel, pytest.raises(grpc.RpcError) as e:
             getattr(stub(channel), call)(request, timeout=10)
-        assert e.value.code() == grpc.StatusCode.UNAUTHENTICATED, name
+        assert e.value.code() == grpc.StatusCode.UNAUTHENTICATED, (name, call)
     policy = next(s for s in services if s.name == "policy")
     with keyed_channel(f"127.0.0.1:{policy.ports[1]}", KEYS["FUNCANON_CLIENT_KEY"], KEEPALIVE) as channel:
         assert policy_pb2_grpc.PolicyServiceStub(channel).Info(policy_pb2.InfoRequest(), timeout=10).horizon > 0
