@@ -133,7 +133,8 @@ def under_load(url: str, headers: dict[str, str], clients: int, log: Any) -> dic
     loop: dict[str, Any] = next((e for e in task["events"] if e["event"] == "loop"), {})
     row = {"clients": clients, "requests_answered": answered[0], "status": task["status"], "failure": task["failure"],
            "seconds": round(seconds, 1), "command_rate_hz": loop.get("command_rate_hz"),
-           "jitter_p99_ms": loop.get("jitter_p99_ms"), "scheduling": loop.get("scheduling")}
+           "jitter_p99_ms": loop.get("jitter_p99_ms"), "scheduling": loop.get("scheduling"),
+           "timing": loop.get("timing")}  # where a cycle's time went: the thread's late wake-ups, the driver's calls
     log(f"under load: {row}")
     return row
 
@@ -177,9 +178,11 @@ def markdown(result: dict[str, Any]) -> str:
         row = result[key]
         if row:
             who = f"{row['clients']} clients polling GET /tasks at once" if row["clients"] else "no other requests"
-            lines += [f"- {who}: {row['command_rate_hz']} Hz, jitter p99 {row['jitter_p99_ms']} ms "
-                      f"({row['requests_answered']} requests answered; the pour {row['status']}; "
-                      f"{row['scheduling']})"]
+            t = row.get("timing") or {}
+            lines += [f"- {who}: {row['command_rate_hz']} Hz, jitter p99 {row['jitter_p99_ms']} ms; the loop's thread "
+                      f"woke {t.get('woke_late_p99_ms')} ms late at p99, the driver's calls took "
+                      f"{t.get('driver_p99_ms')} ms at p99 ({row['requests_answered']} requests answered; the pour "
+                      f"{row['status']}; {row['scheduling']})"]
     return "\n".join(lines) + "\n"
 
 
