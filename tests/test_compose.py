@@ -55,3 +55,20 @@ def test_every_command_names_an_importable_app() -> None:
 def test_base_image_installs_the_pinned_cpu_build() -> None:
     text = (ROOT / "docker" / "base.Dockerfile").read_text()
     assert "-c constraints.txt" in text and "whl/cpu torch==2.13.0" in text
+
+
+def test_every_service_gets_the_keys_and_only_the_gateway_and_the_aligner_are_published() -> None:
+    """Default-deny in the deployment: each built service is given both keys and FUNCANON_AUTH (on unless set),
+    Redis a password, an append-only file and an eviction policy that spares keys without a TTL (the meshes)."""
+    services = compose()["services"]
+    for name, svc in services.items():
+        if "build" in svc:
+            env = svc["environment"]
+            assert {"FUNCANON_CLIENT_KEY", "FUNCANON_OPERATOR_KEY", "FUNCANON_AUTH"} <= set(env), name
+            assert env["FUNCANON_AUTH"] == "${FUNCANON_AUTH:-on}", name
+            assert "${FUNCANON_REDIS_PASSWORD" in env["FUNCANON_REDIS_URL"], name
+    assert {n for n, svc in services.items() if svc.get("ports")} == {"gateway", "aligner"}
+    redis = [str(x) for x in services["redis"]["command"]]
+    assert redis[redis.index("--requirepass") + 1] == "${FUNCANON_REDIS_PASSWORD:-}"
+    assert redis[redis.index("--appendonly") + 1] == "yes"
+    assert redis[redis.index("--maxmemory-policy") + 1] == "volatile-lru"

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from services.stack import StackError, down, load, status, up
+from services.stack import KEY_NAMES, StackError, down, ensure_keys, load, status, up
 
 # a "service" that writes a file when it is up (after `delay` seconds) and then sleeps; healthy once the file is there
 SERVE = "import pathlib, sys, time; time.sleep(float(sys.argv[2])); pathlib.Path(sys.argv[1]).touch(); time.sleep(600)"
@@ -94,3 +94,19 @@ def test_a_service_that_dies_is_restarted_with_a_backoff_and_counted(tmp_path: P
         down(state, log=lambda _: None)
     time.sleep(1.5)
     assert not running(str(tmp_path / "worker.up")) and not running(f"supervise\x00{state}")
+
+
+def test_the_keys_are_made_once_kept_to_their_owner_and_the_environment_s_win(tmp_path: Path) -> None:
+    path = tmp_path / "keys.env"
+    first, made = ensure_keys({}, path)
+    assert made and path.stat().st_mode & 0o777 == 0o600
+    assert all(len(first[n]) == 48 for n in KEY_NAMES) and len({first[n] for n in KEY_NAMES}) == 3
+    again, made = ensure_keys({}, path)
+    assert not made and all(again[n] == first[n] for n in KEY_NAMES)  # the same stack, the same keys
+    mine, made = ensure_keys({"FUNCANON_CLIENT_KEY": "given"}, path)
+    assert not made and mine["FUNCANON_CLIENT_KEY"] == "given" and mine["FUNCANON_OPERATOR_KEY"] == first[
+        "FUNCANON_OPERATOR_KEY"]
+    services = load(environ=mine)  # the compose file's services get them
+    assert all(s.env["FUNCANON_CLIENT_KEY"] == "given" for s in services if not s.image_only)
+    redis = next(s for s in services if s.image_only)
+    assert redis.command[redis.command.index("--requirepass") + 1] == first["FUNCANON_REDIS_PASSWORD"]
