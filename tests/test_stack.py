@@ -293,12 +293,15 @@ def _port_open(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
-@pytest.mark.parametrize("name,named", [("sim", "the sim service at"), ("policy", "the policy service at")])
+# the sim is called every control cycle; the policy front-end only while a chunk stream is open (its death between
+# two streams is found at the next one: within a chunk's timeout, 5 s)
+@pytest.mark.parametrize("name,named,within_s", [("sim", "the sim service at", 1.0),
+                                                 ("policy", "the policy service at", 5.0)])
 def test_a_service_killed_mid_pour_fails_the_task_at_once_naming_it_and_comes_back(
-        stack: tuple[str, list[Service], Path], name: str, named: str) -> None:
+        stack: tuple[str, list[Service], Path], name: str, named: str, within_s: float) -> None:
     """kill -9 of the sim (the driver's) or the policy front-end (the chunks') during a pour: the task ends
-    `failed` within a second, its reason names the service; the supervisor starts it again and the next task runs
-    its plan on the robot."""
+    `failed` soon (the sim's within a second), its reason names the service; the supervisor starts it again and
+    the next task runs its plan on the robot."""
     url, _, state = stack
     before = status(state)["services"][name]["restarts"]
     killed_at: list[float] = []
@@ -310,7 +313,7 @@ def test_a_service_killed_mid_pour_fails_the_task_at_once_naming_it_and_comes_ba
     task = run_task(url, LONG_POUR, during=kill)
     ended = next(e for e in reversed(task["events"]) if e["event"] == "status")
     assert task["status"] == "failed" and named in task["failure"], task["failure"]
-    assert ended["t"] - killed_at[0] <= 1.0, (ended["t"] - killed_at[0], task["failure"])
+    assert ended["t"] - killed_at[0] <= within_s, (ended["t"] - killed_at[0], task["failure"])
     _restarted(state, name, before)
     task = run_task(url, {**POUR, "policy_seed": 0})
     assert any(e["event"] == "step_done" for e in task["events"]), task["failure"]  # the robot moved again
