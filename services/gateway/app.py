@@ -15,7 +15,7 @@ import math
 import secrets
 import threading
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
@@ -117,15 +117,17 @@ class TaskRequest(BaseModel):
 class RateLimit:
     """At most `per_minute` calls per key in any 60 s (a sliding window)."""
 
-    def __init__(self, per_minute: int) -> None:
-        self.per_minute = per_minute
+    def __init__(self, per_minute: int, clock: Callable[[], float] = time.monotonic) -> None:
+        self.per_minute, self.clock = per_minute, clock
         self.calls: dict[str, collections.deque[float]] = {}
         self.lock = threading.Lock()
 
     def take(self, key: str) -> float | None:
         """None where the call may go; else the seconds until it may."""
-        now = time.monotonic()
+        now = self.clock()
         with self.lock:
+            if len(self.calls) > 10_000:  # keys that made no call for a minute are forgotten (memory stays bounded)
+                self.calls = {k: c for k, c in self.calls.items() if c and now - c[-1] < 60.0}
             calls = self.calls.setdefault(hashlib.sha256(key.encode()).hexdigest(), collections.deque())
             while calls and now - calls[0] >= 60.0:
                 calls.popleft()

@@ -102,3 +102,15 @@ def test_post_tasks_is_rate_limited_per_key(private_redis: RedisServer) -> None:
         r = httpx.post(url + "/tasks", json=POUR, timeout=30, headers={"X-API-Key": "a"})
         assert r.status_code == 429 and 0 < int(r.headers["retry-after"]) <= 60 and "a minute" in r.json()["detail"]
         assert httpx.post(url + "/tasks", json=POUR, timeout=30, headers={"X-API-Key": "b"}).status_code == 503
+
+
+def test_the_rate_limit_forgets_keys_that_went_quiet() -> None:
+    from services.gateway.app import RateLimit
+
+    clock = [1000.0]
+    limit = RateLimit(per_minute=1, clock=lambda: clock[0])
+    for k in range(10_001):
+        assert limit.take(f"key-{k}") is None
+    assert limit.take("key-0") == pytest.approx(60.0)  # still within its minute
+    clock[0] += 61.0
+    assert limit.take("fresh") is None and len(limit.calls) == 1  # the quiet ones are gone
