@@ -17,6 +17,7 @@ import numpy as np
 from funcanon.datagen import file_sha256
 from funcanon.robot.control import Command, ControlLoop
 from funcanon.robot.safety import SafetyLayer
+from services.common.auth import http_headers
 from services.common.processes import ROOT
 from services.gateway.drivers import SimDriver
 from services.gateway.runner import TERMINAL
@@ -40,7 +41,7 @@ def parse_scenes(text: str) -> list[int]:
 
 def key_headers(keys: dict[str, str], role: str = "client") -> dict[str, str]:
     """The headers of a call with the stack's client (or operator) key."""
-    return {"Authorization": f"Bearer {keys[f'FUNCANON_{role.upper()}_KEY']}"}
+    return http_headers(keys[f"FUNCANON_{role.upper()}_KEY"])
 
 
 def run_task(url: str, body: dict[str, Any], during: Callable[[str], object] | None = None,

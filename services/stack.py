@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from dotenv import dotenv_values
 
 from services.common.processes import ROOT, redis_ping
 
@@ -35,14 +36,14 @@ class StackError(RuntimeError):
     """The stack could not start or stop; the message says which service and why."""
 
 
-def read_env_file(path: Path) -> dict[str, str]:
-    """NAME=value lines (blank lines and # comments skipped)."""
-    out = {}
-    for line in path.read_text().splitlines():
-        name, sep, value = line.strip().partition("=")
-        if sep and not name.startswith("#"):
-            out[name.strip()] = value.strip()
-    return out
+def write_private(path: Path, text: str) -> None:
+    """`text` to `path` atomically, readable by its owner only (keys, and environments that hold them)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as out:
+        out.write(text)
+    os.replace(tmp, path)
 
 
 def new_keys() -> dict[str, str]:
@@ -53,17 +54,13 @@ def new_keys() -> dict[str, str]:
 def ensure_keys(environ: dict[str, str], path: Path = KEYS) -> tuple[dict[str, str], bool]:
     """The environment with the stack's keys (the client's, the operator's, Redis's password): those it has, else
     those of `path`, else new ones written there (mode 0600). Returns it and whether `path` was written."""
-    saved = read_env_file(path) if path.exists() else {}
+    saved = {k: v for k, v in dotenv_values(path).items() if v} if path.exists() else {}
     fresh = new_keys()
     keys = {name: environ.get(name) or saved.get(name) or fresh[name] for name in KEY_NAMES}
     made = any(keys[n] != saved.get(n) for n in KEY_NAMES if not environ.get(n))
     if made:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "w") as out:
-            out.write("# the FunCanon stack's keys, made by `funcanon stack up`: keep this file to yourself\n")
-            out.writelines(f"{n}={keys[n]}\n" for n in KEY_NAMES)
-        os.chmod(path, 0o600)
+        write_private(path, "# the FunCanon stack's keys, made by `funcanon stack up`: keep this file to yourself\n"
+                      + "".join(f"{n}={keys[n]}\n" for n in KEY_NAMES))
     return {**environ, **keys}, made
 
 
@@ -229,7 +226,7 @@ def up(services: list[Service], state: Path = STATE, timeout_s: float = 180.0,
                 missing = {d for svc in services for d in svc.depends_on} - {svc.name for svc in services}
                 raise StackError(f"depends_on names services that are not in the stack: {', '.join(sorted(missing))}")
             for svc in ready:
-                record: dict[str, Any] = {"pids": [], "procs": [], "restarts": 0, "ports": svc.ports,
+                record: dict[str, Any] = {"pids": [], "procs": [], "ports": svc.ports,
                                           "log": str(state / f"{svc.name}.log")}
                 started["services"][svc.name] = record
                 checks = _start(svc, state, record)
@@ -279,12 +276,8 @@ MAX_BACKOFF_S = 30.0
 
 
 def _write(path: Path, started: dict[str, Any]) -> None:
-    """stack.json, atomically and readable by its owner only (it holds the services' environments: their keys)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as out:
-        json.dump(started, out, indent=1)
-    os.replace(tmp, path)
+    """stack.json (it holds the services' environments: their keys)."""
+    write_private(path, json.dumps(started, indent=1))
 
 
 def supervise(state: Path, poll_s: float = 0.5, log: Callable[[str], None] = print) -> None:
@@ -310,8 +303,7 @@ def supervise(state: Path, poll_s: float = 0.5, log: Callable[[str], None] = pri
                     proc.update(pid=_spawn(proc["argv"], proc["env"], proc["log"]), started=now,
                                 restarts=proc["restarts"] + 1)
                     record["pids"][k] = proc["pid"]
-                    record["restarts"] = sum(p["restarts"] for p in record["procs"])
-                    log(f"{name}: restarted as pid {proc['pid']} ({record['restarts']} restarts)")
+                    log(f"{name}: restarted as pid {proc['pid']} ({proc['restarts']} restarts)")
                     changed = True
         if changed and path.exists():
             _write(path, started)
@@ -375,7 +367,8 @@ def status(state: Path = STATE) -> dict[str, Any]:
     data = json.loads(path.read_text())
     supervisor = data.get("supervisor")
     return {"running": True, "supervised": supervisor is not None and _alive(supervisor),
-            "services": {n: {"pids": r["pids"], "ports": r["ports"], "log": r["log"], "restarts": r.get("restarts", 0),
+            "services": {n: {"pids": r["pids"], "ports": r["ports"], "log": r["log"],
+                             "restarts": sum(p["restarts"] for p in r.get("procs", [])),
                              "alive": [_alive(p) for p in r["pids"]]} for n, r in data["services"].items()}}
 
 

@@ -25,7 +25,7 @@ from services.common.auth import keyed_channel
 from services.common.grpc_setup import KEEPALIVE
 from services.common.processes import ROOT
 from services.gen.funcanon.v1 import policy_pb2, policy_pb2_grpc, sim_pb2, sim_pb2_grpc
-from services.stack import COMPOSE, Service, down, load, new_keys, status, up
+from services.stack import COMPOSE, Service, down, load, new_keys, status, up, wait_healthy
 from tests.servers import assert_no_server_errors, franky_sim, franky_sim_address
 
 OFFSET = 11000 + os.getpid() % 2000  # the compose ports + OFFSET stay under 65536
@@ -278,19 +278,10 @@ def _restarted(state: Path, name: str, before: int, timeout_s: float = 90) -> No
     """Wait until the supervisor has started `name` again and its healthcheck passes."""
     svc = next(s for s in load(port_offset=OFFSET) if s.name == name)
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        now = status(state)["services"][name]
-        if now["restarts"] > before and all(now["alive"]) and _port_open(svc.ports[-1]):
-            return
+    while status(state)["services"][name]["restarts"] <= before:
+        assert time.monotonic() < deadline, f"{name} was not restarted: {status(state)['services'][name]}"
         time.sleep(0.5)
-    raise AssertionError(f"{name} was not restarted: {status(state)['services'][name]}")
-
-
-def _port_open(port: int) -> bool:
-    import socket
-
-    with socket.socket() as s:
-        return s.connect_ex(("127.0.0.1", port)) == 0
+    assert wait_healthy(svc, state, timeout_s), f"{name} is not healthy again"
 
 
 # the sim is called every control cycle; the policy front-end only while a chunk stream is open (its death between

@@ -13,6 +13,9 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import grpc
+from pydantic import SecretStr
+
+from services.common.settings import ServiceSettings
 
 Role = Literal["client", "operator"]
 OPEN_GRPC = ("/grpc.health.v1.Health/",)  # health checking answers without a key; reflection does not
@@ -31,9 +34,9 @@ class Keys:
     enabled: bool = True
 
     @classmethod
-    def of(cls, settings: Any) -> Keys:
+    def of(cls, settings: ServiceSettings) -> Keys:
         """From a ServiceSettings (its SecretStr keys and `auth`)."""
-        def secret(v: Any) -> str | None:
+        def secret(v: SecretStr | None) -> str | None:
             return (v.get_secret_value() or None) if v is not None else None
         return cls(secret(settings.client_key), secret(settings.operator_key), settings.auth == "on")
 

@@ -56,6 +56,11 @@ def _names_in(plan: Plan, scene: dict[str, SceneItem]) -> bool:
     return all(n in scene for s in plan.steps for n in (s.actor, s.object) if n != GRIPPER)
 
 
+def policy_failed(target: str, error: Exception) -> str:
+    """A task's reason when the policy service at `target` failed a call."""
+    return f"the policy service at {target} failed: {error_text(error)}"
+
+
 class TaskFailed(RolloutFailed):
     """The task could not go on; the message is its failure reason."""
 
@@ -144,7 +149,7 @@ class ServiceSession:
                 if e.code() != grpc.StatusCode.CANCELLED and self.stream is stream and loop is not None:
                     # the policy went away mid-attempt: stop carrying out its last chunk now, not when the next
                     # one is asked for
-                    loop.abort(f"the policy service at {self.owner.s.policy_target} failed: {error_text(e)}")
+                    loop.abort(policy_failed(self.owner.s.policy_target, e))
 
         threading.Thread(target=read, daemon=True).start()
         self.stream, self.requests, self.chunks = stream, requests, chunks
@@ -163,7 +168,7 @@ class ServiceSession:
         except queue.Empty:
             raise TaskFailed(f"the policy sent no chunk within {s.chunk_timeout_s:.0f} s") from None
         if isinstance(answer, grpc.RpcError):
-            raise TaskFailed(f"the policy service at {s.policy_target} failed: {error_text(answer)}")
+            raise TaskFailed(policy_failed(s.policy_target, answer))
         if isinstance(answer, Exception):
             raise answer
         try:
@@ -266,7 +271,7 @@ class TaskRunner:
             try:
                 self.info = self.policy.Info(policy_pb2.InfoRequest(), timeout=self.s.chunk_timeout_s)
             except grpc.RpcError as e:
-                raise TaskFailed(f"the policy service at {self.s.policy_target} failed: {error_text(e)}") from None
+                raise TaskFailed(policy_failed(self.s.policy_target, e)) from None
             scene = {o.name: o for o in driver.scene}
             if names is None and not _names_in(plan, scene):  # a role the instruction left to the sim's draw
                 self.task.plan = plan = self._decompose([o.category for o in driver.scene])
